@@ -1,0 +1,51 @@
+"""The ``drake-skin`` command line: one module per subcommand.
+
+Each subcommand module has ``add_subparser(subparsers)`` which registers its
+parser and sets ``handler``.  Without ``--debug`` an error is one line
+``error: …`` on stderr and exit code 1; with ``--debug`` the traceback shows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from drake_skin.cli import bench, scenarios, simulate
+from drake_skin.errors import DrakeSkinError
+
+SUBCOMMANDS = (simulate, scenarios, bench)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="drake-skin",
+        description="A robot's tactile skin drives its motion (pydrake diagrams).")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-v info, -vv debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in SUBCOMMANDS:
+        module.add_subparser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.handler(args) or 0)
+    except (DrakeSkinError, OSError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

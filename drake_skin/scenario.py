@@ -1,0 +1,201 @@
+"""Scenarios: everything one run needs, as YAML loaded into dataclasses.
+
+A scenario names the robot model and skin layout, the plant settings, the
+initial configuration, obstacles, the duration and seed, and (grown by later
+stages) the skin source, the simulated hand, the controller gains and limits,
+the modes and alphabet.  Defaults are embedded, so ``Scenario()`` runs as is.
+
+Loading goes in layers, each through ``pydrake.common.yaml.yaml_load_typed``
+with unknown fields rejected: the embedded defaults, then a file (optionally
+one named scenario inside it), then a YAML string of overrides::
+
+    scenario = load_scenario("models/scenarios/push.yaml",
+                             overrides="{duration: 1.0}")
+
+A caller's scenario is never mutated: every layer starts from a deep copy.
+"""
+
+# No `from __future__ import annotations` here: yaml_load_typed reads the real
+# field types of these dataclasses.
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.analysis import SimulatorConfig
+
+from drake_skin.errors import ConfigError
+from drake_skin.signals import NUM_ARM_JOINTS
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+MODELS_DIR = REPO_ROOT / "models"
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
+
+
+def _default_plant_config() -> MultibodyPlantConfig:
+    # 1 ms discrete plant; "lagged" runs the SAP solver, which the implicit PD
+    # actuators and the finger coupler constraint need.  Point contact is about
+    # twice as fast as hydroelastic here (DESIGN.md) and is what the skin maps.
+    return MultibodyPlantConfig(time_step=1e-3, discrete_contact_approximation="lagged",
+                                contact_model="point")
+
+
+def _default_simulator_config() -> SimulatorConfig:
+    return SimulatorConfig(target_realtime_rate=0.0, publish_every_time_step=False)
+
+
+@dataclass
+class RobotConfig:
+    """The robot: its model, its skin, and where it starts."""
+
+    # SDF of the robot; a relative path is taken from the repository's models/.
+    model: str = "sdf/robot.sdf"
+    # Skin layout (and calibration) YAML; relative paths as for `model`.
+    skin_layout: str = "skin/layout.yaml"
+    # Initial platform pose [x (m), y (m), yaw (rad)] in the world.
+    base_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Initial arm joint angles [rad], arm_joint1..8.
+    arm_positions: list[float] = field(
+        default_factory=lambda: [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0])
+    # Initial gap between the gripper fingers [m].
+    gripper_opening: float = 0.06
+
+
+@dataclass
+class BoxObstacle:
+    """A box in the scene: fixed to the world, or free when `mass` > 0."""
+
+    name: str = "box"
+    # Edge lengths [x, y, z] in metres.
+    size: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.2])
+    # Position of the box centre in the world [m].
+    position: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.1])
+    # Orientation as roll, pitch, yaw [deg].
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # 0 welds the box to the world; > 0 makes it a free body of that mass [kg].
+    mass: float = 0.0
+    # Coulomb friction coefficient (static = dynamic).
+    friction: float = 0.8
+    # RGBA colour for visualization.
+    color: list[float] = field(default_factory=lambda: [0.6, 0.4, 0.2, 1.0])
+
+
+@dataclass
+class Scenario:
+    """One run of drake_skin (simulated or on hardware)."""
+
+    # Short name, shown in summaries.
+    name: str = "default"
+    # One line saying what the scenario shows.
+    description: str = "The robot holds its initial pose; nothing touches it."
+    # Simulated duration [s] of `drake-skin simulate`.
+    duration: float = 2.0
+    # Seed of every random generator of the run (sensor noise, distortions).
+    random_seed: int = 0
+    # Drake's own plant settings (time step, contact model and approximation).
+    plant_config: MultibodyPlantConfig = field(default_factory=_default_plant_config)
+    # Drake's simulator settings (real-time rate, integrator for continuous parts).
+    simulator_config: SimulatorConfig = field(default_factory=_default_simulator_config)
+    # The robot model, skin and initial configuration.
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    # Boxes in the scene (fixed or free).
+    obstacles: list[BoxObstacle] = field(default_factory=list)
+
+
+def resolve_model_path(path: str, *, relative_to: Path = MODELS_DIR) -> Path:
+    """Absolute path of a model file named in a scenario (relative: models/)."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else (relative_to / p)
+
+
+def bundled_scenarios() -> dict[str, Path]:
+    """Name → file of every scenario shipped in models/scenarios/."""
+    return {p.stem: p for p in sorted(SCENARIOS_DIR.glob("*.yaml"))}
+
+
+def _load_layer(defaults: Scenario, *, filename: Path | None = None, data: str | None = None,
+                child_name: str | None = None) -> Scenario:
+    where = str(filename) if filename is not None else "<overrides>"
+    try:
+        return yaml_load_typed(schema=Scenario, filename=str(filename) if filename else None,
+                               data=data, child_name=child_name, defaults=defaults)
+    except KeyError as exc:
+        raise ConfigError(f"no scenario named {exc.args[0]!r}", where=where) from None
+    except FileNotFoundError:
+        raise ConfigError("file not found", where=where) from None
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise ConfigError(_first_line(exc), where=where) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    return text.splitlines()[0]
+
+
+def load_scenario(filename: str | Path | None = None, *, scenario_name: str | None = None,
+                  overrides: str | None = None, defaults: Scenario | None = None) -> Scenario:
+    """Load a scenario in layers: defaults, then ``filename``, then ``overrides``.
+
+    ``filename`` may also be the name of a bundled scenario (``"push"``).
+    ``scenario_name`` picks one named scenario from a file holding several.
+    Raises ConfigError naming the file and the field on any problem.
+    """
+    scenario = dataclasses.replace(defaults) if defaults is not None else Scenario()
+    if filename is not None:
+        path = Path(filename)
+        if not path.exists() and path.suffix == "" and str(filename) in bundled_scenarios():
+            path = bundled_scenarios()[str(filename)]
+        if not path.exists():
+            raise ConfigError("file not found (and not a bundled scenario name: "
+                              + ", ".join(bundled_scenarios()) + ")", where=str(filename))
+        scenario = _load_layer(scenario, filename=path, child_name=scenario_name)
+        where = str(path)
+    else:
+        where = "<defaults>"
+    if overrides:
+        scenario = _load_layer(scenario, data=overrides)
+        where = f"{where} + <overrides>"
+    validate_scenario(scenario, where=where)
+    return scenario
+
+
+def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
+    """Check the values the loader's types cannot: sizes, signs, finiteness."""
+
+    def need(ok: bool, item: str, fld: str, message: str) -> None:
+        if not ok:
+            raise ConfigError(message, where=where, item=item, field=fld)
+
+    need(math.isfinite(scenario.duration) and scenario.duration > 0, "scenario", "duration",
+         f"must be a positive number of seconds, got {scenario.duration!r}")
+    need(scenario.plant_config.time_step > 0, "plant_config", "time_step",
+         "must be > 0: the skin pipeline needs a discrete plant")
+    need(scenario.plant_config.discrete_contact_approximation in ("lagged", "sap", "similar"),
+         "plant_config", "discrete_contact_approximation",
+         "must be lagged, sap or similar (the PD actuators and the finger coupler need SAP), "
+         f"got {scenario.plant_config.discrete_contact_approximation!r}")
+    robot = scenario.robot
+    need(len(robot.base_pose) == 3, "robot", "base_pose",
+         f"needs 3 numbers [x, y, yaw], got {len(robot.base_pose)}")
+    need(len(robot.arm_positions) == NUM_ARM_JOINTS, "robot", "arm_positions",
+         f"needs {NUM_ARM_JOINTS} joint angles, got {len(robot.arm_positions)}")
+    need(all(math.isfinite(x) for x in [*robot.base_pose, *robot.arm_positions,
+                                        robot.gripper_opening]),
+         "robot", "arm_positions/base_pose/gripper_opening", "must be finite")
+    for name in ("model", "skin_layout"):
+        path = resolve_model_path(getattr(robot, name))
+        need(path.exists(), "robot", name, f"file not found: {path}")
+    names = set()
+    for i, box in enumerate(scenario.obstacles):
+        item = f"obstacles[{i}] ({box.name})"
+        need(box.name not in names, item, "name", "duplicate obstacle name")
+        names.add(box.name)
+        need(len(box.size) == 3 and all(s > 0 for s in box.size), item, "size",
+             f"needs 3 positive edge lengths, got {box.size}")
+        need(len(box.position) == 3, item, "position", "needs [x, y, z]")
+        need(len(box.rpy_deg) == 3, item, "rpy_deg", "needs [roll, pitch, yaw]")
+        need(box.mass >= 0, item, "mass", f"must be >= 0, got {box.mass}")
+        need(len(box.color) == 4, item, "color", "needs RGBA")

@@ -1,0 +1,115 @@
+"""Values carried on the ports between the stages, and the names shared by all.
+
+These are the contracts of ``shared/DESIGN.md``.  Every array is fixed-size over
+all segments (in skin-layout order) or all skin-carrying links, so ports keep one
+shape and the math stays vectorised.
+
+Robot naming (the SDF model, the sim station and the hardware station agree):
+
+- model instance ``robot``; generalized positions in this order:
+  ``base_x, base_y, base_yaw`` (the differential-drive platform, expressed as an
+  actuated x / y / yaw chain), ``arm_joint1 .. arm_joint8``,
+  ``finger_left_joint, finger_right_joint`` (coupled, symmetric).
+  So nq = nv = 13 and the robot state is [q (13); v (13)].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+ROBOT_INSTANCE = "robot"
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")
+ARM_JOINTS = tuple(f"arm_joint{i}" for i in range(1, 9))
+FINGER_JOINTS = ("finger_left_joint", "finger_right_joint")
+ROBOT_JOINTS = BASE_JOINTS + ARM_JOINTS + FINGER_JOINTS
+NUM_ARM_JOINTS = len(ARM_JOINTS)
+NUM_ROBOT_DOFS = len(ROBOT_JOINTS)  # 13
+# Slices into the robot's q (and v) vectors.
+BASE_SLICE = slice(0, 3)
+ARM_SLICE = slice(3, 11)
+FINGER_SLICE = slice(11, 13)
+
+# Exported port names.  The hardware station exposes exactly the same command
+# and measured-state ports; simulation-only ports carry the ``sim.`` prefix.
+PORT_ARM_DESIRED_STATE = "arm.desired_state"  # [q_d (8); v_d (8)]
+PORT_BASE_TWIST = "base.twist_command"  # [v (m/s); omega (rad/s)]
+PORT_GRIPPER_COMMAND = "gripper.position_command"  # [opening (m)]: finger gap
+PORT_ROBOT_STATE = "robot.state_measured"  # [q (13); v (13)]
+PORT_SKIN_FRAMES = "skin.frames"  # list[can.Message] of this tick
+SIM_PREFIX = "sim."
+
+
+class Mode(IntEnum):
+    """The interaction mode of one skin segment (paper section 4)."""
+
+    OFF = 0
+    PUSH = 1
+    PULL = 2
+    OBSTACLE = 3
+    EXPLORE = 4
+    GRASP = 5
+    CALIBRATE = 6
+
+
+@dataclass
+class SkinContacts:
+    """Per-segment contact state: the segment geometry mapper's output.
+
+    All arrays have the segment count N as first dimension, in layout order.
+    Inactive, stale or faulted segments have zero point, normal, force, pressure.
+    Frames: everything geometric is in the frame of the segment's link.
+    """
+
+    active: np.ndarray  # (N,) bool: pressure above the contact threshold (hysteresis)
+    point: np.ndarray  # (N, 3) contact point c [m], link frame
+    normal: np.ndarray  # (N, 3) outward unit surface normal at c, link frame
+    force: np.ndarray  # (N, 3) physical force of the touch on the link, -p * normal [N]
+    pressure: np.ndarray  # (N,) p >= 0 [N] (tared, scaled by k_press)
+    lam_alpha: np.ndarray  # (N, 2) patch parameters (lambda, alpha) of the reading
+    stale: np.ndarray  # (N,) bool: nothing received for longer than the keep-alive timeout
+    fault: np.ndarray  # (N,) bool: the segment's last frame was bad or reported a fault
+    stamp: np.ndarray  # (N,) time [s] of the last good frame (-inf before any)
+
+    @classmethod
+    def zeros(cls, n: int) -> SkinContacts:
+        return cls(
+            active=np.zeros(n, bool),
+            point=np.zeros((n, 3)),
+            normal=np.zeros((n, 3)),
+            force=np.zeros((n, 3)),
+            pressure=np.zeros(n),
+            lam_alpha=np.zeros((n, 2)),
+            stale=np.ones(n, bool),
+            fault=np.zeros(n, bool),
+            stamp=np.full(n, -np.inf),
+        )
+
+    def copy(self) -> SkinContacts:
+        return SkinContacts(**{k: v.copy() for k, v in self.__dict__.items()})
+
+
+@dataclass
+class LinkWrenches:
+    """Per-link motion wrenches: the aggregator's output, the J^T system's input.
+
+    L is the number of links that carry skin (or receive self-collision forces).
+    ``body_names`` fixes the order; ``wrench`` is ordered for Drake as
+    [moment (3); force (3)] about the control point, expressed in the link frame.
+    """
+
+    body_names: tuple[str, ...]
+    point: np.ndarray  # (L, 3) control point p [m], link frame
+    wrench: np.ndarray  # (L, 6) [M_link; F_link], link frame
+    active: np.ndarray = field(default=None)  # (L,) bool: the link has any contribution
+
+    def __post_init__(self):
+        if self.active is None:
+            self.active = np.any(self.wrench != 0.0, axis=1)
+
+    @classmethod
+    def zeros(cls, body_names: tuple[str, ...]) -> LinkWrenches:
+        n = len(body_names)
+        return cls(tuple(body_names), np.zeros((n, 3)), np.zeros((n, 6)), np.zeros(n, bool))

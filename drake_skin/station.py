@@ -1,0 +1,178 @@
+"""The robot side of the diagram: ``build_station(scenario, hardware=False)``.
+
+The simulated station holds the MultibodyPlant and SceneGraph of the robot and
+the scenario's obstacles, plus the drivers that turn the controller's commands
+into the plant's PD set-points.  It exports, by name:
+
+=====================================  =====  ====================================
+port                                   size   meaning
+=====================================  =====  ====================================
+input  ``arm.desired_state``           16     [q_d (8); v_d (8)] of the arm joints
+input  ``base.twist_command``          2      [v (m/s); ω (rad/s)] of the platform
+input  ``gripper.position_command``    1      gap between the fingers [m]
+output ``robot.state_measured``        26     [q (13); v (13)] in signals.ROBOT_JOINTS order
+output ``sim.*``                       —      simulation-only ("cheat") ports
+=====================================  =====  ====================================
+
+The hardware station (``hardware=True``) exposes exactly the same non-``sim.``
+ports; the controller never reads a ``sim.`` port.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import Box, ProximityProperties, Rgba
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    CoulombFriction,
+    MultibodyPlant,
+)
+from pydrake.multibody.tree import SpatialInertia, UnitInertia
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+
+from drake_skin import robot_model
+from drake_skin.base_driver import UnicycleBaseDriver
+from drake_skin.errors import ConfigError
+from drake_skin.scenario import BoxObstacle, Scenario, resolve_model_path
+from drake_skin.signals import (
+    ARM_JOINTS,
+    BASE_JOINTS,
+    FINGER_JOINTS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_GRIPPER_COMMAND,
+    PORT_ROBOT_STATE,
+    ROBOT_INSTANCE,
+    ROBOT_JOINTS,
+    SIM_PREFIX,
+)
+
+
+class ActuatorCommandMux(LeafSystem):
+    """Packs base, arm and gripper set-points into the plant's desired-state port.
+
+    .. code-block:: text
+
+        base.desired_state (6) ────────►┌────────────────────┐
+        arm.desired_state (16) ────────►│ ActuatorCommandMux ├─► plant desired state
+        gripper.position_command (1) ──►└────────────────────┘   (2 × actuators)
+
+    The output is ordered by increasing JointActuatorIndex, as the plant wants.
+    The gripper gap g becomes the left finger's set-point g / 2 (the right one
+    follows through the coupler constraint).
+    """
+
+    def __init__(self, actuated_joint_names: list[str]):
+        super().__init__()
+        # Stack [base q(3), arm q(8), finger q(1)] then the same for v.
+        stacked = [*BASE_JOINTS, *ARM_JOINTS, FINGER_JOINTS[0]]
+        try:
+            index = np.array([stacked.index(name) for name in actuated_joint_names])
+        except ValueError as exc:
+            raise ConfigError(f"actuated joint not driven by the station: {exc}",
+                              item="robot model", field="actuators") from None
+        self._q_index = index
+        self._v_index = index + len(stacked)
+        self.base_input = self.DeclareVectorInputPort("base.desired_state", 6)
+        self.arm_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE, 16)
+        self.gripper_input = self.DeclareVectorInputPort(PORT_GRIPPER_COMMAND, 1)
+        self.output = self.DeclareVectorOutputPort(
+            "plant.desired_state", 2 * len(index), self._calc_output)
+
+    def _calc_output(self, context, output: BasicVector):
+        base = self.base_input.Eval(context)
+        arm = self.arm_input.Eval(context)
+        gap = self.gripper_input.Eval(context)[0]
+        stacked = np.concatenate([base[:3], arm[:8], [0.5 * gap], base[3:], arm[8:], [0.0]])
+        output.SetFromVector(np.concatenate([stacked[self._q_index], stacked[self._v_index]]))
+
+
+def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
+    X = RigidTransform(RollPitchYaw(np.radians(box.rpy_deg)), np.asarray(box.position, float))
+    shape = Box(*box.size)
+    props = ProximityProperties()
+    from pydrake.geometry import AddContactMaterial
+
+    AddContactMaterial(dissipation=5.0, point_stiffness=2e4,
+                       friction=CoulombFriction(box.friction, box.friction), properties=props)
+    if box.mass > 0:
+        instance = plant.AddModelInstance(box.name)
+        inertia = SpatialInertia(box.mass, np.zeros(3), UnitInertia.SolidBox(*box.size))
+        body = plant.AddRigidBody(box.name, instance, inertia)
+        X_body = RigidTransform()
+    else:
+        body = plant.world_body()
+        X_body = X
+    plant.RegisterCollisionGeometry(body, X_body, shape, box.name, props)
+    plant.RegisterVisualGeometry(body, X_body, shape, box.name, Rgba(*box.color))
+    if box.mass > 0:
+        plant.SetDefaultFreeBodyPose(body, X)
+
+
+def initial_robot_positions(scenario: Scenario) -> np.ndarray:
+    """The robot's q (13, signals.ROBOT_JOINTS order) at the start of the scenario."""
+    r = scenario.robot
+    half = 0.5 * r.gripper_opening
+    return np.concatenate([r.base_pose, r.arm_positions, [half, half]])
+
+
+def add_robot_and_scene(builder: DiagramBuilder, scenario: Scenario):
+    """Adds plant, SceneGraph, robot and obstacles; returns (plant, scene_graph, robot)."""
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    robot = robot_model.add_robot(plant, model_file=resolve_model_path(scenario.robot.model))
+    for box in scenario.obstacles:
+        _add_box(plant, box)
+    plant.Finalize()
+    names = [plant.get_joint(j).name() for j in plant.GetJointIndices(robot)
+             if plant.get_joint(j).num_velocities() > 0]
+    if tuple(names) != ROBOT_JOINTS:
+        raise ConfigError(f"joints are {names}, expected {list(ROBOT_JOINTS)}",
+                          where=scenario.robot.model, field="joints")
+    plant.SetDefaultPositions(robot, initial_robot_positions(scenario))
+    return plant, scene_graph, robot
+
+
+def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -> Diagram:
+    """The robot side: simulated (MultibodyPlant) or, with ``hardware``, the real robot."""
+    if hardware:
+        raise NotImplementedError("the hardware station is built in drake_skin.hardware")
+    builder = DiagramBuilder()
+    # 1. Plant, scene graph, robot model, obstacles; finalize; initial pose.
+    plant, scene_graph, robot = add_robot_and_scene(builder, scenario)
+    plant.set_name("plant")
+    # 2. Drivers: the unicycle base reference and the set-point mux.
+    base = builder.AddNamedSystem(
+        "base_driver", UnicycleBaseDriver(scenario.robot.base_pose, plant.time_step()))
+    actuated = [plant.get_joint(plant.get_joint_actuator(a).joint().index()).name()
+                for a in plant.GetJointActuatorIndices(robot)]
+    mux = builder.AddNamedSystem("command_mux", ActuatorCommandMux(actuated))
+    builder.Connect(base.desired_state_output, mux.base_input)
+    builder.Connect(mux.output, plant.get_desired_state_input_port(robot))
+    # 3. Visualization, when asked for.
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        AddDefaultVisualization(builder, meshcat=meshcat)
+    # 4. Exported ports: the hardware-compatible ones, then the sim-only ones.
+    builder.ExportInput(mux.arm_input, PORT_ARM_DESIRED_STATE)
+    builder.ExportInput(base.twist_input, PORT_BASE_TWIST)
+    builder.ExportInput(mux.gripper_input, PORT_GRIPPER_COMMAND)
+    builder.ExportOutput(plant.get_state_output_port(robot), PORT_ROBOT_STATE)
+    builder.ExportOutput(plant.get_contact_results_output_port(), SIM_PREFIX + "contact_results")
+    builder.ExportOutput(scene_graph.get_query_output_port(), SIM_PREFIX + "query_object")
+    builder.ExportOutput(plant.get_body_poses_output_port(), SIM_PREFIX + "body_poses")
+    builder.ExportOutput(plant.get_state_output_port(), SIM_PREFIX + "plant_state")
+    builder.ExportOutput(base.pose_output, SIM_PREFIX + "base_pose_reference")
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return diagram
+
+
+def station_plant(station: Diagram) -> MultibodyPlant:
+    """The MultibodyPlant inside a simulated station."""
+    return station.GetSubsystemByName("plant")
+
+
+def robot_instance(plant: MultibodyPlant):
+    return plant.GetModelInstanceByName(ROBOT_INSTANCE)

@@ -1,0 +1,48 @@
+"""The unicycle base driver: exact integration, non-holonomic by construction."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drake_skin.base_driver import UnicycleBaseDriver, unicycle_step
+
+
+@settings(derandomize=True, max_examples=200)
+@given(v=st.floats(-1, 1), omega=st.floats(-2, 2), th=st.floats(-3.2, 3.2),
+       dt=st.floats(1e-4, 0.1))
+def test_step_never_moves_sideways(v, omega, th, dt):
+    # The displacement is a chord of the arc: its lateral part in the mid-heading frame is 0.
+    pose = np.array([0.3, -0.2, th])
+    new = unicycle_step(pose, v, omega, dt)
+    d = new[:2] - pose[:2]
+    mid = th + 0.5 * omega * dt
+    lateral = -d[0] * np.sin(mid) + d[1] * np.cos(mid)
+    assert abs(lateral) < 1e-12
+    assert new[2] == pytest.approx(th + omega * dt)
+
+
+def test_full_circle_returns_home():
+    pose = np.zeros(3)
+    for _ in range(1000):
+        pose = unicycle_step(pose, 0.5, 2 * np.pi / 1.0, 1e-3)
+    np.testing.assert_allclose(pose[:2], 0.0, atol=1e-9)
+    assert pose[2] == pytest.approx(2 * np.pi)
+
+
+def test_system_integrates_twist_and_outputs_state():
+    from pydrake.systems.analysis import Simulator
+
+    driver = UnicycleBaseDriver([1.0, 2.0, 0.5], period=1e-3)
+    context = driver.CreateDefaultContext()
+    driver.twist_input.FixValue(context, [0.2, 0.0])
+    simulator = Simulator(driver, context)
+    simulator.AdvanceTo(1.0)
+    out = driver.desired_state_output.Eval(context)
+    np.testing.assert_allclose(out[:2], [1.0 + 0.2 * np.cos(0.5), 2.0 + 0.2 * np.sin(0.5)],
+                               atol=1e-3)
+    np.testing.assert_allclose(out[3:], [0.2 * np.cos(0.5), 0.2 * np.sin(0.5), 0.0])
+    driver.twist_input.FixValue(context, [np.nan, 1.0])  # non-finite: holds still
+    before = driver.pose_output.Eval(context).copy()
+    simulator.AdvanceTo(1.1)
+    np.testing.assert_allclose(driver.pose_output.Eval(context), before)

@@ -1,0 +1,88 @@
+"""The simulated station: ports, holding still, and the differential-drive base."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from drake_skin.scenario import load_scenario
+from drake_skin.signals import (
+    ARM_SLICE,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_GRIPPER_COMMAND,
+    PORT_ROBOT_STATE,
+    SIM_PREFIX,
+)
+from drake_skin.station import build_station, initial_robot_positions
+
+
+def _port_names(system):
+    inputs = {system.get_input_port(i).get_name() for i in range(system.num_input_ports())}
+    outputs = {system.get_output_port(i).get_name() for i in range(system.num_output_ports())}
+    return inputs, outputs
+
+
+def _drive(scenario, twist, duration, gap=0.06):
+    builder = DiagramBuilder()
+    station = builder.AddSystem(build_station(scenario))
+    q0 = initial_robot_positions(scenario)
+    arm = builder.AddSystem(ConstantVectorSource(np.concatenate([q0[ARM_SLICE], np.zeros(8)])))
+    base = builder.AddSystem(ConstantVectorSource(np.asarray(twist, float)))
+    grip = builder.AddSystem(ConstantVectorSource([gap]))
+    builder.Connect(arm.get_output_port(), station.GetInputPort(PORT_ARM_DESIRED_STATE))
+    builder.Connect(base.get_output_port(), station.GetInputPort(PORT_BASE_TWIST))
+    builder.Connect(grip.get_output_port(), station.GetInputPort(PORT_GRIPPER_COMMAND))
+    log = builder.AddSystem(VectorLogSink(26, publish_period=0.01))
+    builder.Connect(station.GetOutputPort(PORT_ROBOT_STATE), log.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(duration)
+    data = log.FindLog(simulator.get_context())
+    return data.sample_times(), data.data(), q0
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+def test_ports_are_named_and_sim_only_ones_prefixed(scenario):
+    inputs, outputs = _port_names(build_station(scenario))
+    assert inputs == {PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND}
+    assert PORT_ROBOT_STATE in outputs
+    assert all(name.startswith(SIM_PREFIX) for name in outputs - {PORT_ROBOT_STATE,
+                                                                  "skin.frames"})
+
+
+def test_robot_holds_still_under_gravity(scenario):
+    t, x, q0 = _drive(scenario, [0.0, 0.0], 1.0)
+    q, v = x[:13], x[13:]
+    assert np.max(np.abs(q[:, -1] - q0)) < 5e-3  # rad / m: initial sag only
+    assert np.max(np.abs(q[:, -1] - q[:, len(t) // 2])) < 1e-4  # settled: no drift
+    assert np.max(np.abs(v[:, -1])) < 1e-3
+
+
+def test_base_follows_unicycle_without_sliding(scenario):
+    v_cmd, w_cmd = 0.3, 0.5
+    t, x, q0 = _drive(scenario, [v_cmd, w_cmd], 2.0)
+    xdot, ydot, thdot = x[13], x[14], x[15]
+    th = x[2]
+    lateral = -xdot * np.sin(th) + ydot * np.cos(th)
+    forward = xdot * np.cos(th) + ydot * np.sin(th)
+    late = t > 0.5
+    assert np.max(np.abs(lateral[late])) < 1e-3  # lateral slip below 1 mm/s
+    np.testing.assert_allclose(forward[late], v_cmd, atol=0.01)
+    np.testing.assert_allclose(thdot[late], w_cmd, atol=0.01)
+    # The path is the unicycle's circle of radius v/ω about (0, v/ω).
+    r = v_cmd / w_cmd
+    radius = np.hypot(x[0], x[1] - r)
+    np.testing.assert_allclose(radius[late], r, atol=5e-3)
+
+
+def test_gripper_fingers_follow_the_gap_symmetrically(scenario):
+    t, x, _ = _drive(scenario, [0.0, 0.0], 1.0, gap=0.02)
+    left, right = x[11, -1], x[12, -1]
+    assert left == pytest.approx(0.01, abs=1e-3)
+    assert right == pytest.approx(left, abs=1e-4)
