@@ -28,6 +28,8 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
 from drake_skin.errors import ConfigError
+from drake_skin.sim_hand import HandConfig
+from drake_skin.sim_skin import SimSkinConfig
 from drake_skin.signals import NUM_ARM_JOINTS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -103,6 +105,10 @@ class Scenario:
     robot: RobotConfig = field(default_factory=RobotConfig)
     # Boxes in the scene (fixed or free).
     obstacles: list[BoxObstacle] = field(default_factory=list)
+    # The simulated hand that touches the robot, and its script.
+    hand: HandConfig = field(default_factory=HandConfig)
+    # The simulated skin: true calibration against the nominal, noise, protocol.
+    sim_skin: SimSkinConfig = field(default_factory=SimSkinConfig)
 
 
 def resolve_model_path(path: str, *, relative_to: Path = MODELS_DIR) -> Path:

@@ -21,7 +21,7 @@ ports; the controller never reads a ``sim.`` port.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.geometry import Box, ProximityProperties, Rgba
+from pydrake.geometry import AddContactMaterial, Box, ProximityProperties
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
@@ -30,11 +30,15 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import TrajectorySource
 
 from drake_skin import robot_model
 from drake_skin.base_driver import UnicycleBaseDriver
 from drake_skin.errors import ConfigError
 from drake_skin.scenario import BoxObstacle, Scenario, resolve_model_path
+from drake_skin.sim_hand import add_hand, compile_hand_script, make_spot_resolver
+from drake_skin.sim_skin import SimulatedSkin
+from drake_skin.skin_layout import SkinLayout, load_skin_layout, validate_against_plant
 from drake_skin.signals import (
     ARM_JOINTS,
     BASE_JOINTS,
@@ -43,6 +47,7 @@ from drake_skin.signals import (
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
     PORT_ROBOT_STATE,
+    PORT_SKIN_FRAMES,
     ROBOT_INSTANCE,
     ROBOT_JOINTS,
     SIM_PREFIX,
@@ -92,7 +97,6 @@ def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
     X = RigidTransform(RollPitchYaw(np.radians(box.rpy_deg)), np.asarray(box.position, float))
     shape = Box(*box.size)
     props = ProximityProperties()
-    from pydrake.geometry import AddContactMaterial
 
     AddContactMaterial(dissipation=5.0, point_stiffness=2e4,
                        friction=CoulombFriction(box.friction, box.friction), properties=props)
@@ -105,7 +109,7 @@ def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
         body = plant.world_body()
         X_body = X
     plant.RegisterCollisionGeometry(body, X_body, shape, box.name, props)
-    plant.RegisterVisualGeometry(body, X_body, shape, box.name, Rgba(*box.color))
+    plant.RegisterVisualGeometry(body, X_body, shape, box.name, np.asarray(box.color, float))
     if box.mass > 0:
         plant.SetDefaultFreeBodyPose(body, X)
 
@@ -117,12 +121,22 @@ def initial_robot_positions(scenario: Scenario) -> np.ndarray:
     return np.concatenate([r.base_pose, r.arm_positions, [half, half]])
 
 
+def load_layout(scenario: Scenario) -> SkinLayout:
+    """The scenario's skin layout (validated on load)."""
+    return load_skin_layout(resolve_model_path(scenario.robot.skin_layout))
+
+
 def add_robot_and_scene(builder: DiagramBuilder, scenario: Scenario):
-    """Adds plant, SceneGraph, robot and obstacles; returns (plant, scene_graph, robot)."""
+    """Adds plant, SceneGraph, robot, obstacles and the hand; returns (plant, scene_graph, robot).
+
+    The plant is finalized and its default positions are the scenario's initial ones.
+    """
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     robot = robot_model.add_robot(plant, model_file=resolve_model_path(scenario.robot.model))
     for box in scenario.obstacles:
         _add_box(plant, box)
+    if scenario.hand.enabled:
+        add_hand(plant, scenario.hand)
     plant.Finalize()
     names = [plant.get_joint(j).name() for j in plant.GetJointIndices(robot)
              if plant.get_joint(j).num_velocities() > 0]
@@ -138,9 +152,11 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -
     if hardware:
         raise NotImplementedError("the hardware station is built in drake_skin.hardware")
     builder = DiagramBuilder()
-    # 1. Plant, scene graph, robot model, obstacles; finalize; initial pose.
+    # 1. Plant, scene graph, robot model, obstacles, hand; finalize; initial pose.
     plant, scene_graph, robot = add_robot_and_scene(builder, scenario)
     plant.set_name("plant")
+    layout = load_layout(scenario)
+    validate_against_plant(layout, plant, scene_graph)
     # 2. Drivers: the unicycle base reference and the set-point mux.
     base = builder.AddNamedSystem(
         "base_driver", UnicycleBaseDriver(scenario.robot.base_pose, plant.time_step()))
@@ -149,16 +165,32 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -
     mux = builder.AddNamedSystem("command_mux", ActuatorCommandMux(actuated))
     builder.Connect(base.desired_state_output, mux.base_input)
     builder.Connect(mux.output, plant.get_desired_state_input_port(robot))
-    # 3. Visualization, when asked for.
+    # 3. The simulated skin: plant contacts to CAN frames.
+    skin = builder.AddNamedSystem("sim_skin", SimulatedSkin(
+        plant, scene_graph, layout, scenario.sim_skin, seed=scenario.random_seed))
+    builder.Connect(plant.get_contact_results_output_port(), skin.contact_input)
+    builder.Connect(plant.get_body_poses_output_port(), skin.poses_input)
+    # 4. The scripted hand.
+    if scenario.hand.enabled:
+        hand = plant.GetModelInstanceByName("hand")
+        trajectory = compile_hand_script(scenario.hand, make_spot_resolver(plant, layout, robot))
+        script = builder.AddNamedSystem("hand_script", TrajectorySource(
+            trajectory, output_derivative_order=1))
+        builder.Connect(script.get_output_port(), plant.get_desired_state_input_port(hand))
+        builder.ExportOutput(plant.get_state_output_port(hand), SIM_PREFIX + "hand_state")
+        builder.ExportOutput(script.get_output_port(), SIM_PREFIX + "hand_reference")
+    # 5. Visualization, when asked for.
     if meshcat is not None:
         from pydrake.visualization import AddDefaultVisualization
 
         AddDefaultVisualization(builder, meshcat=meshcat)
-    # 4. Exported ports: the hardware-compatible ones, then the sim-only ones.
+    # 6. Exported ports: the hardware-compatible ones, then the sim-only ones.
     builder.ExportInput(mux.arm_input, PORT_ARM_DESIRED_STATE)
     builder.ExportInput(base.twist_input, PORT_BASE_TWIST)
     builder.ExportInput(mux.gripper_input, PORT_GRIPPER_COMMAND)
     builder.ExportOutput(plant.get_state_output_port(robot), PORT_ROBOT_STATE)
+    builder.ExportOutput(skin.frames_output, PORT_SKIN_FRAMES)
+    builder.ExportOutput(skin.truth_output, SIM_PREFIX + "skin_truth")
     builder.ExportOutput(plant.get_contact_results_output_port(), SIM_PREFIX + "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), SIM_PREFIX + "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), SIM_PREFIX + "body_poses")

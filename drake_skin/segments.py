@@ -1,0 +1,576 @@
+"""Segment geometry: voltage quad -> patch parameters -> contact point and force.
+
+The paper's eqs. 1–9 in the consistent forms of ``shared/ERRATA.md``, as pure,
+vectorised numpy functions over any number of segments or points.
+
+Corner map (everywhere: voltages v, link corners s, normals n)::
+
+    (λ, α) = (0, 0) -> corner 1     (0, 1) -> corner 2
+             (1, 1) -> corner 3     (1, 0) -> corner 4
+    weights  (1−λ)(1−α), (1−λ)α, λα, λ(1−α)   for corners 1..4
+
+With ``a = v4−v1``, ``b = v2−v1``, ``e = v3−v2−a`` and ``d = u−v1``, eq. (1)
+reads ``d = λa + αb + λαe``.  Eliminating one parameter gives
+``Fλ² + Dλ + G = 0`` and ``Aα² + Cα + B = 0`` with ``A = e×b``, ``F = e×a``,
+``B = d×a``, ``G = d×b``, ``C = d×e + a×b``, ``D = d×e − a×b`` and the common
+discriminant ``Δ = D² − 4FG = C² − 4AB``.  The Jacobian of eq. (1) is
+``J = a×b − Fλ + Aα``; at the solution ``√Δ = |J|``.
+
+The inverse (:class:`QuadInverse`, :func:`inverse_bilinear`)
+    uses the orientation sign ``s = sign(a×b + (A−F)/2)`` (the sign of J, so
+    clockwise and counter-clockwise quads both work), ``√max(Δ, 0)`` and the
+    cancellation-free root: ``λ = t/(2F)`` with ``t = −D − s√Δ`` when
+    ``|t| ≥ |t′|``, else ``λ = 2G/t′`` with ``t′ = −D + s√Δ`` (``t·t′ = 4FG``),
+    the same for α with ``(−C + s√Δ)/(2A) = 2B/(−C − s√Δ)``.  It is exact for
+    rectangles, parallelograms and trapezoids (F or A = 0) with no branch, and
+    one Newton step on the 2×2 system polishes it.  Measured
+    (``benchmarks/bench_segments.py``, 1e5 points per family): max parameter
+    error ≤ 5e-15 on rectangles, trapezoids, generic and near-degenerate
+    (F ~ 1e-9) quads.  The paper's closed form (:func:`closed_form_reference`)
+    fails on every rectangle and trapezoid (inf/nan, or garbage when round-off
+    makes F or A ~ 1e-17), is off by 1.6e-3 on the near-degenerate ones and by
+    1.3e-10 on generic ones.
+
+Policy for readings outside the quad (:func:`locate`, :class:`ReadingStatus`)
+    The inverse extrapolates: a reading outside the quad gets λ or α outside
+    [0, 1] (the bilinear map is one-to-one on the side of its fold ``J = 0``
+    that holds the quad, and the root choice stays on that side).  The excess
+    ``ε = max(−λ, λ−1, −α, α−1, 0)`` (parameter units, i.e. fractions of the
+    patch's side) then decides:
+
+    - ``ε ≤ 1e-10`` (round-off): ``INSIDE``;
+    - ``ε ≤ tol`` (default :data:`DEFAULT_OUTSIDE_TOL` = 0.05, i.e. 5 % of the
+      patch side, about 2.5 mm on a 5 cm patch): ``CLAMPED`` — a noisy reading
+      of a touch at the edge; use it with (λ, α) clamped to [0, 1]²;
+    - ``ε > tol``: ``OUTSIDE`` — a bad reading; (λ, α) are still returned,
+      clamped, but the caller rejects it (and counts it);
+    - ``Δ < 0`` beyond round-off (``Δ < −1e-12·(D² + 4|FG|)``): ``NO_PREIMAGE``
+      — the reading lies beyond the fold of the bilinear map, no (λ, α) at all
+      maps to it.  The returned (λ, α) are those of the fold point (√Δ := 0, no
+      Newton step), clamped to [0, 1]²; a non-finite reading is also
+      ``NO_PREIMAGE`` and returns the patch centre (0.5, 0.5).  Reject it.
+
+    Returned (λ, α) are always finite and inside [0, 1]², so they are always
+    safe to feed to :func:`contact_points`.  Measured (benchmark
+    ``segments.outside_policy``) on 1e5 well-shaped random convex quads, uniform
+    points in the quad plus Gaussian noise of σ = 1 % of the quad's size
+    (longest side or diagonal): 96.5 % INSIDE, 3.2 % CLAMPED, 0.32 % OUTSIDE,
+    0.001 % NO_PREIMAGE; at σ = 5 %: 83.0 / 6.9 / 9.9 / 0.30 %.  (NO_PREIMAGE
+    needs a reading beyond the fold, which lies well outside a well-shaped quad;
+    ERRATA saw 0.25 % at 1 % noise on a random set with strongly distorted quads.)
+
+Contact point and force (eqs. 5–9)
+    The contact point is bilinear in the link-frame corners ``s_i`` directly
+    (ERRATA eq. 8: bilinear interpolation commutes with the affine map ``M``),
+    ``n̂ = normalize(bilinear(n_i))`` with outward unit corner normals, and the
+    physical force of the touch on the link is ``F = −p·n̂`` (p ≥ 0).
+
+Curved patches (``bulge``)
+    ``bulge[..., 0] = h_λ`` and ``bulge[..., 1] = h_α`` are the heights of the
+    surface above the bilinear chord surface at mid-span along λ and along α
+    (0 = flat; negative = concave).  For a cylinder sector of angle θ and radius
+    r curved along α, ``h_α = r(1 − cos(θ/2))`` and ``h_λ = 0`` (the inside of
+    such a sector, with normals towards the axis: ``h_α = −r(1 − cos(θ/2))``).
+    The surface is
+    ``S(λ,α) = P(λ,α) + (δ(h_λ, w_λ, 2λ−1) + δ(h_α, w_α, 2α−1))·n̂(λ,α)``
+    with ``P = bilinear(s; λ,α)`` the chord surface, ``w_λ = |∂P/∂λ|/2`` and
+    ``w_α = |∂P/∂α|/2`` the half chords, and
+    ``δ(h, w, t) = 2hw²(1−t²) / (w² + h² + √((w²−h²)² + 4h²t²w²))`` is the
+    sagitta profile of the circular arc of height h over the chord 2w (δ = h at
+    mid-span, 0 at the edges).  With radial corner normals this is *exact* for
+    a cylinder sector (the interpolated n̂ is radial through the chord point),
+    and for ``h ≪ w`` it is the parabola ``4hα(1−α)`` to first order.  (The
+    plain parabola ``S = P + (4h_λλ(1−λ) + 4h_αα(1−α))·n̂`` misses a 90° sector
+    of r = 6 cm by 0.75 mm; this profile by < 1e-16 m.)  With bulge 0 it is
+    exactly the flat ERRATA form.  It needs ``|h| ≤ w`` (sector angle ≤ 180°).
+
+:func:`locate_on_patch` is the 3-D inverse (point near the patch -> λ, α and
+the height along n̂); :func:`closed_form_reference` is the paper's closed form
+for tests and benchmarks only.  Bad *data* never raises here (see
+``drake_skin.errors``); :func:`check_quads` raises :class:`CalibrationError`
+for an unusable calibration at load time.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from drake_skin.errors import CalibrationError
+
+__all__ = [
+    "DEFAULT_OUTSIDE_TOL",
+    "QUAD_RTOL",
+    "QuadInverse",
+    "ReadingStatus",
+    "bilinear",
+    "bilinear_weights",
+    "check_quads",
+    "closed_form_reference",
+    "contact_forces",
+    "contact_points",
+    "corner_jacobians",
+    "inverse_bilinear",
+    "locate",
+    "locate_on_patch",
+    "quad_is_valid",
+]
+
+#: Default relative tolerance of :func:`quad_is_valid`: a corner Jacobian with
+#: ``|J_i| <= QUAD_RTOL * L**2`` (L the quad's longest side or diagonal) counts as 0.
+QUAD_RTOL = 1e-6
+
+#: Default tolerance [parameter units] of :func:`locate`: readings outside
+#: [0, 1]² by at most this much are CLAMPED, further out they are OUTSIDE.
+DEFAULT_OUTSIDE_TOL = 0.05
+
+#: Excess [parameter units] below which a reading counts as INSIDE (round-off).
+INSIDE_EPS = 1e-10
+
+#: Relative round-off allowance on the discriminant before NO_PREIMAGE.
+DELTA_RTOL = 1e-12
+
+
+class ReadingStatus(IntEnum):
+    """How a voltage reading relates to its segment's quad (see module docstring)."""
+
+    INSIDE = 0  # (λ, α) in [0, 1]² up to round-off
+    CLAMPED = 1  # outside by at most tol; (λ, α) clamped to [0, 1]²; usable
+    OUTSIDE = 2  # outside by more than tol; (λ, α) clamped; reject the reading
+    NO_PREIMAGE = 3  # beyond the fold (Δ < 0) or non-finite; reject the reading
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _cross2(px, py, qx, qy):
+    return px * qy - py * qx
+
+
+def _dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,...i->...", p, q)
+
+
+def _normalize(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(m/|m|, |m|)`` over the last axis; a zero vector stays zero."""
+    norm = np.sqrt(_dot(m, m))
+    safe = np.where(norm > 0.0, norm, 1.0)
+    return m / safe[..., None], norm
+
+
+# --------------------------------------------------------------------------- eq. (1)
+
+
+def bilinear_weights(lam, alpha) -> np.ndarray:
+    """The weights ``(1−λ)(1−α), (1−λ)α, λα, λ(1−α)`` of corners 1..4, shape ``(..., 4)``."""
+    lam = np.asarray(lam, dtype=float)
+    alpha = np.asarray(alpha, dtype=float)
+    lam1 = 1.0 - lam
+    alpha1 = 1.0 - alpha
+    return np.stack(np.broadcast_arrays(lam1 * alpha1, lam1 * alpha, lam * alpha, lam * alpha1),
+                    axis=-1)
+
+
+def _apply_weights(w: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    return np.einsum("...k,...kd->...d", w, corners)
+
+
+def bilinear(corners: np.ndarray, lam, alpha) -> np.ndarray:
+    """Eq. (1): bilinear interpolation of ``corners (..., 4, D)`` at (λ, α).
+
+    ``lam`` and ``alpha`` broadcast against the leading shape ``(...)``;
+    returns ``(..., D)``.  Corner i is reproduced exactly at its parameters.
+    """
+    return _apply_weights(bilinear_weights(lam, alpha), np.asarray(corners, dtype=float))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def corner_jacobians(v: np.ndarray) -> np.ndarray:
+    """The Jacobian ``J = a×b − Fλ + Aα`` of eq. (1) at the four corners.
+
+    ``v`` has shape ``(..., 4, 2)``; returns ``(..., 4)`` in corner order 1..4,
+    i.e. at (λ,α) = (0,0), (0,1), (1,1), (1,0).  J is affine in (λ, α), so it
+    keeps one sign over the whole quad iff these four share it.
+    """
+    v = np.asarray(v, dtype=float)
+    a = v[..., 3, :] - v[..., 0, :]
+    b = v[..., 1, :] - v[..., 0, :]
+    e = v[..., 2, :] - v[..., 1, :] - a
+    ab = _cross2(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+    A = _cross2(e[..., 0], e[..., 1], b[..., 0], b[..., 1])
+    F = _cross2(e[..., 0], e[..., 1], a[..., 0], a[..., 1])
+    return np.stack([ab, ab + A, ab - F + A, ab - F], axis=-1)
+
+
+def _quad_scale2(v: np.ndarray) -> np.ndarray:
+    """Squared longest side or diagonal of each quad, shape ``(...)``."""
+    diff = v[..., :, None, :] - v[..., None, :, :]
+    return np.max(np.sum(diff * diff, axis=-1), axis=(-2, -1))
+
+
+def quad_is_valid(v: np.ndarray, *, rtol: float = QUAD_RTOL) -> np.ndarray:
+    """Whether each quad ``v (..., 4, 2)`` is finite and strictly convex.
+
+    A quad is valid when its four corner Jacobians (:func:`corner_jacobians`)
+    have one strict sign and each exceeds ``rtol * L**2`` in magnitude, ``L``
+    being the quad's longest side or diagonal.  This rejects non-convex (dart),
+    self-intersecting (bow-tie), degenerate (zero area, repeated or collinear
+    corners) and non-finite quads.  Either orientation (clockwise or
+    counter-clockwise) is valid.  Returns a bool array of the leading shape.
+    """
+    v = np.asarray(v, dtype=float)
+    if v.shape[-2:] != (4, 2):
+        raise ValueError(f"quads must have shape (..., 4, 2), got {v.shape}")
+    finite = np.all(np.isfinite(v), axis=(-2, -1))
+    with np.errstate(invalid="ignore", over="ignore"):
+        jac = corner_jacobians(v)
+        lim = rtol * _quad_scale2(v)[..., None]
+        pos = np.all(jac > lim, axis=-1)
+        neg = np.all(jac < -lim, axis=-1)
+    return finite & (pos | neg)
+
+
+def _quad_problem(v: np.ndarray, rtol: float) -> str:
+    """Human-readable reason why one quad ``v (4, 2)`` is invalid."""
+    if not np.all(np.isfinite(v)):
+        return f"quad has non-finite corner values {v.tolist()}"
+    J = corner_jacobians(v)
+    floor = rtol * _quad_scale2(v)
+    js = ", ".join(f"{x:.3g}" for x in J)
+    if np.any(np.abs(J) <= floor):
+        kind = "degenerate (zero area or collinear corners)"
+    else:
+        n_neg = int(np.sum(J < 0))
+        kind = "self-intersecting (bow-tie)" if n_neg == 2 else "non-convex (reflex corner)"
+    return (f"quad is {kind}: corner Jacobians J1..J4 = [{js}] must share one sign "
+            f"with |J| > {floor:.3g}")
+
+
+def check_quads(v: np.ndarray, *, where: str | None = None, ids=None,
+                field: str = "voltages", rtol: float = QUAD_RTOL) -> None:
+    """Raise :class:`CalibrationError` if any quad in ``v (N, 4, 2)`` is invalid.
+
+    ``where`` names the file, ``ids`` the segment ids in order (default: the
+    index); the message names the first bad segment and the reason, and counts
+    any others, e.g. ``layout.yaml: segment 12: voltages: quad is non-convex
+    (reflex corner): corner Jacobians ...``.  See :func:`quad_is_valid`.
+    """
+    v = np.asarray(v, dtype=float)
+    if v.ndim == 2:
+        v = v[None]
+    if v.ndim != 3:
+        raise ValueError(f"quads must have shape (N, 4, 2), got {v.shape}")
+    ok = quad_is_valid(v, rtol=rtol)
+    if np.all(ok):
+        return
+    bad = np.flatnonzero(~ok)
+    ids = np.arange(len(v)) if ids is None else np.asarray(ids)
+    first = int(bad[0])
+    message = _quad_problem(v[first], rtol)
+    if len(bad) > 1:
+        others = ", ".join(str(ids[i]) for i in bad[1:])
+        message += f" (also invalid: segments {others})"
+    raise CalibrationError(message, where=where, item=f"segment {ids[first]}", field=field)
+
+
+# --------------------------------------------------------------------------- inverse of eq. (1)
+
+
+
+class QuadInverse:
+    """The robust inverse of eq. (1) for fixed quads, precomputed once.
+
+    ``QuadInverse(v)`` with ``v (..., 4, 2)`` stores per quad ``v1, a, b, e,
+    a×b, A, F`` and the orientation sign ``s``, so a call costs only the
+    per-point part (about 60 elementwise numpy operations)::
+
+        inv = QuadInverse(layout.voltages)          # at load time, (N, 4, 2)
+        lam, alpha = inv(u)                         # u (N, 2): one reading each
+        lam, alpha, status = inv.locate(u_k, index=k)   # only segments k
+
+    The quads should have passed :func:`check_quads`; an invalid quad gives
+    meaningless (but never raising) results.  See the module docstring for the
+    method and for the policy on readings outside the quad.
+    """
+
+    def __init__(self, v: np.ndarray):
+        v = np.asarray(v, dtype=float)
+        if v.shape[-2:] != (4, 2):
+            raise ValueError(f"quads must have shape (..., 4, 2), got {v.shape}")
+        v1 = v[..., 0, :]
+        a = v[..., 3, :] - v1
+        b = v[..., 1, :] - v1
+        e = v[..., 2, :] - v[..., 1, :] - a
+        ab = _cross2(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+        A = _cross2(e[..., 0], e[..., 1], b[..., 0], b[..., 1])
+        F = _cross2(e[..., 0], e[..., 1], a[..., 0], a[..., 1])
+        s = np.where(ab + 0.5 * (A - F) >= 0.0, 1.0, -1.0)
+        # Packed as rows (leading axis first) so that one fancy index selects segments.
+        self._p = np.stack([v1[..., 0], v1[..., 1], a[..., 0], a[..., 1], b[..., 0], b[..., 1],
+                            e[..., 0], e[..., 1], ab, 2.0 * A, 2.0 * F, F, s])
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Leading shape of the quads (``(N,)`` for a layout)."""
+        return self._p.shape[1:]
+
+    def _solve(self, u, index, polish: bool):
+        p = self._p if index is None else self._p[:, index]
+        u = np.asarray(u, dtype=float)
+        v1x, v1y, ax, ay, bx, by, ex, ey, ab, A2, F2, F, s = p
+        dx = u[..., 0] - v1x
+        dy = u[..., 1] - v1y
+        G = _cross2(dx, dy, bx, by)
+        B = _cross2(dx, dy, ax, ay)
+        de = _cross2(dx, dy, ex, ey)
+        D = de - ab
+        C = de + ab
+        FG4 = 4.0 * F * G
+        DD = D * D
+        delta = DD - FG4
+        no_preimage = delta < -DELTA_RTOL * (DD + np.abs(FG4))
+        r = s * np.sqrt(np.maximum(delta, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t, t2 = -D - r, r - D
+            first = np.abs(t) >= np.abs(t2)
+            lam = np.where(first, t, 2.0 * G) / np.where(first, F2, t2)
+            t, t2 = r - C, -C - r
+            first = np.abs(t) >= np.abs(t2)
+            alpha = np.where(first, t, 2.0 * B) / np.where(first, A2, t2)
+            if polish:
+                # One Newton step on d = λa + αb + λαe (2×2, Cramer's rule); none at
+                # the fold (no preimage, J = 0), where it would diverge.
+                j1x, j1y = ax + alpha * ex, ay + alpha * ey
+                j2x, j2y = bx + lam * ex, by + lam * ey
+                rx = lam * ax + alpha * j2x - dx
+                ry = lam * ay + alpha * j2y - dy
+                det = _cross2(j1x, j1y, j2x, j2y)
+                det = np.where(no_preimage | (det == 0.0), np.inf, det)
+                lam = lam - _cross2(rx, ry, j2x, j2y) / det
+                alpha = alpha - _cross2(j1x, j1y, rx, ry) / det
+        return lam, alpha, no_preimage
+
+    def __call__(self, u, *, index=None, polish: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(λ, α) of readings ``u (..., 2)`` (broadcast against the quads).
+
+        Extrapolates for readings outside the quad; where Δ < 0 (no preimage)
+        it returns the fold point's parameters (√Δ := 0).  ``index`` (an index
+        into the first leading axis) selects quads first, e.g. the segments
+        that reported, and ``u`` then broadcasts against the selection.
+        """
+        lam, alpha, _ = self._solve(u, index, polish)
+        return lam, alpha
+
+    def locate(self, u, *, index=None, tol: float = DEFAULT_OUTSIDE_TOL,
+               polish: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(λ, α, status)`` of readings ``u``: the documented outside policy.
+
+        λ and α are clamped to [0, 1]² (the patch centre for a non-finite
+        reading); ``status`` is an int8 array of :class:`ReadingStatus`.
+        """
+        lam, alpha, no_preimage = self._solve(u, index, polish)
+        lam_c = np.clip(lam, 0.0, 1.0)
+        alpha_c = np.clip(alpha, 0.0, 1.0)
+        with np.errstate(invalid="ignore"):
+            excess = np.maximum(np.abs(lam - lam_c), np.abs(alpha - alpha_c))
+            status = np.array(excess > INSIDE_EPS, dtype=np.int8)  # INSIDE 0 or CLAMPED 1
+            status += excess > tol  # OUTSIDE 2
+        nan = np.isnan(excess)  # a non-finite reading: the patch centre
+        status[no_preimage | nan] = ReadingStatus.NO_PREIMAGE
+        if nan.any():
+            lam_c = np.where(nan, 0.5, lam_c)
+            alpha_c = np.where(nan, 0.5, alpha_c)
+        return lam_c, alpha_c, status
+
+
+def inverse_bilinear(v: np.ndarray, u, *, polish: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Robust inverse of eq. (1): (λ, α) with ``bilinear(v, λ, α) == u``.
+
+    ``v (..., 4, 2)``, ``u (..., 2)``; returns two arrays of the broadcast
+    leading shape.  Extrapolates outside the quad (λ, α outside [0, 1]).  For
+    repeated calls on the same quads build a :class:`QuadInverse` once.
+    """
+    return QuadInverse(v)(u, polish=polish)
+
+
+def locate(quads, u, *, index=None, tol: float = DEFAULT_OUTSIDE_TOL,
+           polish: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(λ, α, status)`` of readings ``u``: the policy of the module docstring.
+
+    ``quads`` is a voltage-quad array ``(..., 4, 2)`` or a :class:`QuadInverse`.
+    ``tol`` [parameter units, default 0.05] separates CLAMPED from OUTSIDE.
+    """
+    inv = quads if isinstance(quads, QuadInverse) else QuadInverse(quads)
+    return inv.locate(u, index=index, tol=tol, polish=polish)
+
+
+def closed_form_reference(v: np.ndarray, u) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's closed form (eqs. 3–4, signs corrected as in ERRATA).
+
+    REFERENCE ONLY, for tests and the benchmark comparison — never use it on the
+    control path: it divides by ``F`` and ``A``, which are exactly 0 for
+    rectangles and parallelograms (one of them for trapezoids), giving inf/nan
+    (numpy warnings suppressed), and it loses accuracy by cancellation on
+    near-degenerate quads.  ``λ = (−D − s√Δ)/(2F)``, ``α = (E + s√Δ)/(2A)``
+    with ``E = −C``, ``G = d×b``, ``s = sign(a×b + (A−F)/2)``.
+    """
+    v = np.asarray(v, dtype=float)
+    u = np.asarray(u, dtype=float)
+    a = v[..., 3, :] - v[..., 0, :]
+    b = v[..., 1, :] - v[..., 0, :]
+    c = v[..., 2, :] - v[..., 1, :]
+    d = u - v[..., 0, :]
+    ax, ay, bx, by, cx, cy = a[..., 0], a[..., 1], b[..., 0], b[..., 1], c[..., 0], c[..., 1]
+    dx, dy = d[..., 0], d[..., 1]
+    # The paper's coefficients, written with d = u − v1 (B is not needed).
+    A = ay * bx - ax * by + by * cx - bx * cy
+    C = cy * dx - cx * dy - ay * (bx + dx) + ax * (by + dy)
+    D = cy * dx - cx * dy + ay * (bx - dx) - ax * (by - dy)
+    E = -C
+    F = ay * cx - ax * cy
+    G = dx * by - dy * bx
+    ab = ax * by - ay * bx
+    s = np.where(ab + 0.5 * (A - F) >= 0.0, 1.0, -1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.sqrt(D * D - 4.0 * F * G)
+        lam = (-D - s * root) / (2.0 * F)
+        alpha = (E + s * root) / (2.0 * A)
+    return lam, alpha
+
+
+# --------------------------------------------------------------------------- eqs. (5)–(9)
+
+
+def _arc_profile(h: np.ndarray, W: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Circular-arc sagitta ``δ(h, w, t)`` of the module docstring, with ``W = w²``."""
+    h2 = h * h
+    Q = np.sqrt((W - h2) ** 2 + 4.0 * h2 * t * t * W)
+    den = W + h2 + Q
+    den = np.where(den > 0.0, den, 1.0)  # only for h = w = 0, where δ = 0
+    return 2.0 * h * W * (1.0 - t * t) / den
+
+
+def contact_points(corners: np.ndarray, normals: np.ndarray, lam, alpha,
+                   bulge: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs. (5)–(8): contact point ``c`` and outward unit normal ``n̂``, link frame.
+
+    ``corners``/``normals`` ``(..., 4, 3)`` (link-frame s_i and outward n_i),
+    ``lam``/``alpha`` ``(...)``, ``bulge`` ``(..., 2)`` or None (flat).  All
+    segments at once, or one with leading shape ().  Flat: ``c =
+    bilinear(s; λ, α)``; curved: the surface S of the module docstring.
+    """
+    s = np.asarray(corners, dtype=float)
+    lam = np.asarray(lam, dtype=float)
+    alpha = np.asarray(alpha, dtype=float)
+    w = bilinear_weights(lam, alpha)
+    n_hat, _ = _normalize(_apply_weights(w, np.asarray(normals, dtype=float)))
+    c = _apply_weights(w, s)
+    if bulge is None or not np.any(bulge):
+        return c, n_hat
+    edges = np.stack([s[..., 3, :], s[..., 1, :]], axis=-2) - s[..., 0:1, :]  # (..., 2, 3)
+    e3 = s[..., 2, :] - s[..., 3, :] - s[..., 1, :] + s[..., 0, :]
+    return c + _sagitta(edges, e3, bulge, lam, alpha)[..., None] * n_hat, n_hat
+
+
+def _sagitta(edges: np.ndarray, e3: np.ndarray, bulge, lam, alpha) -> np.ndarray:
+    """Displacement ``δ_λ + δ_α`` of the curved surface along n̂ at (λ, α).
+
+    ``edges = [s4 − s1, s2 − s1]`` ``(..., 2, 3)``, ``e3 = s3 − s4 − s2 + s1``;
+    the half chords are ``|∂P/∂λ|/2 = |s4 − s1 + α e3|/2`` and
+    ``|∂P/∂α|/2 = |s2 − s1 + λ e3|/2``.
+    """
+    la = np.stack(np.broadcast_arrays(lam, alpha), axis=-1)  # (..., 2)
+    P_d = edges + la[..., ::-1, None] * e3[..., None, :]
+    delta = _arc_profile(np.asarray(bulge, dtype=float), 0.25 * _dot(P_d, P_d), 2.0 * la - 1.0)
+    return delta[..., 0] + delta[..., 1]
+
+
+def contact_forces(n_hat: np.ndarray, pressure) -> np.ndarray:
+    """Eq. (9): the force of the touch on the link, ``−p·n̂`` (p ≥ 0, n̂ outward)."""
+    return -np.asarray(pressure, dtype=float)[..., None] * np.asarray(n_hat, dtype=float)
+
+
+# --------------------------------------------------------------------------- 3-D inverse
+
+
+def _cross3(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (faster than np.cross on small arrays)."""
+    p0, p1, p2 = p[..., 0], p[..., 1], p[..., 2]
+    q0, q1, q2 = q[..., 0], q[..., 1], q[..., 2]
+    return np.stack([p1 * q2 - p2 * q1, p2 * q0 - p0 * q2, p0 * q1 - p1 * q0], axis=-1)
+
+
+def _initial_guess(corners: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, α) of x projected onto the corners' best-fit plane (2-D inverse there)."""
+    s = corners
+    centre = np.mean(s, axis=-2)
+    nrm, _ = _normalize(_cross3(s[..., 2, :] - s[..., 0, :], s[..., 1, :] - s[..., 3, :]))
+    e1 = (s[..., 3, :] + s[..., 2, :]) - (s[..., 0, :] + s[..., 1, :])  # along λ
+    e1, _ = _normalize(e1 - nrm * _dot(e1, nrm)[..., None])
+    basis = np.stack([e1, _cross3(nrm, e1)], axis=-2)  # (..., 2, 3)
+    q = (s - centre[..., None, :]) @ np.swapaxes(basis, -1, -2)  # (..., 4, 2)
+    xq = np.einsum("...d,...jd->...j", x - centre, basis)
+    lam, alpha = QuadInverse(q)(xq)
+    lam = np.where(np.isfinite(lam), np.clip(lam, -0.5, 1.5), 0.5)
+    alpha = np.where(np.isfinite(alpha), np.clip(alpha, -0.5, 1.5), 0.5)
+    return lam, alpha
+
+
+def locate_on_patch(corners: np.ndarray, normals: np.ndarray, bulge: np.ndarray | None,
+                    x: np.ndarray, *, iterations: int = 10,
+                    rtol: float = 1e-12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 3-D inverse: ``(λ, α, height)`` with ``S(λ,α) + height·n̂(λ,α) = x``.
+
+    ``corners``/``normals`` ``(..., 4, 3)``, ``bulge`` ``(..., 2)`` or None,
+    ``x (..., 3)`` in the link frame (broadcast).  ``height`` is the signed
+    distance along the outward n̂ (> 0 outside).  λ, α are not clamped: a point
+    beside the patch extrapolates.
+
+    Method: S is the chord surface P plus a displacement δ along n̂, so ``x = P +
+    g·n̂`` with ``g = δ + height``, whatever the bulge: solve the polynomial
+    system ``P(λ,α) + k·m(λ,α) = x`` (m the un-normalised bilinear normal,
+    ``k = g/|m|``) by Newton steps (3×3, Cramer's rule) from the 2-D inverse in
+    the corners' best-fit plane, then ``height = (x − P)·n̂ − δ``.  It stops
+    once every residual is below ``rtol`` times the patch size (or after
+    ``iterations`` steps); 2–3 steps within 1 cm of the patch.  Measured:
+    parameter error ~1e-14 for points within 1 cm of flat and bulged patches.
+    """
+    corners = np.asarray(corners, dtype=float)
+    normals = np.asarray(normals, dtype=float)
+    x = np.asarray(x, dtype=float)
+    shape = np.broadcast_shapes(corners.shape[:-2], normals.shape[:-2], x.shape[:-1])
+    corners = np.broadcast_to(corners, (*shape, 4, 3))
+    x = np.broadcast_to(x, (*shape, 3))
+    sn = np.concatenate([corners, np.broadcast_to(normals, (*shape, 4, 3))], axis=-1)
+    edges = np.stack([sn[..., 3, :], sn[..., 1, :]], axis=-2) - sn[..., 0:1, :]  # (..., 2, 6)
+    e6 = sn[..., 2, :] - sn[..., 3, :] - sn[..., 1, :] + sn[..., 0, :]
+    tol2 = rtol * rtol * np.sum(edges[..., :3] ** 2, axis=(-2, -1))
+    lam, alpha = _initial_guess(corners, x)
+    k = None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i in range(iterations + 1):
+            Pm = _apply_weights(bilinear_weights(lam, alpha), sn)
+            P, m = Pm[..., :3], Pm[..., 3:]
+            if k is None:
+                k = _dot(x - P, m) / _dot(m, m)
+            r = P + k[..., None] * m - x
+            if i == iterations or not np.any(_dot(r, r) > tol2):
+                break
+            # [∂(P, m)/∂λ, ∂(P, m)/∂α] = [e(4−1) + α e6, e(2−1) + λ e6]
+            d = edges + np.stack([alpha, lam], axis=-1)[..., None] * e6[..., None, :]
+            c = d[..., :3] + k[..., None, None] * d[..., 3:]  # Jacobian columns 1, 2; 3 is m
+            c1, c2 = c[..., 0, :], c[..., 1, :]
+            adj = _cross3(np.stack([c2, m, c1], axis=-2), np.stack([m, c1, c2], axis=-2))
+            step = np.einsum("...ij,...j->...i", adj, r) / _dot(c1, adj[..., 0, :])[..., None]
+            step = np.where(np.isfinite(step), step, 0.0)
+            lam = lam - step[..., 0]
+            alpha = alpha - step[..., 1]
+            k = k - step[..., 2]
+    n_hat, _ = _normalize(m)
+    height = _dot(x - P, n_hat)
+    if bulge is not None and np.any(bulge):
+        height = height - _sagitta(edges[..., :3], e6[..., :3], bulge, lam, alpha)
+    return lam, alpha, height
