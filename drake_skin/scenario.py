@@ -28,9 +28,9 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
 from drake_skin.errors import ConfigError
+from drake_skin.signals import NUM_ARM_JOINTS
 from drake_skin.sim_hand import HandConfig
 from drake_skin.sim_skin import SimSkinConfig
-from drake_skin.signals import NUM_ARM_JOINTS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MODELS_DIR = REPO_ROOT / "models"

@@ -33,6 +33,7 @@ from pydrake.geometry import (
     ProximityProperties,
     Sphere,
 )
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import (
     PdControllerGains,
@@ -40,7 +41,6 @@ from pydrake.multibody.tree import (
     SpatialInertia,
     UnitInertia,
 )
-from pydrake.math import RigidTransform
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_skin.errors import ConfigError

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_file, yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_load_file, yaml_load_typed
 
 from drake_skin.errors import CalibrationError, ConfigError
 from drake_skin.signals import ROBOT_INSTANCE
@@ -128,28 +128,31 @@ class SkinLayout:
 
 @dataclass
 class SegmentConfig:
-    """One segment as written in the layout file (see the module docstring)."""
+    """One segment as written in the layout file (see the module docstring).
+
+    Fields that default to None are required: the loader reports them missing.
+    """
 
     # Unique segment id (> 0); the CAN frames and the alphabet name segments by it.
-    id: int = 0
+    id: int | None = None
     # Unique 11-bit CAN arbitration id of the segment's frames (0..0x7FF).
-    can_id: int = -1
+    can_id: int | None = None
     # Body (in model instance "robot") that carries the segment.
-    link: str = ""
+    link: str | None = None
     # Name of the segment's collision geometry on that body.
-    geometry: str = ""
+    geometry: str | None = None
     # Corners s1..s4 [m] in the link frame, on the outer foam surface: 4 x [x, y, z].
-    corners: list[list[float]] = field(default_factory=list)
+    corners: list[list[float]] | None = None
     # Outward unit surface normals n1..n4 at the corners, link frame: 4 x [x, y, z].
-    normals: list[list[float]] = field(default_factory=list)
+    normals: list[list[float]] | None = None
     # [h_lambda, h_alpha]: height [m] of the patch above its bilinear chord surface
     # at mid-span along lambda and alpha (R (1 - cos(theta/2)) for a cylinder
     # sector of angle theta; 0 for a flat patch).
     bulge: list[float] = field(default_factory=lambda: [0.0, 0.0])
     # Voltage quad v1..v4 [V] (nominal or calibrated): 4 x [u_1, u_2].
-    voltages: list[list[float]] = field(default_factory=list)
+    voltages: list[list[float]] | None = None
     # Pressure gain [N/V]: p = k_press * max(0, u_p - tare).  Must be > 0.
-    k_press: float = 0.0
+    k_press: float | None = None
     # Zero-pressure baseline [V] of the pressure channel.
     tare: float = 0.0
 
@@ -162,7 +165,6 @@ class SkinLayoutConfig:
     segments: list[SegmentConfig] = field(default_factory=list)
 
 
-_REQUIRED = ("id", "can_id", "link", "geometry", "corners", "normals", "voltages", "k_press")
 _SEGMENT_FIELDS = tuple(f.name for f in fields(SegmentConfig))
 _SHAPES = {"corners": (4, 3), "normals": (4, 3), "bulge": (2,), "voltages": (4, 2)}
 
@@ -195,9 +197,6 @@ def _check_raw(raw, where: str) -> None:
             if key not in _SEGMENT_FIELDS:
                 raise ConfigError(f"unknown field (known: {', '.join(_SEGMENT_FIELDS)})",
                                   where=where, item=item, field=str(key))
-        for key in _REQUIRED:
-            if key not in seg:
-                raise ConfigError("missing required field", where=where, item=item, field=key)
 
 
 def load_skin_layout(path: str | Path | None = None) -> SkinLayout:
@@ -207,27 +206,27 @@ def load_skin_layout(path: str | Path | None = None) -> SkinLayout:
     if not path.is_file():
         raise ConfigError("no such file", where=where)
     try:
-        raw = yaml_load_file(where)
-    except Exception as e:  # the YAML parser's own error types
-        raise ConfigError(f"not valid YAML: {e}", where=where) from None
-    _check_raw(raw, where)
-    try:
         cfg = yaml_load_typed(schema=SkinLayoutConfig, filename=where)
-    except Exception as e:  # RuntimeError / ValueError / TypeError of the typed loader
-        for index, seg in enumerate(raw["segments"]):
-            try:
-                yaml_load_typed(schema=SegmentConfig, data=_dump_segment_for_typing(seg))
-            except Exception as inner:
-                raise ConfigError(f"wrong type: {inner}", where=where,
-                                  item=_item(seg.get("id"), index)) from None
-        raise ConfigError(f"wrong type: {e}", where=where) from None
+    except Exception as e:  # the parser's and the typed loader's own error types
+        _explain_load_error(where, e)
     return skin_layout_from_config(cfg, source=where)
 
 
-def _dump_segment_for_typing(seg: dict) -> str:
-    from pydrake.common.yaml import yaml_dump
-
-    return yaml_dump(seg)
+def _explain_load_error(where: str, error: Exception):
+    """Re-raise a failed typed load as a ConfigError naming the segment and field."""
+    try:
+        raw = yaml_load_file(where)
+    except Exception as e:
+        raise ConfigError(f"not valid YAML: {e}", where=where) from None
+    _check_raw(raw, where)
+    for index, seg in enumerate(raw["segments"]):
+        for key, value in seg.items():  # one field at a time, to name it
+            try:
+                yaml_load_typed(schema=SegmentConfig, data=yaml_dump({key: value}))
+            except Exception as inner:
+                raise ConfigError(f"wrong type ({inner}): {value!r}", where=where,
+                                  item=_item(seg.get("id"), index), field=str(key)) from None
+    raise ConfigError(f"cannot load: {error}", where=where) from None
 
 
 def skin_layout_from_config(cfg: SkinLayoutConfig, *, source: str = "<memory>") -> SkinLayout:
@@ -237,6 +236,10 @@ def skin_layout_from_config(cfg: SkinLayoutConfig, *, source: str = "<memory>") 
     arrays: dict[str, list] = {k: [] for k in _SHAPES}
     for index, seg in enumerate(cfg.segments):
         item = _item(seg.id, index)
+        for f in fields(SegmentConfig):
+            if getattr(seg, f.name) is None:
+                raise ConfigError("missing required field", where=source, item=item,
+                                  field=f.name)
         for name, shape in _SHAPES.items():
             value = getattr(seg, name)
             try:
@@ -309,11 +312,11 @@ def validate_skin_layout(layout: SkinLayout) -> None:
     if len(layout.links) != n or len(layout.geometry_names) != n:
         raise ConfigError("links and geometry_names need one entry per segment", where=src)
     for name in ("corners", "normals", "bulge", "voltages", "k_press", "tare"):
-        a = np.asarray(getattr(layout, name), dtype=float).reshape(n, -1)
-        bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+        a = np.asarray(getattr(layout, name), dtype=float)
+        bad = np.flatnonzero(~np.all(np.isfinite(a.reshape(n, -1)), axis=1))
         if len(bad):
             error = CalibrationError if name in ("voltages", "k_press", "tare") else ConfigError
-            _fail(layout, bad[0], name, f"non-finite value {a[bad[0]].tolist()}", error=error)
+            _fail(layout, bad[0], name, f"non-finite value in {a[bad[0]].tolist()}", error=error)
     bad = np.flatnonzero(layout.ids <= 0)
     if len(bad):
         _fail(layout, bad[0], "id", "must be a positive integer")
@@ -357,7 +360,7 @@ def validate_skin_layout(layout: SkinLayout) -> None:
     if len(bad):
         i, k = bad[0]
         _fail(layout, i, "normals",
-              f"n{k + 1} = {np.round(layout.normals[i, k], 6).tolist()} points inward: it "
+              f"n{k + 1} = {(np.round(layout.normals[i, k], 6) + 0.0).tolist()} points inward: it "
               f"opposes the patch orientation (s3-s1)x(s2-s4) of the corners "
               f"(cos = {cosines[i, k]:.3f}); corners must run so that dS/dlambda x "
               f"dS/dalpha points outward")
@@ -468,6 +471,15 @@ def validate_against_plant(layout: SkinLayout, plant, scene_graph, *,
                   f"s{k + 1} = {np.round(layout.corners[i, k], 6).tolist()} is "
                   f"{abs(d[k]) * 1e3:.2f} mm {'outside' if d[k] > 0 else 'inside'} the surface "
                   f"of geometry {name!r} (tolerance {tolerance * 1e3:g} mm)")
+        unit = n_G / np.linalg.norm(n_G, axis=1, keepdims=True)
+        rise = sdf(p_G + step * unit) - d
+        bad = np.flatnonzero(rise <= 0.5 * step)
+        if len(bad):
+            k = bad[0]
+            _fail(layout, i, "normals",
+                  f"n{k + 1} = {(np.round(layout.normals[i, k], 6) + 0.0).tolist()} points inward "
+                  f"(into geometry {name!r}: the signed distance changes by "
+                  f"{rise[k] * 1e3:.2f} mm over {step * 1e3:g} mm along it)")
         S_B, _ = contact_points(layout.corners[i], layout.normals[i], _SAMPLES[:, 0],
                                 _SAMPLES[:, 1], layout.bulge[i])
         d_S = sdf((X_GB.rotation().matrix() @ S_B.T).T + X_GB.translation())
@@ -475,19 +487,10 @@ def validate_against_plant(layout: SkinLayout, plant, scene_graph, *,
         if len(bad):
             k = bad[0]
             _fail(layout, i, "bulge",
-                  f"the patch surface at (lambda, alpha) = {tuple(_SAMPLES[k])} is "
+                  f"the patch surface at (lambda, alpha) = {tuple(_SAMPLES[k].tolist())} is "
                   f"{abs(d_S[k]) * 1e3:.2f} mm {'outside' if d_S[k] > 0 else 'inside'} the "
                   f"surface of geometry {name!r} (tolerance {tolerance * 1e3:g} mm; "
                   f"bulge = {layout.bulge[i].tolist()})")
-        unit = n_G / np.linalg.norm(n_G, axis=1, keepdims=True)
-        rise = sdf(p_G + step * unit) - d
-        bad = np.flatnonzero(rise <= 0.5 * step)
-        if len(bad):
-            k = bad[0]
-            _fail(layout, i, "normals",
-                  f"n{k + 1} = {np.round(layout.normals[i, k], 6).tolist()} points inward "
-                  f"(into geometry {name!r}: the signed distance changes by "
-                  f"{rise[k] * 1e3:.2f} mm over {step * 1e3:g} mm along it)")
 
 
 def _geometries_by_name(plant, inspector, body, instance_name: str) -> dict:

@@ -36,9 +36,6 @@ from drake_skin import robot_model
 from drake_skin.base_driver import UnicycleBaseDriver
 from drake_skin.errors import ConfigError
 from drake_skin.scenario import BoxObstacle, Scenario, resolve_model_path
-from drake_skin.sim_hand import add_hand, compile_hand_script, make_spot_resolver
-from drake_skin.sim_skin import SimulatedSkin
-from drake_skin.skin_layout import SkinLayout, load_skin_layout, validate_against_plant
 from drake_skin.signals import (
     ARM_JOINTS,
     BASE_JOINTS,
@@ -52,6 +49,9 @@ from drake_skin.signals import (
     ROBOT_JOINTS,
     SIM_PREFIX,
 )
+from drake_skin.sim_hand import add_hand, compile_hand_script, make_spot_resolver
+from drake_skin.sim_skin import SimulatedSkin
+from drake_skin.skin_layout import SkinLayout, load_skin_layout, validate_against_plant
 
 
 class ActuatorCommandMux(LeafSystem):
