@@ -1,0 +1,175 @@
+"""Reactive back half: aggregator + J^T + P-controller, cost per 1 kHz control tick.
+
+The real robot (``models/sdf/robot.sdf``) with the bundled 45-segment layout
+(``models/skin/layout.yaml``; a synthetic 45-segment layout over the robot's
+links if it cannot be loaded).  Every segment is active and touched at its patch
+centre, alternately in Push and Pull, so every skin link carries a wrench.  The
+measured q alternates between two configurations so the J^T system recomputes
+its kinematics every tick.  Each stage is timed on its own (inputs marked
+changed so nothing comes from the cache), then the three systems as one diagram
+stepped by a Simulator one tick at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from benchmarks.runner import Row, median_time
+from drake_skin.controller import ReactiveController
+from drake_skin.jacobian_torque import JacobianTransposeTorque
+from drake_skin.signals import NUM_ROBOT_DOFS, Mode, SkinContacts
+from drake_skin.skin_layout import SkinLayout
+from drake_skin.wrench_aggregator import ForceLawConfig, LinkWrenchAggregator
+
+NUMBER = 200  # ticks per sample
+TICK_GOAL_US = 300.0  # the whole back half in under 30 % of the 1 ms control period
+
+
+def _robot() -> tuple[MultibodyPlant, object]:
+    from drake_skin.robot_model import add_robot
+
+    plant = MultibodyPlant(time_step=0.001)
+    robot = add_robot(plant)
+    plant.Finalize()
+    return plant, robot
+
+
+def _layout() -> tuple[SkinLayout, str]:
+    try:
+        from drake_skin.skin_layout import load_skin_layout
+
+        return load_skin_layout(), "bundled layout"
+    except Exception:  # any load problem: fall back to a synthetic layout
+        from drake_skin.robot_model import ROBOT_BODIES
+
+        n = 45
+        links = tuple(ROBOT_BODIES[i % len(ROBOT_BODIES)] for i in range(n))
+        square = np.array([[0, 0, 0], [0, 0.05, 0], [0.05, 0.05, 0], [0.05, 0, 0]], float)
+        layout = SkinLayout(
+            ids=np.arange(n), can_ids=np.arange(0x100, 0x100 + n), links=links,
+            geometry_names=tuple(f"segment_{i}" for i in range(n)),
+            corners=np.tile(square, (n, 1, 1)) + np.arange(n)[:, None, None] * 0.01,
+            normals=np.tile([0.0, 0.0, 1.0], (n, 4, 1)), bulge=np.zeros((n, 2)),
+            voltages=np.zeros((n, 4, 2)), k_press=np.ones(n), tare=np.zeros(n))
+        return layout, "synthetic layout"
+
+
+def _touch_everything(layout: SkinLayout) -> tuple[SkinContacts, np.ndarray]:
+    n = layout.num_segments
+    contacts = SkinContacts.zeros(n)
+    normal = layout.normals.mean(axis=1)
+    contacts.normal[:] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    contacts.point[:] = layout.corners.mean(axis=1)
+    contacts.pressure[:] = np.linspace(1.0, 4.0, n)
+    contacts.force[:] = -contacts.pressure[:, None] * contacts.normal
+    contacts.active[:] = True
+    contacts.stale[:] = False
+    contacts.stamp[:] = 0.0
+    modes = np.where(np.arange(n) % 2 == 0, Mode.PUSH, Mode.PULL).astype(float)
+    return contacts, modes
+
+
+def _states() -> list[np.ndarray]:
+    q_a = np.zeros(NUM_ROBOT_DOFS)
+    q_a[3:11] = [0.3, 0.5, -0.2, 0.8, 0.1, -0.6, 0.4, 0.2]
+    q_b = q_a.copy()
+    q_b[3:11] += 0.01
+    return [np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]) for q in (q_a, q_b)]
+
+
+def bench_reactive() -> list[Row]:
+    plant, robot = _robot()
+    layout, layout_note = _layout()
+    contacts, modes = _touch_everything(layout)
+    states = _states()
+    note = f"{layout.num_segments} segments on {len(layout.link_names)} links, {layout_note}"
+    rows: list[Row] = []
+
+    # Stage 1: the aggregator (output + Pull latch update).
+    aggregator = LinkWrenchAggregator(layout, ForceLawConfig())
+    a_ctx = aggregator.CreateDefaultContext()
+    aggregator.contacts_input.FixValue(a_ctx, contacts)
+    a_modes = aggregator.modes_input.FixValue(a_ctx, modes)
+
+    def aggregator_tick():
+        a_modes.GetMutableData()  # mark the input changed: no cached output
+        aggregator.link_wrenches_output.Eval(a_ctx)
+        update = aggregator.EvalUniquePeriodicDiscreteUpdate(a_ctx)
+        a_ctx.get_mutable_discrete_state().SetFrom(update)
+
+    wrenches = aggregator.link_wrenches_output.Eval(a_ctx)
+    assert wrenches.active.all()
+    t_agg = median_time(aggregator_tick, number=NUMBER)
+    rows.append(Row("reactive/aggregator", t_agg * 1e6, "us", note=f"output + update; {note}"))
+
+    # Stage 2: J^T over all skin links, kinematics recomputed each tick.
+    jt = JacobianTransposeTorque(plant, robot)
+    j_ctx = jt.CreateDefaultContext()
+    jt.wrench_inputs[0].FixValue(j_ctx, wrenches)
+    j_state = jt.state_input.FixValue(j_ctx, states[0])
+    flip = [0]
+
+    def jacobian_tick():
+        flip[0] ^= 1
+        j_state.GetMutableData().get_mutable_value().SetFromVector(states[flip[0]])
+        jt.joint_torques_output.Eval(j_ctx)
+
+    t_jt = median_time(jacobian_tick, number=NUMBER)
+    tau = jt.joint_torques_output.Eval(j_ctx).copy()
+    rows.append(Row("reactive/jacobian_transpose", t_jt * 1e6, "us",
+                    note=f"{len(layout.link_names)} links active, SetPositions each tick"))
+
+    # Stage 3: the controller's periodic update (outputs are state reads).
+    controller = ReactiveController(plant)
+    c_ctx = controller.CreateDefaultContext()
+    c_tau = controller.joint_torques_input.FixValue(c_ctx, tau)
+    controller.state_input.FixValue(c_ctx, states[0])
+    controller.ExecuteInitializationEvents(c_ctx)
+
+    def controller_tick():
+        c_tau.GetMutableData()
+        update = controller.EvalUniquePeriodicDiscreteUpdate(c_ctx)
+        c_ctx.get_mutable_discrete_state().SetFrom(update)
+        controller.arm_desired_state_output.Eval(c_ctx)
+
+    t_ctrl = median_time(controller_tick, number=NUMBER)
+    rows.append(Row("reactive/controller", t_ctrl * 1e6, "us", note="update + output"))
+    total = t_agg + t_jt + t_ctrl
+    rows.append(Row("reactive/sum_of_stages", total * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
+                    total * 1e6 <= TICK_GOAL_US, note="the three rows above"))
+
+    # The three wired as one diagram, stepped one 1 ms tick at a time.
+    builder = DiagramBuilder()
+    agg = builder.AddSystem(LinkWrenchAggregator(layout, ForceLawConfig()))
+    jts = builder.AddSystem(JacobianTransposeTorque(plant, robot))
+    ctrl = builder.AddSystem(ReactiveController(plant))
+    builder.Connect(agg.link_wrenches_output, jts.wrench_inputs[0])
+    builder.Connect(jts.joint_torques_output, ctrl.joint_torques_input)
+    builder.ExportInput(agg.contacts_input, "skin.contacts")
+    builder.ExportInput(agg.modes_input, "skin.modes")
+    state_in = builder.ExportInput(jts.state_input, "robot.state_measured")
+    builder.ConnectInput(state_in, ctrl.state_input)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    d_ctx = simulator.get_mutable_context()
+    diagram.GetInputPort("skin.contacts").FixValue(d_ctx, contacts)
+    diagram.GetInputPort("skin.modes").FixValue(d_ctx, modes)
+    d_state = diagram.GetInputPort("robot.state_measured").FixValue(d_ctx, states[0])
+    simulator.Initialize()
+    step = [0]
+
+    def diagram_tick():
+        step[0] += 1
+        d_state.GetMutableData().get_mutable_value().SetFromVector(states[step[0] % 2])
+        simulator.AdvanceTo(step[0] * 1e-3)
+
+    t_diagram = median_time(diagram_tick, number=NUMBER)
+    assert np.any(ctrl.arm_desired_state_output.Eval(
+        ctrl.GetMyContextFromRoot(d_ctx))[8:] != 0.0)
+    rows.append(Row("reactive/diagram_tick", t_diagram * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
+                    t_diagram * 1e6 <= TICK_GOAL_US,
+                    note="Simulator.AdvanceTo one 1 ms tick, no plant"))
+    return rows

@@ -1,0 +1,164 @@
+"""Jacobian-transpose torque system: link wrenches to generalized forces (eq. 15).
+
+``tau = sum_sources sum_links J_B(p)^T [M; F]``.  Every wrench source (the skin
+aggregator, a self-collision wrench generator, ...) delivers the same
+:class:`~drake_skin.signals.LinkWrenches` form, so the system simply has one
+abstract input per source and superimposes them (paper section 7).
+
+Frames.  A :class:`LinkWrenches` wrench is ``[M; F]`` about the control point p,
+expressed in the link frame B.  ``CalcJacobianSpatialVelocity(ctx, kV, B, p_BoBp_B,
+world, B)`` returns the Jacobian of the spatial velocity of the point of B at p,
+measured in world but *expressed in B* (rows ``[angular; translational]``), so
+``J^T [M; F]`` pairs quantities in the same frame and no rotation is needed.
+(With ``frame_E = world`` one would first rotate the wrench by ``R_WB``; the
+result is identical, power being frame-invariant.)
+
+Cost.  Before the Jacobians, each source's wrench is shifted from its control
+point to the body origin Bo (``M_Bo = M_p + p x F``, exact: the torque does not
+depend on the point).  Then all sources acting on one body share a single
+Jacobian evaluation at Bo, so a second source costs a few numpy operations, not
+a second set of Jacobians.  Links whose wrench is inactive in every source are
+skipped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from drake_skin.signals import PORT_ROBOT_STATE, ROBOT_INSTANCE, LinkWrenches
+from drake_skin.wrench_aggregator import shift_wrench
+
+PORT_JOINT_TORQUES = "robot.joint_torques"
+
+
+def resolve_model_instance(plant: MultibodyPlant,
+                           model_instance: ModelInstanceIndex | str | None) -> ModelInstanceIndex:
+    """The robot's model instance: given, named, or the plant's ``robot`` instance."""
+    if model_instance is None:
+        model_instance = ROBOT_INSTANCE
+    if isinstance(model_instance, str):
+        if not plant.HasModelInstanceNamed(model_instance):
+            raise ValueError(f"the plant has no model instance named {model_instance!r}")
+        return plant.GetModelInstanceByName(model_instance)
+    return model_instance
+
+
+def torque_from_wrenches(jacobians: np.ndarray, wrenches: np.ndarray) -> np.ndarray:
+    """``sum_l J_l^T W_l`` for stacked Jacobians (L, 6, nv) and wrenches (L, 6)."""
+    return np.einsum("lrv,lr->v", jacobians, wrenches)
+
+
+class JacobianTransposeTorque(LeafSystem):
+    """Superimposed ``J^T [M; F]`` over all links of all wrench sources.
+
+    .. code-block:: text
+
+                            ┌─────────────────────────┐
+      robot.state_measured ─┤                         │
+          link_wrenches_0 ─┤ JacobianTransposeTorque ├─ robot.joint_torques
+                      ... ─┤                         │
+        link_wrenches_k-1 ─┤                         │
+                            └─────────────────────────┘
+
+    - ``robot.state_measured``: the robot instance's ``[q; v]``; only q is used,
+      written into the system's *own* plant context (created once), never the
+      station plant's.
+    - ``link_wrenches_i`` (names configurable): abstract :class:`LinkWrenches`;
+      each value's ``body_names`` must be bodies of the robot instance.
+    - ``robot.joint_torques``: generalized forces over the robot instance's
+      velocities (nv = 13 for the robot), columns of other instances dropped.
+      Non-finite q gives a NaN output (the controller faults on it).
+    """
+
+    def __init__(self, plant: MultibodyPlant,
+                 model_instance: ModelInstanceIndex | str | None = None,
+                 body_names: Sequence[str] | None = None, *, num_wrench_inputs: int = 1,
+                 wrench_input_names: Sequence[str] | None = None):
+        super().__init__()
+        if not plant.is_finalized():
+            raise ValueError("the plant must be finalized")
+        if wrench_input_names is None:
+            if num_wrench_inputs < 1:
+                raise ValueError(f"num_wrench_inputs must be >= 1 (got {num_wrench_inputs})")
+            wrench_input_names = [f"link_wrenches_{i}" for i in range(num_wrench_inputs)]
+        self._plant = plant
+        self._instance = instance = resolve_model_instance(plant, model_instance)
+        self._plant_context = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._nq = plant.num_positions(instance)
+        nv = plant.num_velocities(instance)
+        self._v_index = plant.GetVelocitiesFromArray(
+            instance, np.arange(plant.num_velocities(), dtype=float)).astype(int)
+        if body_names is None:
+            body_names = [plant.get_body(i).name() for i in plant.GetBodyIndices(instance)]
+        self.body_names = tuple(body_names)
+        self._frames = [plant.GetBodyByName(name, instance).body_frame()
+                        for name in self.body_names]
+        self._body_index = {name: i for i, name in enumerate(self.body_names)}
+        self._maps: dict[tuple[str, ...], np.ndarray] = {}  # names -> selection
+        self._q_set: np.ndarray | None = None
+        self._origin = np.zeros(3)
+
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE,
+                                                       self._nq + nv)
+        model = AbstractValue.Make(LinkWrenches.zeros(()))
+        self.wrench_inputs = [self.DeclareAbstractInputPort(name, model)
+                              for name in wrench_input_names]
+        self.joint_torques_output = self.DeclareVectorOutputPort(
+            PORT_JOINT_TORQUES, nv, self._calc_joint_torques,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def get_wrench_input_port(self, i: int = 0):
+        """The i-th LinkWrenches input port."""
+        return self.wrench_inputs[i]
+
+    def _selection(self, names: tuple[str, ...]) -> np.ndarray:
+        """(bodies, len(names)) 0/1 matrix mapping a value's rows onto our bodies."""
+        selection = self._maps.get(names)
+        if selection is None:
+            unknown = [n for n in names if n not in self._body_index]
+            if unknown:
+                raise ValueError(f"JacobianTransposeTorque: bodies {unknown} are not among "
+                                 f"the bodies it was built for {list(self.body_names)}")
+            selection = np.zeros((len(self.body_names), len(names)))
+            selection[[self._body_index[n] for n in names], np.arange(len(names))] = 1.0
+            self._maps[names] = selection
+        return selection
+
+    def _calc_joint_torques(self, context: Context, output: BasicVector) -> None:
+        q = self.state_input.Eval(context)[:self._nq]
+        if not np.isfinite(q).all():
+            output.SetFromVector(np.full(len(self._v_index), np.nan))
+            return
+        # Accumulate every source's wrench about each body's origin Bo.
+        total = np.zeros((len(self.body_names), 6))
+        weight = np.zeros(len(self.body_names))
+        for port in self.wrench_inputs:
+            value: LinkWrenches = port.Eval(context)
+            if not value.active.any():
+                continue
+            selection = self._selection(value.body_names)
+            about_origin = shift_wrench(value.wrench, value.point, self._origin)
+            total += selection @ np.where(value.active[:, None], about_origin, 0.0)
+            weight += selection @ value.active
+        tau = np.zeros(self._plant.num_velocities())
+        touched = np.flatnonzero(weight)
+        if len(touched):
+            if self._q_set is None or not (q == self._q_set).all():
+                self._plant.SetPositions(self._plant_context, self._instance, q)
+                self._q_set = np.array(q)
+            jacobians = [self._plant.CalcJacobianSpatialVelocity(
+                self._plant_context, JacobianWrtVariable.kV, self._frames[i], self._origin,
+                self._world, self._frames[i]) for i in touched]
+            tau = torque_from_wrenches(np.array(jacobians), total[touched])
+        output.SetFromVector(tau[self._v_index])
+
+
+__all__ = ["PORT_JOINT_TORQUES", "JacobianTransposeTorque", "resolve_model_instance",
+           "torque_from_wrenches"]
