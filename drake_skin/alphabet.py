@@ -144,6 +144,13 @@ class AlphabetConfig:
     short_break: list[float] = field(default_factory=lambda: [0.08, 0.30])
     # A break in this window is "long"; it must lie above `short_break`.
     long_break: list[float] = field(default_factory=lambda: [0.40, 0.90])
+    # A sustained (motion) press survives contact dropouts up to this long [s]
+    # (a finger chasing an evading link bounces); must be below short_break min.
+    release_debounce: float = 0.05
+    # A press that starts this soon [s] after a sustained press on the same link
+    # ended is motion at once, with no hold-back: the user is guiding the robot
+    # (a finger following an evading link touches it again and again).
+    motion_resume: float = 0.5
     # Named sets of links ("roles"), usable as tap selectors and action targets.
     groups: dict[str, list[str]] = field(default_factory=_default_groups)
     # The words; the first that matches a finished sequence wins.
@@ -490,6 +497,16 @@ class TapRecognizer:
         n = self.alphabet.num_segments
         self._press = np.full(n, np.nan)  # start of the current press (NaN: not pressed)
         self._sustained = np.zeros(n, bool)  # the current press is longer than a pulse
+        self._gap = np.full(n, np.nan)  # start of a dropout in a sustained press
+        # Per segment: its link's index, and when a sustained press there last ended.
+        _, self._link_of = np.unique(np.asarray(segment_links, dtype=object).astype(str),
+                                     return_inverse=True)
+        self._motion_end = np.full(self._link_of.max() + 1 if n else 0, -np.inf)
+        self._resume = float(config.motion_resume)
+        self._debounce = float(config.release_debounce)
+        if not 0.0 <= self._debounce < self.alphabet.short_break.lo:
+            raise ConfigError(f"must be in [0, short_break min = {self.alphabet.short_break.lo}) "
+                              f"s, got {self._debounce}", where=where, field="release_debounce")
         self._taps: tuple[Tap, ...] = ()  # the open sequence
         self._time = -math.inf
         self._symbols: list[Symbol] = []
@@ -500,6 +517,8 @@ class TapRecognizer:
         other.__dict__.update(self.__dict__)
         other._press = self._press.copy()
         other._sustained = self._sustained.copy()
+        other._gap = self._gap.copy()
+        other._motion_end = self._motion_end.copy()
         other._symbols, other._rejections = [], []
         return other
 
@@ -519,8 +538,12 @@ class TapRecognizer:
 
     @property
     def motion_mask(self) -> np.ndarray:
-        """(N,) bool: the segment's current press has lasted longer than a pulse."""
-        return self._sustained.copy()
+        """(N,) bool: the segment's current press has lasted longer than a pulse.
+
+        False during a dropout of a sustained press (it is not pressed then);
+        true again at once when the contact comes back within the debounce.
+        """
+        return self._sustained & np.isnan(self._gap)
 
     @property
     def sequence(self) -> tuple[Tap, ...]:
@@ -560,7 +583,19 @@ class TapRecognizer:
             active = active & ~unusable
             pressed = ~np.isnan(self._press)
         falling = pressed & ~active
-        self._press[active & ~pressed] = t
+        # A sustained press survives a dropout shorter than the debounce.
+        dropout = falling & self._sustained
+        self._gap[dropout & np.isnan(self._gap)] = t
+        self._gap[active] = np.nan
+        falling &= ~(dropout & (t - self._gap <= self._debounce + EPS))
+        starting = active & ~pressed
+        self._press[starting] = t
+        # Guiding: a new press on a link that was just moved by touch is motion at once.
+        resumed = starting & (t - self._motion_end[self._link_of] <= self._resume + EPS)
+        if resumed.any():
+            self._sustained[resumed] = True
+            for i in np.flatnonzero(resumed):
+                self._cancel_if_involved(t, int(i), "a press resumed guiding on its link")
         for i in sorted(np.flatnonzero(falling), key=lambda j: (self._press[j], j)):
             self._on_release(t, int(i))
         held = ~np.isnan(self._press)
@@ -575,8 +610,11 @@ class TapRecognizer:
 
     def _end_press(self, i: int) -> tuple[float, bool]:
         start, sustained = float(self._press[i]), bool(self._sustained[i])
+        if sustained:
+            self._motion_end[self._link_of[i]] = self._time
         self._press[i] = np.nan
         self._sustained[i] = False
+        self._gap[i] = np.nan
         return start, sustained
 
     def _on_release(self, t: float, i: int) -> None:

@@ -1,27 +1,116 @@
 """The whole diagram: station + controller (+ sim hand, obstacles, visualization).
 
-``build_diagram(scenario)`` is the one call a user needs; it returns a
-:class:`BuiltDiagram` with the diagram and handles to its main parts.
+``build_controller(scenario)`` wires the paper's pipeline into one Diagram::
+
+    skin.frames ──► SegmentMapper ──► ModeManager ──► LinkWrenchAggregator
+                                          │                   │
+                                          ▼                   ▼
+                              GripperBehaviour      JacobianTransposeTorque ◄── robot.state_measured
+                                          │                   │
+                                          └──────────► ReactiveController ──► arm / base / gripper
+
+``build_diagram(scenario)`` connects it to the station (simulated, or the
+hardware one) and returns a :class:`BuiltDiagram` with handles to the parts.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_skin.scenario import Scenario
+from drake_skin import robot_model
+from drake_skin.behaviours import GripperBehaviour
+from drake_skin.controller import PORT_CONTROLLER_STATUS, ReactiveController
+from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, JacobianTransposeTorque
+from drake_skin.modes import (
+    PORT_BEHAVIOUR_COMMAND,
+    PORT_MODES_COMMAND,
+    PORT_MODES_EVENTS,
+    PORT_MODES_PHASE,
+    ModeManager,
+)
+from drake_skin.scenario import Scenario, resolve_model_path
+from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SegmentMapper
 from drake_skin.signals import (
-    ARM_SLICE,
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
     PORT_ROBOT_STATE,
+    PORT_SKIN_FRAMES,
+    ROBOT_INSTANCE,
 )
-from drake_skin.station import build_station, initial_robot_positions, station_plant
+from drake_skin.skin_layout import SkinLayout
+from drake_skin.station import build_station, load_layout, station_plant
+from drake_skin.wrench_aggregator import PORT_LINK_WRENCHES, LinkWrenchAggregator
+
+#: Outputs of the controller diagram besides the three commands.
+CONTROLLER_OUTPUTS = ("skin.contacts", "skin.motion_contacts", "skin.modes",
+                      PORT_SKIN_DIAGNOSTICS, PORT_LINK_WRENCHES, PORT_JOINT_TORQUES,
+                      PORT_CONTROLLER_STATUS, PORT_MODES_EVENTS, PORT_MODES_PHASE,
+                      PORT_BEHAVIOUR_COMMAND)
+
+
+def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
+    """The controller's own model of the robot (kinematics, limits): robot only."""
+    plant = MultibodyPlant(time_step=scenario.plant_config.time_step)
+    robot_model.add_robot(plant, model_file=resolve_model_path(scenario.robot.model))
+    plant.Finalize()
+    return plant
+
+
+def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
+                     plant: MultibodyPlant | None = None) -> Diagram:
+    """The controller: skin frames and measured state in, robot commands out.
+
+    Inputs ``skin.frames``, ``robot.state_measured`` and ``modes.command``
+    (optional: Python API / keyboard commands); outputs the three command
+    ports of the station plus :data:`CONTROLLER_OUTPUTS`.
+    """
+    layout = layout if layout is not None else load_layout(scenario)
+    plant = plant if plant is not None else make_controller_plant(scenario)
+    period = scenario.controller.period
+    builder = DiagramBuilder()
+    # 1. Frames -> per-segment contacts.
+    mapper = builder.AddNamedSystem("segment_mapper", SegmentMapper(layout, scenario.mapper))
+    # 2. Modes, the alphabet and the hold-back of young presses.
+    modes = builder.AddNamedSystem("mode_manager", ModeManager(layout, scenario.modes))
+    builder.Connect(mapper.contacts_output, modes.contacts_input)
+    # 3. Force laws and per-link wrenches (eqs. 10-14).
+    aggregator = builder.AddNamedSystem(
+        "wrench_aggregator", LinkWrenchAggregator(layout, scenario.force_laws, period=period))
+    builder.Connect(modes.motion_contacts_output, aggregator.contacts_input)
+    builder.Connect(modes.modes_output, aggregator.modes_input)
+    # 4. Jacobian transpose (eq. 15), superposition of all wrench sources.
+    jt = builder.AddNamedSystem("jacobian_transpose", JacobianTransposeTorque(
+        plant, ROBOT_INSTANCE, wrench_input_names=["skin"]))
+    builder.Connect(aggregator.link_wrenches_output, jt.get_wrench_input_port(0))
+    # 5. The P-controller with limits, and the gripper behaviour.
+    controller = builder.AddNamedSystem(
+        "reactive_controller", ReactiveController(plant, scenario.controller,
+                                                  model_instance=ROBOT_INSTANCE))
+    builder.Connect(jt.joint_torques_output, controller.joint_torques_input)
+    gripper = builder.AddNamedSystem("gripper_behaviour", GripperBehaviour(
+        open_gap=scenario.controller.gripper_initial_gap, period=period))
+    builder.Connect(modes.behaviour_output, gripper.command_input)
+    builder.Connect(gripper.request_output, controller.gripper_request_input)
+    # 6. Exported ports.
+    builder.ExportInput(mapper.frames_input, PORT_SKIN_FRAMES)
+    builder.ExportInput(jt.state_input, PORT_ROBOT_STATE)
+    builder.ConnectToSame(jt.state_input, controller.state_input)
+    builder.ExportInput(modes.command_input, PORT_MODES_COMMAND)
+    builder.ExportOutput(controller.arm_desired_state_output, PORT_ARM_DESIRED_STATE)
+    builder.ExportOutput(controller.base_twist_output, PORT_BASE_TWIST)
+    builder.ExportOutput(controller.gripper_command_output, PORT_GRIPPER_COMMAND)
+    for system in (mapper, modes, aggregator, jt, controller):
+        for i in range(system.num_output_ports()):
+            port = system.get_output_port(i)
+            if port.get_name() in CONTROLLER_OUTPUTS:
+                builder.ExportOutput(port, port.get_name())
+    diagram = builder.Build()
+    diagram.set_name("controller")
+    return diagram
 
 
 @dataclass
@@ -30,33 +119,39 @@ class BuiltDiagram:
 
     diagram: Diagram
     station: Diagram
+    controller: Diagram
     plant: MultibodyPlant
+    layout: SkinLayout
     scenario: Scenario
     monitors: dict = field(default_factory=dict)
 
     def collect_metrics(self, context: Context) -> dict:
         """Outcome metrics gathered by the diagram's monitors (for summary.json)."""
-        metrics = {}
-        for name, monitor in self.monitors.items():
-            metrics[name] = monitor.metrics(monitor.GetMyContextFromRoot(context))
-        return metrics
+        return {name: monitor.metrics(monitor.GetMyContextFromRoot(context))
+                for name, monitor in self.monitors.items()}
+
+    def subsystem_context(self, system, root: Context) -> Context:
+        return system.GetMyContextFromRoot(root)
 
 
 def build_diagram(scenario: Scenario, *, meshcat=None) -> BuiltDiagram:
-    """Station plus a command source that holds the initial pose."""
+    """Station + controller (+ hand and obstacles from the station) as one Diagram."""
     builder = DiagramBuilder()
+    layout = load_layout(scenario)
     station = builder.AddNamedSystem("station", build_station(scenario, meshcat=meshcat))
-    q0 = initial_robot_positions(scenario)
-    hold_arm = builder.AddNamedSystem(
-        "hold_arm", ConstantVectorSource(np.concatenate([q0[ARM_SLICE], np.zeros(8)])))
-    hold_base = builder.AddNamedSystem("hold_base", ConstantVectorSource(np.zeros(2)))
-    hold_gripper = builder.AddNamedSystem(
-        "hold_gripper", ConstantVectorSource([scenario.robot.gripper_opening]))
-    builder.Connect(hold_arm.get_output_port(), station.GetInputPort(PORT_ARM_DESIRED_STATE))
-    builder.Connect(hold_base.get_output_port(), station.GetInputPort(PORT_BASE_TWIST))
-    builder.Connect(hold_gripper.get_output_port(), station.GetInputPort(PORT_GRIPPER_COMMAND))
-    builder.ExportOutput(station.GetOutputPort(PORT_ROBOT_STATE), PORT_ROBOT_STATE)
+    controller = builder.AddNamedSystem("controller", build_controller(scenario, layout=layout))
+    # The closed loop: commands to the station, skin and state back.
+    for port in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
+        builder.Connect(controller.GetOutputPort(port), station.GetInputPort(port))
+    for port in (PORT_SKIN_FRAMES, PORT_ROBOT_STATE):
+        builder.Connect(station.GetOutputPort(port), controller.GetInputPort(port))
+    builder.ExportInput(controller.GetInputPort(PORT_MODES_COMMAND), PORT_MODES_COMMAND)
+    for system in (station, controller):
+        for i in range(system.num_output_ports()):
+            port = system.get_output_port(i)
+            if port.get_name() not in (PORT_SKIN_FRAMES,) or system is station:
+                builder.ExportOutput(port, port.get_name())
     diagram = builder.Build()
     diagram.set_name("drake_skin")
-    return BuiltDiagram(diagram=diagram, station=station, plant=station_plant(station),
-                        scenario=scenario)
+    return BuiltDiagram(diagram=diagram, station=station, controller=controller,
+                        plant=station_plant(station), layout=layout, scenario=scenario)

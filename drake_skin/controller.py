@@ -254,21 +254,24 @@ def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega
     one ``s = -tau_x sin(yaw) + tau_y cos(yaw)`` (toward the base's left):
 
     - ``v = k_v * f``: the base drives along the push;
-    - ``omega = k_omega * tau_yaw + k_lateral * s * sign(f)`` (``sign(0) = +1``).
+    - ``omega = k_omega * tau_yaw + k_lateral * s * d`` with ``d = -1`` when the
+      push points clearly backward (``f < -|s| / 2``, more than about 27° behind
+      the sideways axis) and ``d = +1`` otherwise.
 
     The sideways force is the part a differential drive cannot follow.  A user
     pushing on a side of the platform expects it to give way, so the base turns
     the end nearer the push direction toward it -- the front if the push has a
     forward (or no) component, the rear if it points backward -- and then
     drives off along the push, front first or reversing, like a cart steered
-    from its side.  Both headings aligned with the push are stable; the pure
-    sideways push (an unstable balance) turns the front.  The yaw moment of an
+    from its side.  Both headings aligned with the push are stable; a nearly
+    sideways push (an unstable balance, where a small forward or backward part
+    would flip the choice tick by tick) turns the front.  The yaw moment of an
     off-centre push (already in ``tau_yaw``) adds to this.
     """
     c, s_yaw = np.cos(yaw), np.sin(yaw)
     forward = tau_base[0] * c + tau_base[1] * s_yaw
     sideways = -tau_base[0] * s_yaw + tau_base[1] * c
-    direction = 1.0 if forward >= 0.0 else -1.0
+    direction = -1.0 if forward < -0.5 * abs(sideways) else 1.0
     return float(k_v * forward), float(k_omega * tau_base[2] + k_lateral * sideways * direction)
 
 

@@ -20,6 +20,7 @@ A caller's scenario is never mutated: every layer starts from a deep copy.
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,10 +28,14 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
+from drake_skin.controller import ControllerConfig
 from drake_skin.errors import ConfigError
+from drake_skin.modes import ModeManagerConfig
+from drake_skin.segment_mapper import MapperConfig
 from drake_skin.signals import NUM_ARM_JOINTS
 from drake_skin.sim_hand import HandConfig
 from drake_skin.sim_skin import SimSkinConfig
+from drake_skin.wrench_aggregator import ForceLawConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MODELS_DIR = REPO_ROOT / "models"
@@ -109,6 +114,37 @@ class Scenario:
     hand: HandConfig = field(default_factory=HandConfig)
     # The simulated skin: true calibration against the nominal, noise, protocol.
     sim_skin: SimSkinConfig = field(default_factory=SimSkinConfig)
+    # The segment geometry mapper: contact thresholds, staleness, reading policy.
+    mapper: MapperConfig = field(default_factory=MapperConfig)
+    # Per-segment modes, the task phases and the tactile alphabet.
+    modes: ModeManagerConfig = field(default_factory=ModeManagerConfig)
+    # The force laws of the motion modes (Push, Pull gains and reference pressures).
+    force_laws: ForceLawConfig = field(default_factory=ForceLawConfig)
+    # The P-controller: gains, control period and limits.
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+
+def _use_real_field_types(cls, seen: set | None = None) -> None:
+    """Make every (nested) dataclass field's ``type`` a real type, not a string.
+
+    ``yaml_load_typed`` reads ``dataclasses.fields(cls)[i].type``; a module with
+    ``from __future__ import annotations`` leaves strings there.  Resolving them
+    once here lets any config dataclass (ours or a user's) be embedded.
+    """
+    seen = set() if seen is None else seen
+    if cls in seen or not dataclasses.is_dataclass(cls):
+        return
+    seen.add(cls)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        f.type = hints.get(f.name, f.type)
+        for inner in (f.type, *typing.get_args(f.type)):
+            for leaf in (inner, *typing.get_args(inner)):
+                if isinstance(leaf, type):
+                    _use_real_field_types(leaf, seen)
+
+
+_use_real_field_types(Scenario)
 
 
 def resolve_model_path(path: str, *, relative_to: Path = MODELS_DIR) -> Path:

@@ -217,7 +217,9 @@ def test_near_misses_are_not_recognised(name):
     symbols, rejections, _ = run(NEAR_MISSES[name])
     assert symbols == []
     assert all(r.reason for r in rejections)
-    if name != "both presses a bit too long":  # two motion presses: no sequence at all
+    # Two motion presses, or a tap that resumes guiding right after a sustained
+    # press (AlphabetConfig.motion_resume): no sequence at all.
+    if name not in ("both presses a bit too long", "press too long for a tap"):
         assert rejections, "a near miss is reported as a rejection"
 
 
@@ -378,3 +380,43 @@ def _merged(presses):
             else:
                 out.append((seg, a, b))
     return out
+
+
+def test_sustained_press_survives_a_short_dropout_but_not_a_long_one():
+    recognizer = TapRecognizer(AlphabetConfig(), LINKS)
+
+    def run(t0, t1, on):
+        for k in range(round((t1 - t0) / 1e-3)):
+            active = np.zeros(len(LINKS), bool)
+            active[0] = on
+            recognizer.update(t0 + k * 1e-3, active)
+
+    run(0.0, 0.4, True)
+    assert recognizer.motion_mask[0]
+    run(0.4, 0.43, False)  # a 30 ms bounce: shorter than the 50 ms debounce
+    assert not recognizer.motion_mask[0]  # not pressed during the dropout ...
+    run(0.43, 0.45, True)
+    assert recognizer.motion_mask[0]  # ... and motion again at once, no new hold-back
+    run(0.45, 1.20, False)  # a real release, longer than motion_resume
+    run(1.20, 1.22, True)
+    assert not recognizer.motion_mask[0]  # a new press: held back again
+
+
+def test_a_new_press_soon_after_guiding_the_same_link_is_motion_at_once():
+    links = ["arm_link3", "arm_link3", "arm_link5"]
+    recognizer = TapRecognizer(AlphabetConfig(), links)
+
+    def run(t0, t1, mask):
+        for k in range(round((t1 - t0) / 1e-3)):
+            recognizer.update(t0 + k * 1e-3, np.array(mask, bool))
+
+    run(0.0, 0.4, [1, 0, 0])  # guiding arm_link3 through segment 0
+    run(0.4, 0.6, [0, 0, 0])  # released for 200 ms
+    run(0.6, 0.61, [0, 1, 0])  # the finger lands on its neighbour on the same link
+    assert recognizer.motion_mask.tolist() == [False, True, False]
+    run(0.61, 0.7, [0, 0, 0])
+    run(0.7, 0.71, [0, 0, 1])  # another link: held back as usual
+    assert not recognizer.motion_mask[2]
+    run(0.71, 2.0, [0, 0, 0])  # long after: a press on arm_link3 is held back again
+    run(2.0, 2.01, [1, 0, 0])
+    assert not recognizer.motion_mask[0]

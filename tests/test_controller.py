@@ -154,9 +154,12 @@ def test_base_sideways_push_turns_the_nearer_end_toward_it():
     # Forward-left: drive forward, turn left.
     v, w = base_twist_from_torque(np.array([1.0, 2.0, 0.0]), 0.0, **k)
     assert v > 0 and w > 0
-    # Backward-left: reverse, and the rear swings left (omega < 0).
-    v, w = base_twist_from_torque(np.array([-1.0, 2.0, 0.0]), 0.0, **k)
+    # Clearly backward-left: reverse, and the rear swings left (omega < 0).
+    v, w = base_twist_from_torque(np.array([-2.0, 2.0, 0.0]), 0.0, **k)
     assert v < 0 and w == pytest.approx(-1.0)
+    # Nearly sideways with a small backward part: still the front turns (no flip-flop).
+    v, w = base_twist_from_torque(np.array([-0.5, 2.0, 0.0]), 0.0, **k)
+    assert v < 0 and w == pytest.approx(1.0)
     # Same in the base frame at another heading: push along the base's right side.
     yaw = 0.7
     right = np.array([np.sin(yaw), -np.cos(yaw), 0.0]) * 2.0

@@ -26,6 +26,13 @@ short_break: [0.08, 0.30]
 # A long break: 400-900 ms (a deliberate "tap ... tap").  Breaks of 300-400 ms
 # fall between the windows on purpose: ambiguous timing is rejected, not guessed.
 long_break: [0.40, 0.90]
+# A sustained (motion) press survives contact dropouts up to this long [s]
+# (a finger chasing an evading link bounces); must be below short_break min.
+release_debounce: 0.05
+# A press that starts this soon [s] after a sustained press on the same link
+# ended is motion at once, with no hold-back: the user is guiding the robot
+# (a finger following an evading link touches it again and again).
+motion_resume: 0.5
 
 # Roles: named sets of links, used as tap selectors and action targets, so that
 # patterns never name segment ids.  A group may name links a layout lacks; its
