@@ -67,6 +67,7 @@ from drake_skin.signals import (
 PORT_GRIPPER_REQUEST = "gripper.request"
 PORT_CONTROLLER_ENABLE = "controller.enable"
 PORT_CONTROLLER_STATUS = "controller.status"
+PORT_AUTONOMY_VELOCITY = "autonomy.velocity"  # [q̇_arm (8); v; ω]: autonomous motion
 
 
 class Status(IntEnum):
@@ -297,6 +298,7 @@ class ReactiveController(LeafSystem):
       robot.state_measured ─┤                    ├─ base.twist_command
           gripper.request  ─┤ ReactiveController ├─ gripper.position_command
         controller.enable  ─┤                    ├─ controller.status
+        autonomy.velocity  ─┤                    │
                             └────────────────────┘
 
     - ``robot.joint_torques`` (13): generalized forces over the robot's velocities.
@@ -305,6 +307,9 @@ class ReactiveController(LeafSystem):
       the gap stays at ``gripper_initial_gap``.
     - ``controller.enable`` (1, optional): < 0.5 holds (controlled stop);
       unconnected: enabled.
+    - ``autonomy.velocity`` (10, optional): the autonomous motion of the current
+      task phase, ``[q̇_arm (8); v; ω]``, added to the reactive command before
+      all limits; unconnected: zero.
     - ``arm.desired_state`` (16): ``[q_d (8); v_d (8)]``.
     - ``base.twist_command`` (2): ``[v, omega]``.
     - ``gripper.position_command`` (1): finger gap [m].
@@ -351,6 +356,8 @@ class ReactiveController(LeafSystem):
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
         self.gripper_request_input = self.DeclareVectorInputPort(PORT_GRIPPER_REQUEST, 1)
         self.enable_input = self.DeclareVectorInputPort(PORT_CONTROLLER_ENABLE, 1)
+        self.autonomy_input = self.DeclareVectorInputPort(PORT_AUTONOMY_VELOCITY,
+                                                          NUM_ARM_JOINTS + 2)
         self._command_index = self.DeclareDiscreteState(initial)
         self._status_index = self.DeclareDiscreteState(NUM_STATUS)
         command_ticket = {self.discrete_state_ticket(self._command_index)}
@@ -405,11 +412,14 @@ class ReactiveController(LeafSystem):
         x = np.asarray(self.state_input.Eval(context))
         request = self._read_optional(self.gripper_request_input, context, command[_GAP])
         enable = self._read_optional(self.enable_input, context, 1.0)
+        auto = (np.asarray(self.autonomy_input.Eval(context))
+                if self.autonomy_input.HasValue(context) else np.zeros(NUM_ARM_JOINTS + 2))
 
         bits = ((FaultBit.TORQUE if not np.isfinite(tau).all() else 0)
                 | (FaultBit.STATE if not np.isfinite(x).all() else 0)
                 | (FaultBit.GRIPPER_REQUEST if not np.isfinite(request) else 0)
-                | (FaultBit.ENABLE if not np.isfinite(enable) else 0))
+                | (FaultBit.ENABLE if not np.isfinite(enable) else 0)
+                | (FaultBit.TORQUE if not np.isfinite(auto).all() else 0))
         status[Status.FAULT_BITS] = bits
         status[Status.FAULT] = float(bits != 0)
         if bits:
@@ -430,7 +440,8 @@ class ReactiveController(LeafSystem):
 
         # Arm.
         q_d, tracking = reanchor(command[_QD], q_meas, self._bound, limits)
-        v_des = np.zeros(NUM_ARM_JOINTS) if held else self._gain * tau[ARM_SLICE]
+        v_des = (np.zeros(NUM_ARM_JOINTS) if held
+                 else self._gain * tau[ARM_SLICE] + auto[:NUM_ARM_JOINTS])
         v, q_next, (vel_sat, pos_sat, acc_sat) = arm_velocity_step(
             v_des, command[_VD], q_d, limits, self._margin, dt)
         command[_QD], command[_VD] = q_next, v
@@ -442,6 +453,8 @@ class ReactiveController(LeafSystem):
         # Base.
         v_des_b, w_des = (0.0, 0.0) if held else base_twist_from_torque(
             tau[BASE_SLICE], x[BASE_SLICE][2], c.base_k_v, c.base_k_omega, c.base_k_lateral)
+        if not held:
+            v_des_b, w_des = v_des_b + auto[NUM_ARM_JOINTS], w_des + auto[NUM_ARM_JOINTS + 1]
         v_b, v_sat, v_acc = rate_limit(v_des_b, command[_TWIST][0], c.base_v_max,
                                        c.base_a_max, dt)
         w_b, w_sat, w_acc = rate_limit(w_des, command[_TWIST][1], c.base_omega_max,
