@@ -51,8 +51,9 @@ class SimSkinConfig:
     press_threshold: float = 0.1
     # Tick of the skin's electronics [s].
     period: float = 0.001
-    # Shortest interval between frames of a pressed segment [s].
-    min_interval: float = 0.002
+    # Shortest interval between frames of a pressed segment [s]; 10 ms keeps 45
+    # pressed segments at 61 % of a 1 Mbit/s bus (docs/can_protocol.md).
+    min_interval: float = 0.010
     # Keep-alive period of an idle segment [s].
     keepalive_period: float = 0.1
     # Segment ids that never send (dead electronics), for fault tests.

@@ -1,0 +1,536 @@
+"""The segment geometry mapper: skin CAN frames -> per-segment contacts (eqs. 1–9).
+
+Each control tick the :class:`SegmentMapper` ingests the frames on its
+``skin.frames`` input (decoded and validated by
+:class:`~drake_skin.can_frames.SkinFrameCodec`) into abstract state; its outputs
+``skin.contacts`` (:class:`~drake_skin.signals.SkinContacts`) and
+``skin.diagnostics`` (:class:`SkinDiagnostics`) are computed from that state.
+
+Per tick, all segments at once (numpy; no loop over segments):
+
+1. decode and validate every frame (:class:`~drake_skin.can_frames.FaultKind`);
+   frames of ids not in the layout are ``UNKNOWN_ID``;
+2. check each segment's rolling counter over the frames in arrival order:
+   a repeated counter is a ``DUPLICATE`` (ignored), a jump counts
+   ``COUNTER_GAP`` by the number of frames missed;
+3. a set fault bit is a ``SENSOR_FAULT``; a reading ``(u_x, u_y)`` is located
+   in its segment's voltage quad (:class:`~drake_skin.segments.QuadInverse`,
+   precomputed): within ``outside_tol`` it is clamped and used, beyond it is
+   ``OUTSIDE_QUAD``, beyond the fold ``NO_PREIMAGE``;
+4. the latest non-duplicate frame of each segment wins: a good one sets the
+   segment's reading (an idle keep-alive means "not pressed"), a bad one marks
+   the segment ``fault`` and takes its contact away until the next good frame;
+5. pressure ``p = k_press·max(0, u_p − tare)``; contact with hysteresis
+   (``p >= on_threshold`` starts it, ``p > off_threshold`` keeps it); the point
+   and normal from :func:`~drake_skin.segments.contact_points` and the force
+   ``−p·n̂`` from :func:`~drake_skin.segments.contact_forces`;
+6. a segment without a good frame for longer than ``stale_timeout`` is
+   ``stale``: inactive, zero force.
+
+Times are the mapper's tick times (the sim clock), not the frames' own
+timestamps (a live bus stamps with the wall clock).  Inactive, stale and
+faulted segments have zero point, normal, force, pressure and (λ, α).
+
+Bad input never raises and never touches other segments' outputs: every bad
+frame is counted by kind and segment on ``skin.diagnostics``, and the first
+occurrence of each kind is kept there and logged (module logger, with the frame).
+"""
+
+# No `from __future__ import annotations`: the config dataclasses here are loaded
+# with pydrake's yaml_load_typed, which needs the real field types.
+
+import logging
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from drake_skin.can_frames import DBC_PATH, FaultKind, FrameList, SkinFrameCodec, Status
+from drake_skin.errors import ConfigError
+from drake_skin.segments import (
+    DEFAULT_OUTSIDE_TOL,
+    QuadInverse,
+    ReadingStatus,
+    check_quads,
+    contact_forces,
+    contact_points,
+)
+from drake_skin.signals import PORT_SKIN_FRAMES, SkinContacts
+from drake_skin.skin_layout import SkinLayout
+
+__all__ = [
+    "PORT_SKIN_CONTACTS",
+    "PORT_SKIN_DIAGNOSTICS",
+    "FaultRecord",
+    "MapperConfig",
+    "MapperState",
+    "SegmentMapper",
+    "SkinDiagnostics",
+    "counter_sequence",
+    "hysteresis",
+    "latest_per_segment",
+    "pressure_from_voltage",
+]
+
+_logger = logging.getLogger(__name__)
+
+PORT_SKIN_CONTACTS = "skin.contacts"
+PORT_SKIN_DIAGNOSTICS = "skin.diagnostics"
+
+NUM_KINDS = len(FaultKind)
+
+# Plain ints for the per-tick path (IntEnum attribute access is slow).
+_OK = int(FaultKind.OK)
+_NON_FINITE = int(FaultKind.NON_FINITE)
+_OUT_OF_RANGE = int(FaultKind.OUT_OF_RANGE)
+_SENSOR_FAULT = int(FaultKind.SENSOR_FAULT)
+_OUTSIDE_QUAD = int(FaultKind.OUTSIDE_QUAD)
+_NO_PREIMAGE = int(FaultKind.NO_PREIMAGE)
+_COUNTER_GAP = int(FaultKind.COUNTER_GAP)
+_DUPLICATE = int(FaultKind.DUPLICATE)
+_SATURATED = int(FaultKind.SATURATED)
+_STALE = int(FaultKind.STALE)
+_FAULT_BIT = int(Status.FAULT)
+_SATURATED_BIT = int(Status.SATURATED)
+_IDLE_BIT = int(Status.IDLE)
+_R_OUTSIDE = int(ReadingStatus.OUTSIDE)
+_R_NO_PREIMAGE = int(ReadingStatus.NO_PREIMAGE)
+_INFO_KINDS = (FaultKind.SATURATED,)  # logged at INFO, the others at WARNING
+
+# Codec kinds whose frames carry a valid counter (payload decoded).
+_CARRIES_COUNTER = np.zeros(NUM_KINDS, bool)
+_CARRIES_COUNTER[[_OK, _NON_FINITE, _OUT_OF_RANGE]] = True
+# FaultKind of a reading by its ReadingStatus (INSIDE, CLAMPED: usable).
+_READING_KIND = np.zeros(len(ReadingStatus), np.int64)
+_READING_KIND[_R_OUTSIDE] = _OUTSIDE_QUAD
+_READING_KIND[_R_NO_PREIMAGE] = _NO_PREIMAGE
+
+
+@dataclass
+class MapperConfig:
+    """Settings of the segment geometry mapper."""
+
+    # Control period [s]: one ingest per tick (the frame sources' period).
+    period: float = 0.001
+    # A contact starts when the pressure reaches this [N] ...
+    on_threshold: float = 0.5
+    # ... and ends when it falls to this or below [N] (hysteresis; <= on_threshold).
+    off_threshold: float = 0.25
+    # A segment with no good frame for longer than this is stale [s]
+    # (2.5 x the 100 ms keep-alive period of skin_protocol.TransmitConfig).
+    stale_timeout: float = 0.25
+    # Readings outside the quad by at most this [fraction of the patch side] are
+    # clamped and used; further out they are rejected (OUTSIDE_QUAD).
+    outside_tol: float = DEFAULT_OUTSIDE_TOL
+    # The DBC file of the skin frames; "" = the bundled models/can/skin.dbc.
+    dbc_path: str = ""
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` for inconsistent values (YAML loading skips __post_init__)."""
+        if not self.period > 0.0 or not self.stale_timeout > 0.0:
+            raise ValueError(f"MapperConfig: period and stale_timeout must be > 0, got "
+                             f"{self.period}, {self.stale_timeout}")
+        if not 0.0 <= self.off_threshold <= self.on_threshold:
+            raise ValueError(f"MapperConfig: need 0 <= off_threshold <= on_threshold, got "
+                             f"off={self.off_threshold}, on={self.on_threshold}")
+        if not self.outside_tol >= 0.0:
+            raise ValueError(f"MapperConfig: outside_tol must be >= 0, got {self.outside_tol}")
+
+
+@dataclass(frozen=True)
+class FaultRecord:
+    """The first occurrence of one fault kind."""
+
+    kind: FaultKind
+    time: float  # tick time [s]
+    segment: int  # layout index, -1 if the frame belongs to no segment
+    can_id: int  # the frame's arbitration id (-1 if unreadable)
+    frame: str  # repr of the frame
+    detail: str = ""
+
+
+@dataclass
+class SkinDiagnostics:
+    """Fault counts of the mapper: the value on ``skin.diagnostics``.
+
+    ``counts[kind, i]`` counts kind ``kind`` (:class:`FaultKind`) for layout
+    index ``i``; the last column (``i = N``) counts frames that belong to no
+    segment (unknown ids, error frames, extended ids).  ``COUNTER_GAP`` counts
+    frames missed, ``STALE`` the times a segment went silent.
+    """
+
+    counts: np.ndarray  # (len(FaultKind), N + 1) int64
+    first: dict[FaultKind, FaultRecord] = field(default_factory=dict)
+    frames: int = 0  # frames ingested
+    readings: int = 0  # good frames used (pressed readings and idle keep-alives)
+
+    @classmethod
+    def zeros(cls, n: int) -> "SkinDiagnostics":
+        return cls(np.zeros((NUM_KINDS, n + 1), np.int64))
+
+    def copy(self) -> "SkinDiagnostics":
+        return SkinDiagnostics(self.counts.copy(), dict(self.first), self.frames, self.readings)
+
+    def count(self, kind: FaultKind, segment: int | None = None) -> int:
+        """Count of ``kind`` in total, or for layout index ``segment`` (-1: no segment)."""
+        row = self.counts[int(kind)]
+        return int(row.sum() if segment is None else row[segment])
+
+    def by_kind(self) -> dict[str, int]:
+        """Non-zero totals by kind name."""
+        totals = self.counts.sum(axis=1)
+        return {FaultKind(k).name: int(v) for k, v in enumerate(totals) if v}
+
+    def by_segment(self, kind: FaultKind) -> np.ndarray:
+        """Counts of ``kind`` per layout index (N,), without the no-segment column."""
+        return self.counts[int(kind), :-1].copy()
+
+
+@dataclass
+class MapperState:
+    """The mapper's abstract state.  Never mutated once stored in a context, so
+    copying it (Drake copies abstract state often) shares it."""
+
+    contacts: SkinContacts
+    diagnostics: SkinDiagnostics
+    last_counter: np.ndarray  # (N,) int16 counter of each segment's last frame (-1 none)
+
+    def __copy__(self) -> "MapperState":
+        return self
+
+    def __deepcopy__(self, memo) -> "MapperState":
+        return self
+
+
+# --------------------------------------------------------------------------- pure math
+
+
+def pressure_from_voltage(up: np.ndarray, k_press: np.ndarray, tare: np.ndarray) -> np.ndarray:
+    """``p = k_press · max(0, u_p − tare)`` [N] (elementwise)."""
+    return k_press * np.maximum(0.0, up - tare)
+
+
+def hysteresis(active: np.ndarray, pressure: np.ndarray, on: float, off: float) -> np.ndarray:
+    """Contact state after a reading: start at ``p >= on``, keep while ``p > off``."""
+    return np.where(active, pressure > off, pressure >= on)
+
+
+def counter_sequence(seg: np.ndarray, counter: np.ndarray, last_counter: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check rolling counters (mod 16) of frames in arrival order.
+
+    ``seg`` (n,) segment index per frame (>= 0), ``counter`` (n,) their
+    counters, ``last_counter`` (N,) each segment's previous counter (-1: none).
+    Returns ``(duplicate (n,) bool, missed (n,) int, new last_counter (N,))``:
+    a frame repeating its predecessor's counter is a duplicate; otherwise it
+    missed ``(counter − previous − 1) mod 16`` frames.
+    """
+    n = len(seg)
+    c = counter.astype(np.int64)
+    new_last = last_counter.copy()
+    if n == 0:
+        return np.zeros(0, bool), np.zeros(0, np.int64), new_last
+    if np.bincount(seg).max() == 1:  # the common case: one frame per segment
+        prev = last_counter[seg].astype(np.int64)
+        known = prev >= 0
+        diff = (c - prev) % 16
+        new_last[seg] = c
+        return known & (diff == 0), np.where(known & (diff != 0), diff - 1, 0), new_last
+    order = np.argsort(seg, kind="stable")
+    s = seg[order]
+    c = c[order]
+    first = np.ones(n, bool)
+    first[1:] = s[1:] != s[:-1]
+    prev = np.empty(n, np.int64)
+    prev[0] = 0
+    prev[1:] = c[:-1]
+    prev = np.where(first, last_counter[s], prev)
+    known = prev >= 0
+    diff = (c - prev) % 16
+    duplicate = np.empty(n, bool)
+    missed = np.empty(n, np.int64)
+    duplicate[order] = known & (diff == 0)
+    missed[order] = np.where(known & (diff != 0), diff - 1, 0)
+    last = np.ones(n, bool)
+    last[:-1] = s[:-1] != s[1:]
+    new_last[s[last]] = c[last]
+    return duplicate, missed, new_last
+
+
+def latest_per_segment(seg: np.ndarray, mask: np.ndarray, num_segments: int
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """``(segments, positions)``: for each segment with a frame in ``mask``, the
+    segment index and the position of its last such frame."""
+    pos = np.flatnonzero(mask)
+    segments = seg[pos]
+    if len(pos) == 0 or np.bincount(segments, minlength=num_segments).max() == 1:
+        return segments, pos  # the common case: at most one frame per segment
+    latest = np.full(num_segments, -1, np.int64)
+    np.maximum.at(latest, segments, pos)
+    segments = np.flatnonzero(latest >= 0)
+    return segments, latest[segments]
+
+
+# --------------------------------------------------------------------------- the system
+
+
+class SegmentMapper(LeafSystem):
+    """Skin frames to per-segment contact points and forces.
+
+    .. code-block:: text
+
+                     ┌───────────────┐
+        skin.frames  │ SegmentMapper ├─► skin.contacts (SkinContacts)
+        ────────────►│ (abstract     ├─► skin.diagnostics (SkinDiagnostics)
+                     │  state)       │
+                     └───────────────┘
+
+    ``SegmentMapper(layout, config)``: a periodic unrestricted update
+    (``config.period``) ingests the tick's frames (:meth:`update`); the
+    outputs are computed from the state only.  See the module docstring.
+    """
+
+    def __init__(self, layout: SkinLayout, config: MapperConfig | None = None):
+        super().__init__()
+        self.layout = layout
+        self.config = config or MapperConfig()
+        self.config.validate()
+        n = layout.num_segments
+        if n < 1:
+            raise ConfigError("the skin layout has no segments", where=layout.source)
+        check_quads(layout.voltages, where=layout.source, ids=layout.ids)
+        dbc = self.config.dbc_path or str(DBC_PATH)
+        for i, can_id in zip(layout.ids, layout.can_ids, strict=True):
+            if not 0 <= int(can_id) <= 0x7FF:
+                raise ConfigError(f"CAN id {int(can_id)} is not an 11-bit id",
+                                  where=layout.source, item=f"segment {i}", field="can_ids")
+        if len(set(np.asarray(layout.can_ids).tolist())) != n:
+            raise ConfigError(f"CAN ids are not unique: {np.asarray(layout.can_ids).tolist()}",
+                              where=layout.source, field="can_ids")
+        try:
+            self.codec = SkinFrameCodec(dbc, can_ids=[int(i) for i in layout.can_ids])
+        except ConfigError as exc:
+            raise ConfigError(f"does not match the DBC: {exc}", where=layout.source,
+                              field="can_ids") from exc
+        self._inverse = QuadInverse(layout.voltages)
+        self._corners = np.asarray(layout.corners, float)
+        self._normals = np.asarray(layout.normals, float)
+        bulge = np.asarray(layout.bulge, float)
+        self._bulge = bulge if np.any(bulge) else None
+        self._k_press = np.asarray(layout.k_press, float)
+        self._tare = np.asarray(layout.tare, float)
+        self._n = n
+
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(self.initial_state()))
+        self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
+                                                          AbstractValue.Make(FrameList()))
+        state_ticket = {self.abstract_state_ticket(self._state_index)}
+        self.contacts_output = self.DeclareAbstractOutputPort(
+            PORT_SKIN_CONTACTS, lambda: AbstractValue.Make(SkinContacts.zeros(n)),
+            self._calc_contacts, prerequisites_of_calc=state_ticket)
+        self.diagnostics_output = self.DeclareAbstractOutputPort(
+            PORT_SKIN_DIAGNOSTICS, lambda: AbstractValue.Make(SkinDiagnostics.zeros(n)),
+            self._calc_diagnostics, prerequisites_of_calc=state_ticket)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._on_tick)
+
+    # ------------------------------------------------------------------ Drake callbacks
+
+    def _on_tick(self, context, state) -> None:
+        old = context.get_abstract_state(self._state_index).get_value()
+        frames = self.frames_input.Eval(context)
+        new = self.update(old, frames, context.get_time())
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+
+    def _calc_contacts(self, context, output) -> None:
+        src = context.get_abstract_state(self._state_index).get_value().contacts
+        dst = output.get_mutable_value()
+        for f in fields(SkinContacts):
+            np.copyto(getattr(dst, f.name), getattr(src, f.name))
+
+    def _calc_diagnostics(self, context, output) -> None:
+        output.set_value(context.get_abstract_state(self._state_index).get_value()
+                         .diagnostics.copy())
+
+    # ------------------------------------------------------------------ the per-tick step
+
+    def initial_state(self) -> MapperState:
+        """The state before any frame: every segment stale, nothing counted."""
+        n = self._n
+        return MapperState(SkinContacts.zeros(n), SkinDiagnostics.zeros(n),
+                           np.full(n, -1, np.int16))
+
+    def update(self, state: MapperState, frames, t: float) -> MapperState:
+        """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed)."""
+        old = state.contacts
+        if len(frames) == 0:
+            stale = (t - old.stamp) > self.config.stale_timeout
+            if np.array_equal(stale, old.stale):
+                return state  # nothing happened
+        d = self.codec.decode_batch(frames)
+        new = old.copy()
+        counts = state.diagnostics.counts
+        records: list[tuple[int, int, str]] = []  # first occurrences: (kind, position, detail)
+        last_counter = state.last_counter
+        readings = 0
+        if len(d):
+            last_counter, readings, counts = self._ingest(d, old, new, t, state, records)
+        # 6. staleness.
+        new.stale = (t - new.stamp) > self.config.stale_timeout
+        went_stale = np.flatnonzero(new.stale & ~old.stale)
+        if len(went_stale):
+            counts = counts.copy() if counts is state.diagnostics.counts else counts
+            counts[_STALE, went_stale] += 1
+            # After a silence the counter says nothing about frames missed.
+            last_counter = last_counter.copy()
+            last_counter[went_stale] = -1
+            gone = int(went_stale[0])
+            records.append((_STALE, -1 - gone, f"no good frame for {t - old.stamp[gone]:.4g} s"))
+        if np.count_nonzero(new.stale):
+            stale = new.stale
+            new.active[stale] = False
+            new.pressure[stale] = 0.0
+            new.point[stale] = new.normal[stale] = new.force[stale] = new.lam_alpha[stale] = 0.0
+        first = state.diagnostics.first
+        records = [r for r in records if FaultKind(r[0]) not in first]
+        if records:  # kinds seen for the first time (each at most once per tick)
+            first = dict(first)
+            for k, pos, detail in records:
+                first[FaultKind(k)] = self._record(FaultKind(k), pos, frames, d, t, detail)
+        diagnostics = SkinDiagnostics(counts, first, state.diagnostics.frames + len(d),
+                                      state.diagnostics.readings + readings)
+        return MapperState(new, diagnostics, last_counter)
+
+    def _ingest(self, d, old: SkinContacts, new: SkinContacts, t: float, state: MapperState,
+                records: list) -> tuple[np.ndarray, int, np.ndarray]:
+        """Steps 1–5 for a non-empty batch; writes ``new``; returns
+        ``(last_counter, good frames, counts)``.  (Cheap scalar checks skip the
+        steps that cannot apply: this runs every tick.)"""
+        n = self._n
+        nf = len(d)
+        kind = d.error.astype(np.int64)
+        seg = d.index
+        flags = d.flags
+        codec_ok = not kind.any()
+        flagged = bool(flags.any())
+        # 2. rolling counters of the frames that carry one.
+        if codec_ok:
+            seq_idx = None  # every frame carries a counter and belongs to a segment
+            dup, missed, last_counter = counter_sequence(seg, d.counter, state.last_counter)
+        else:
+            attributed = seg >= 0
+            seq_idx = np.flatnonzero(_CARRIES_COUNTER[kind] & attributed)
+            dup = np.zeros(nf, bool)
+            missed = np.zeros(nf, np.int64)
+            dup[seq_idx], missed[seq_idx], last_counter = counter_sequence(
+                seg[seq_idx], d.counter[seq_idx], state.last_counter)
+        any_dup = bool(dup.any())
+        if any_dup:
+            kind[dup] = _DUPLICATE
+        # 3. sensor fault bit, then the reading's place in its quad.
+        if flagged:
+            kind[(kind == _OK) & ((flags & _FAULT_BIT) != 0)] = _SENSOR_FAULT
+            idle = (flags & _IDLE_BIT) != 0
+        else:
+            idle = np.zeros(nf, bool)
+        if codec_ok and not any_dup and not flagged:
+            reading = np.arange(nf)
+        else:
+            reading = np.flatnonzero((kind == _OK) & ~idle)
+        lam = np.zeros(nf)
+        alpha = np.zeros(nf)
+        if len(reading):
+            u = np.empty((len(reading), 2))
+            u[:, 0] = d.ux[reading]
+            u[:, 1] = d.uy[reading]
+            lam[reading], alpha[reading], status = self._inverse.locate(
+                u, index=seg[reading], tol=self.config.outside_tol)
+            if status.max() >= _R_OUTSIDE:
+                kind[reading] = _READING_KIND[status]
+        ok = kind == _OK
+        saturated = ok & ((flags & _SATURATED_BIT) != 0) if flagged else None
+        counts = self._count(kind, ok, seg, missed, saturated, state.diagnostics.counts, records)
+        # 4. the latest non-duplicate frame of each segment wins.
+        usable = (seg >= 0) if not any_dup else (seg >= 0) & ~dup
+        segs, pos = latest_per_segment(seg, usable, n)
+        good = ok[pos]
+        new.fault[segs] = ~good
+        new.stamp[segs[good]] = t
+        pressed = good & ~idle[pos]
+        rs, rp = segs[pressed], pos[pressed]
+        off = segs[~pressed]
+        if len(off):
+            new.active[off] = False
+            new.pressure[off] = 0.0
+            new.point[off] = new.normal[off] = new.force[off] = new.lam_alpha[off] = 0.0
+        if len(rs):
+            self._press(old, new, rs, d.up[rp], lam[rp], alpha[rp])
+        return last_counter, int(np.count_nonzero(ok)), counts
+
+    def _press(self, old: SkinContacts, new: SkinContacts, rs: np.ndarray, up: np.ndarray,
+               lam: np.ndarray, alpha: np.ndarray) -> None:
+        """Step 5 for the segments ``rs`` with a pressed reading: writes ``new``."""
+        p = pressure_from_voltage(up, self._k_press[rs], self._tare[rs])
+        act = hysteresis(old.active[rs], p, self.config.on_threshold, self.config.off_threshold)
+        bulge = None if self._bulge is None else self._bulge[rs]
+        c, n_hat = contact_points(self._corners[rs], self._normals[rs], lam, alpha, bulge)
+        la = np.empty((len(rs), 2))
+        la[:, 0] = lam
+        la[:, 1] = alpha
+        force = contact_forces(n_hat, p)
+        if not act.all():
+            p = np.where(act, p, 0.0)
+            keep = act[:, None]
+            c, n_hat, force, la = (np.where(keep, x, 0.0) for x in (c, n_hat, force, la))
+        new.active[rs] = act
+        new.pressure[rs] = p
+        new.point[rs] = c
+        new.normal[rs] = n_hat
+        new.force[rs] = force
+        new.lam_alpha[rs] = la
+
+    def _count(self, kind, ok, seg, missed, saturated, counts, records) -> np.ndarray:
+        """``counts`` plus this batch's faults (a new array if any); notes first occurrences."""
+        bad = np.flatnonzero(~ok)
+        any_missed = np.count_nonzero(missed)
+        any_saturated = saturated is not None and np.count_nonzero(saturated)
+        if not (len(bad) or any_missed or any_saturated):
+            return counts
+        n = self._n
+        width = n + 1
+        col = np.where(seg >= 0, seg, n)
+        tally = np.bincount(kind[bad] * width + col[bad], minlength=NUM_KINDS * width)
+        tally = tally.reshape(NUM_KINDS, width)
+        if any_missed:
+            tally[_COUNTER_GAP] += np.bincount(col, weights=missed, minlength=width).astype(
+                np.int64)
+            at = int(np.flatnonzero(missed)[0])
+            records.append((_COUNTER_GAP, at, f"{int(missed[at])} frame(s) missed"))
+        if any_saturated:
+            tally[_SATURATED] += np.bincount(col[saturated], minlength=width)
+            records.append((_SATURATED, int(np.flatnonzero(saturated)[0]), ""))
+        kinds_bad = kind[bad]
+        for k in np.unique(kinds_bad):
+            records.append((int(k), int(bad[np.argmax(kinds_bad == k)]), ""))
+        return counts + tally
+
+    def _record(self, kind: FaultKind, p: int, frames, d, t: float, detail: str) -> FaultRecord:
+        """First-occurrence record (``p < 0``: segment ``-1 - p``, no frame); logs it."""
+        if p < 0:
+            record = FaultRecord(kind, t, -1 - p, int(self.layout.can_ids[-1 - p]), "", detail)
+        else:
+            try:
+                text = repr(frames[p])
+            except Exception:  # a malformed object may not even print
+                text = f"<unprintable {type(frames[p]).__name__}>"
+            record = FaultRecord(kind, t, int(d.index[p]), int(d.can_id[p]), text, detail)
+        level = logging.INFO if kind in _INFO_KINDS else logging.WARNING
+        seg = (f"segment {int(self.layout.ids[record.segment])}" if record.segment >= 0
+               else "no segment")
+        _logger.log(level, "skin: first %s at t=%.4f s (%s, CAN id 0x%03X)%s%s", kind.name,
+                    t, seg, max(record.can_id, 0), f": {detail}" if detail else "",
+                    f": {record.frame}" if record.frame else "")
+        return record

@@ -1,0 +1,397 @@
+"""Tests of drake_skin.segment_mapper on a synthetic 4-segment layout."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import fields, replace
+
+import can
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_skin.can_frames import VOLTS_PER_LSB, FaultKind, Status
+from drake_skin.can_sources import FrameSource
+from drake_skin.errors import CalibrationError, ConfigError
+from drake_skin.segment_mapper import (
+    MapperConfig,
+    SegmentMapper,
+    SkinDiagnostics,
+    counter_sequence,
+    hysteresis,
+    latest_per_segment,
+    pressure_from_voltage,
+)
+from drake_skin.segments import ReadingStatus, bilinear, locate
+from drake_skin.signals import SkinContacts
+from drake_skin.skin_layout import SkinLayout
+
+LSB = VOLTS_PER_LSB
+SQUARE = [(0.5, 0.5), (0.5, 4.5), (4.5, 4.5), (4.5, 0.5)]
+TRAPEZOID = [(1.0, 0.5), (0.5, 4.5), (4.5, 4.5), (4.0, 0.5)]
+SKEW = [(0.5, 0.5), (1.5, 4.5), (4.5, 3.0), (3.0, 1.0)]  # generic; has a fold outside
+FLAT_XY = [(0, 0, 0), (0, 0.04, 0), (0.04, 0.04, 0), (0.04, 0, 0)]  # 4 cm, normal +z
+FLAT_XZ = [(0, 0, 0), (0, 0, 0.04), (0.04, 0, 0.04), (0.04, 0, 0)]  # normal -y
+
+
+def make_layout() -> SkinLayout:
+    """4 segments: square, trapezoid, square with a bulge, skew quad."""
+    corners = np.array([FLAT_XY, np.add(FLAT_XY, (0.05, 0, 0)), FLAT_XZ, FLAT_XZ], float)
+    up, minus_y = (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)
+    normals = np.array([[up] * 4, [up] * 4, [minus_y] * 4, [minus_y] * 4], float)
+    return SkinLayout(
+        ids=np.array([1, 2, 3, 4]), can_ids=np.array([0x101, 0x102, 0x103, 0x104]),
+        links=("link_a", "link_a", "link_b", "link_b"),
+        geometry_names=("seg1", "seg2", "seg3", "seg4"),
+        corners=corners, normals=normals,
+        bulge=np.array([[0, 0], [0, 0], [0, 0.004], [0, 0]], float),
+        voltages=np.array([SQUARE, TRAPEZOID, SQUARE, SKEW], float),
+        k_press=np.array([10.0, 20.0, 10.0, 10.0]), tare=np.array([0.2, 0.0, 0.0, 0.0]),
+        source="synthetic.yaml")
+
+
+LAYOUT = make_layout()
+CONFIG = MapperConfig(on_threshold=0.5, off_threshold=0.25)
+
+
+@pytest.fixture
+def mapper() -> SegmentMapper:
+    return SegmentMapper(LAYOUT, CONFIG)
+
+
+def code(v: float) -> float:
+    """The voltage of the 12-bit code nearest v (decodes exactly)."""
+    return round(v / LSB) * LSB
+
+
+def frame(m: SegmentMapper, seg: int, ux: float, uy: float, up: float, counter: int,
+          status: int = 0) -> can.Message:
+    return m.codec.encode(int(LAYOUT.can_ids[seg]), ux, uy, up, counter % 16, status)
+
+
+def run(m: SegmentMapper, ticks: dict[int, list], num_ticks: int, dt: float = 0.001):
+    """Feed ``ticks[k]`` at tick k; return the states after each tick."""
+    state = m.initial_state()
+    states = []
+    for k in range(num_ticks):
+        state = m.update(state, ticks.get(k, []), k * dt)
+        states.append(state)
+    return states
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def test_pressure_and_hysteresis_functions():
+    assert pressure_from_voltage(np.array([1.2, 0.1]), np.array([10.0, 10.0]),
+                                 np.array([0.2, 0.2])).tolist() == pytest.approx([10.0, 0.0])
+    active = np.array([False, False, True, True, True])
+    p = np.array([0.49, 0.5, 0.26, 0.25, 0.0])
+    assert hysteresis(active, p, 0.5, 0.25).tolist() == [False, True, True, False, False]
+
+
+def test_counter_sequence_counts_gaps_and_duplicates_in_arrival_order():
+    last = np.array([-1, 14, 3], np.int16)
+    seg = np.array([1, 0, 1, 1, 2, 1])
+    counter = np.array([15, 7, 2, 2, 3, 3])
+    dup, missed, new_last = counter_sequence(seg, counter, last)
+    # seg 1: 14 -> 15 ok, -> 2 missed 2 (0, 1), -> 2 duplicate, -> 3 ok; seg 0 first; seg 2 dup.
+    assert dup.tolist() == [False, False, False, True, True, False]
+    assert missed.tolist() == [0, 0, 2, 0, 0, 0]
+    assert new_last.tolist() == [7, 3, 3]
+    assert last.tolist() == [-1, 14, 3]  # input unchanged
+    # One frame per segment (the fast path) agrees.
+    dup, missed, new_last = counter_sequence(np.array([2, 1]), np.array([9, 0]), last)
+    assert dup.tolist() == [False, False] and missed.tolist() == [5, 1]
+    assert new_last.tolist() == [-1, 0, 9]
+
+
+def test_latest_per_segment():
+    seg = np.array([2, 0, 2, 1, 0])
+    segs, pos = latest_per_segment(seg, np.array([True, True, True, True, False]), 3)
+    assert dict(zip(segs.tolist(), pos.tolist(), strict=True)) == {0: 1, 1: 3, 2: 2}
+    segs, pos = latest_per_segment(seg[:2], np.array([True, True]), 3)
+    assert dict(zip(segs.tolist(), pos.tolist(), strict=True)) == {2: 0, 0: 1}
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def test_contact_point_and_force_on_a_square_patch(mapper):
+    ux, uy, up = 1228 * LSB, 3276 * LSB, 1802 * LSB  # about 1.5, 4.0, 2.2 V
+    s = mapper.update(mapper.initial_state(), [frame(mapper, 0, ux, uy, up, 0)], 0.001)
+    c = s.contacts
+    lam, alpha = (ux - 0.5) / 4.0, (uy - 0.5) / 4.0  # the square's inverse by hand
+    p = 10.0 * (up - 0.2)
+    assert c.active.tolist() == [True, False, False, False]
+    assert c.point[0] == pytest.approx([0.04 * lam, 0.04 * alpha, 0.0], abs=1e-15)
+    assert c.point[0] == pytest.approx([0.0099939, 0.035, 0.0], abs=1e-7)
+    assert c.normal[0].tolist() == [0.0, 0.0, 1.0]
+    assert c.pressure[0] == pytest.approx(p, rel=1e-15) and p == pytest.approx(20.0024, abs=1e-4)
+    assert c.force[0] == pytest.approx([0.0, 0.0, -p], rel=1e-15)
+    assert c.lam_alpha[0] == pytest.approx([lam, alpha], abs=1e-14)
+    assert c.stamp[0] == 0.001 and not c.stale[0] and not c.fault[0]
+    assert c.stale[1:].all() and np.all(c.stamp[1:] == -np.inf)
+    assert np.all(c.point[1:] == 0.0) and np.all(c.force[1:] == 0.0)
+
+
+def test_contact_point_on_a_trapezoid_patch(mapper):
+    v = np.array(TRAPEZOID)
+    u = bilinear(v, 0.3, 0.6)
+    ux, uy = code(u[0]), code(u[1])
+    s = mapper.update(mapper.initial_state(), [frame(mapper, 1, ux, uy, 1.0, 0)], 0.001)
+    c = s.contacts
+    lam, alpha = c.lam_alpha[1]
+    assert bilinear(v, lam, alpha) == pytest.approx([ux, uy], abs=1e-12)  # it inverts eq. 1
+    assert (lam, alpha) == pytest.approx((0.3, 0.6), abs=5e-4)  # up to the ADC quantization
+    assert c.point[1] == pytest.approx(bilinear(LAYOUT.corners[1], lam, alpha), abs=1e-15)
+    assert c.point[1] == pytest.approx([0.05 + 0.012, 0.024, 0.0], abs=2e-5)
+    p = 20.0 * code(1.0)
+    assert c.force[1] == pytest.approx([0.0, 0.0, -p], rel=1e-15)
+
+
+def test_bulged_patch_and_outward_normal_give_the_force_direction(mapper):
+    s = mapper.update(mapper.initial_state(), [frame(mapper, 2, 2.5, 2.5, 1.0, 0)], 0.001)
+    c = s.contacts
+    lam, alpha = c.lam_alpha[2]
+    assert (lam, alpha) == pytest.approx((0.5, 0.5), abs=2e-4)
+    # Mid-span of a patch bulged 4 mm along alpha: 4 mm out along the outward normal -y.
+    assert c.point[2] == pytest.approx([0.02, -0.004, 0.02], abs=2e-5)
+    assert c.normal[2] == pytest.approx([0.0, -1.0, 0.0], abs=1e-3)
+    assert c.force[2] == pytest.approx(-c.pressure[2] * c.normal[2], abs=1e-15)
+    assert c.force[2][1] > 0.0  # pushes the link towards +y, into it
+
+
+def test_tare_and_hysteresis_through_frames(mapper):
+    codes = [188, 213, 188, 180, 197, 100]  # p = 10 (code LSB - 0.2) ~ 0.30, 0.60, 0.30, 0.20,
+    #                                          0.41, and below the tare (-> 0)
+    ticks = {10 * k: [frame(mapper, 0, 2.5, 2.5, cd * LSB, k)] for k, cd in enumerate(codes)}
+    states = run(mapper, ticks, 10 * len(codes))
+    got = [(bool(states[10 * k].contacts.active[0]), states[10 * k].contacts.pressure[0])
+           for k in range(len(codes))]
+    p = [10.0 * (cd * LSB - 0.2) for cd in codes]
+    assert [a for a, _ in got] == [False, True, True, False, False, False]
+    assert [q for _, q in got] == [0.0, p[1], p[2], 0.0, 0.0, 0.0]
+    assert p[1] == pytest.approx(0.6007, abs=1e-4) and p[2] == pytest.approx(0.2955, abs=1e-4)
+    # The reading is held between frames.
+    assert states[15].contacts.pressure[0] == p[1] and states[15].contacts.active[0]
+
+
+def test_latest_frame_of_a_tick_wins(mapper):
+    frames = [frame(mapper, 0, 1.0, 1.0, 1.0, 0), frame(mapper, 0, 4.0, 4.0, 2.0, 1)]
+    s = mapper.update(mapper.initial_state(), frames, 0.001)
+    assert s.contacts.lam_alpha[0] == pytest.approx([code(4.0) / 4 - 0.125] * 2, abs=1e-14)
+    assert s.contacts.pressure[0] == pytest.approx(10.0 * (code(2.0) - 0.2))
+    assert s.diagnostics.readings == 2 and not s.diagnostics.counts.any()
+
+
+def test_readings_slightly_outside_are_clamped_far_outside_rejected(mapper):
+    near = frame(mapper, 0, 4.6, 2.5, 1.0, 0)  # 2.5 % beyond the edge lambda = 1
+    far = frame(mapper, 0, 4.9, 2.5, 1.0, 1)  # 11 % beyond
+    s = mapper.update(mapper.initial_state(), [near], 0.001)
+    assert s.contacts.active[0] and s.contacts.lam_alpha[0][0] == 1.0
+    assert s.contacts.point[0][0] == pytest.approx(0.04)
+    s = mapper.update(s, [far], 0.002)
+    assert not s.contacts.active[0] and s.contacts.fault[0]
+    assert np.all(s.contacts.force[0] == 0.0) and s.contacts.stamp[0] == 0.001
+    assert s.diagnostics.count(FaultKind.OUTSIDE_QUAD, 0) == 1
+
+
+def test_idle_keep_alives_keep_a_segment_fresh_and_inactive(mapper):
+    # Idle frames carry whatever the floating channels read: no quad check.
+    ticks = {k: [frame(mapper, 0, 0.0, 5.0, 0.0, k // 100, Status.IDLE)] for k in (0, 100, 200)}
+    ticks[0].append(frame(mapper, 1, 2.5, 2.5, 1.0, 0))  # segment 1: one frame, then silence
+    states = run(mapper, ticks, 300)
+    s = states[-1]
+    assert not s.contacts.stale[0] and not s.contacts.active[0] and not s.contacts.fault[0]
+    assert s.contacts.stamp[0] == 0.2
+    assert not s.diagnostics.counts[:, 0].any()
+    # Segment 1: fresh and active up to 250 ms after its frame, then stale and zero.
+    assert states[250].contacts.active[1] and not states[250].contacts.stale[1]
+    assert states[251].contacts.stale[1] and not states[251].contacts.active[1]
+    assert np.all(states[251].contacts.force[1] == 0.0)
+    assert states[251].contacts.pressure[1] == 0.0 and states[251].contacts.stamp[1] == 0.0
+    assert s.diagnostics.count(FaultKind.STALE, 1) == 1 and s.diagnostics.count(
+        FaultKind.STALE) == 1
+
+
+def test_a_stale_segment_comes_back_without_a_counter_gap(mapper):
+    ticks = {0: [frame(mapper, 0, 2.5, 2.5, 1.0, 3)], 400: [frame(mapper, 0, 2.5, 2.5, 1.0, 9)]}
+    s = run(mapper, ticks, 401)[-1]
+    assert s.contacts.active[0] and not s.contacts.stale[0]
+    assert s.diagnostics.count(FaultKind.COUNTER_GAP) == 0
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _clean_stream(m: SegmentMapper, num_ticks: int) -> dict[int, list]:
+    """Segments 0 and 1 pressed, a frame every 10 ms with moving readings."""
+    ticks: dict[int, list] = {}
+    for k in range(0, num_ticks, 10):
+        j = k // 10
+        ticks[k] = [frame(m, 0, 1.0 + 0.1 * j, 2.0, 1.0 + 0.05 * j, j),
+                    frame(m, 1, 2.0, 1.0 + 0.1 * j, 0.5 + 0.01 * j, j)]
+    return ticks
+
+
+def _inject(m: SegmentMapper, ticks: dict[int, list]) -> dict[int, list]:
+    """The clean stream plus every kind of bad frame, for segments 2, 3 and no segment."""
+    bad = {k: list(v) for k, v in ticks.items()}
+    s2 = [frame(m, 2, 0.0, 0.0, 1.0, 0),  # OUTSIDE_QUAD
+          frame(m, 2, 2.0, 2.0, 5.0, 1, Status.SATURATED),  # good, SATURATED (informational)
+          frame(m, 2, 2.0, 2.0, 1.0, 5),  # COUNTER_GAP: 3 missed
+          frame(m, 2, 2.0, 2.0, 1.0, 6)]
+    s3 = [m.codec.encode(0x104, 1.0, 1.0, 1.0, 0),
+          frame(m, 3, 2.5, 0.0, 1.0, 3),  # NO_PREIMAGE (beyond the skew quad's fold)
+          frame(m, 3, 2.5, 2.5, 1.0, 2, Status.FAULT),  # SENSOR_FAULT
+          frame(m, 3, 2.5, 2.5, 1.0, 4)]
+    s3[0].data[0:2] = (5000).to_bytes(2, "little")  # OUT_OF_RANGE (counter 0)
+    nan_time = frame(m, 3, 2.5, 2.5, 1.0, 1)
+    nan_time.timestamp = math.nan  # NON_FINITE (counter 1)
+    extra = {
+        3: [can.Message(arbitration_id=0x1FF, is_extended_id=False, data=bytes(8)),  # UNKNOWN_ID
+            can.Message(is_error_frame=True, arbitration_id=0x40)],  # ERROR_FRAME
+        7: [can.Message(arbitration_id=0x101, is_extended_id=True, data=bytes(8)),  # EXTENDED_ID
+            can.Message(arbitration_id=0x103, is_extended_id=False, is_remote_frame=True,
+                        dlc=8),  # REMOTE_FRAME, segment 2
+            s3[0]],
+        10: [can.Message(arbitration_id=0x103, is_extended_id=False, data=bytes(6)),  # WRONG_LENGTH
+             s2[0], nan_time],
+        12: [can.Message(arbitration_id=0x103, is_extended_id=False, is_fd=True,
+                         data=bytes(8)),  # FD_FRAME
+             s3[2]],
+        20: [s2[1], "not a frame", s3[1]],  # MALFORMED (no segment)
+        25: [s3[1]],  # DUPLICATE (counter 3 again)
+        31: [s2[2], s3[3]],
+        40: [s2[3]],
+    }
+    for k, frames in extra.items():
+        bad[k] = bad.get(k, []) + frames
+    return bad
+
+
+def test_bad_frames_never_raise_nor_touch_other_segments(mapper, caplog):
+    v = locate(np.array(SKEW), np.array([code(2.5), 0.0]))
+    assert v[2] == ReadingStatus.NO_PREIMAGE  # the test's premise
+    num_ticks = 60
+    clean_ticks = _clean_stream(mapper, num_ticks)
+    clean = run(mapper, clean_ticks, num_ticks)
+    with caplog.at_level(logging.INFO, logger="drake_skin.segment_mapper"):
+        faulty = run(mapper, _inject(mapper, clean_ticks), num_ticks)
+    for k, (a, b) in enumerate(zip(clean, faulty, strict=True)):
+        for f in fields(SkinContacts):
+            x, y = getattr(a.contacts, f.name)[:2], getattr(b.contacts, f.name)[:2]
+            assert np.array_equal(x, y), (k, f.name)
+    assert clean[-1].contacts.active[:2].all()
+    diag = faulty[-1].diagnostics
+    n = LAYOUT.num_segments
+    expected = {  # (kind, layout index or n for "no segment") -> count
+        (FaultKind.UNKNOWN_ID, n): 1, (FaultKind.ERROR_FRAME, n): 1,
+        (FaultKind.EXTENDED_ID, n): 1, (FaultKind.MALFORMED, n): 1,
+        (FaultKind.REMOTE_FRAME, 2): 1, (FaultKind.WRONG_LENGTH, 2): 1,
+        (FaultKind.FD_FRAME, 2): 1, (FaultKind.OUTSIDE_QUAD, 2): 1,
+        (FaultKind.COUNTER_GAP, 2): 3, (FaultKind.SATURATED, 2): 1,
+        (FaultKind.OUT_OF_RANGE, 3): 1, (FaultKind.NON_FINITE, 3): 1,
+        (FaultKind.SENSOR_FAULT, 3): 1, (FaultKind.NO_PREIMAGE, 3): 1,
+        (FaultKind.DUPLICATE, 3): 1,
+    }
+    got = {(FaultKind(k), i): int(c) for (k, i), c in np.ndenumerate(diag.counts) if c}
+    assert got == expected
+    assert not clean[-1].diagnostics.counts.any()
+    assert diag.frames == sum(len(v) for v in _inject(mapper, clean_ticks).values())
+    # Every kind's first occurrence is kept and logged once, with the frame.
+    kinds = {k for k, _ in expected}
+    assert set(diag.first) == kinds
+    assert diag.first[FaultKind.COUNTER_GAP].detail == "3 frame(s) missed"
+    assert diag.first[FaultKind.REMOTE_FRAME].segment == 2
+    assert diag.first[FaultKind.UNKNOWN_ID].segment == -1
+    assert diag.first[FaultKind.UNKNOWN_ID].can_id == 0x1FF
+    assert "0x1ff" in diag.first[FaultKind.UNKNOWN_ID].frame
+    logged = [r.getMessage() for r in caplog.records]
+    assert len(logged) == len(kinds)
+    assert sum("first DUPLICATE" in r for r in logged) == 1
+    # The bad segments: a bad last frame faults the segment; a good one clears it.
+    s = faulty[35].contacts
+    assert not s.fault[2] and s.active[2] and not s.fault[3] and s.active[3]
+    s = faulty[12].contacts
+    assert s.fault[2] and s.fault[3] and not s.active[2:].any()
+    assert np.all(s.force[2:] == 0.0)
+
+
+def test_diagnostics_helpers():
+    d = SkinDiagnostics.zeros(2)
+    d.counts[FaultKind.DUPLICATE, 1] = 2
+    d.counts[FaultKind.UNKNOWN_ID, 2] = 5
+    assert d.count(FaultKind.DUPLICATE) == 2 and d.count(FaultKind.DUPLICATE, 0) == 0
+    assert d.count(FaultKind.UNKNOWN_ID, -1) == 5
+    assert d.by_kind() == {"UNKNOWN_ID": 5, "DUPLICATE": 2}
+    assert d.by_segment(FaultKind.DUPLICATE).tolist() == [0, 2]
+    e = d.copy()
+    e.counts[0, 0] = 1
+    assert d.counts[0, 0] == 0
+
+
+# --------------------------------------------------------------------------- the system
+
+
+class _Script(FrameSource):
+    """Scripted frames by tick index (a test source)."""
+
+    def __init__(self, ticks: dict[int, list], period: float = 0.001):
+        super().__init__(period)
+        self.ticks = ticks
+
+    def _poll(self, context, state):
+        return self.ticks.get(int(round(context.get_time() / self.period)), [])
+
+
+def test_the_system_in_a_diagram_matches_update(mapper):
+    ticks = _inject(mapper, _clean_stream(mapper, 40))
+    builder = DiagramBuilder()
+    source = builder.AddSystem(_Script(ticks))
+    builder.AddSystem(mapper)
+    builder.Connect(source.frames_output, mapper.frames_input)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = mapper.GetMyContextFromRoot(simulator.get_mutable_context())
+    # The source's frames of tick k reach the mapper at tick k + 1.
+    expected = run(mapper, {k + 1: v for k, v in ticks.items()}, 41)
+    for k in (0, 5, 11, 21, 40):
+        simulator.AdvanceTo(k * 0.001 + 0.0005)
+        contacts = mapper.contacts_output.Eval(context)
+        assert isinstance(contacts, SkinContacts)
+        for f in fields(SkinContacts):
+            assert np.array_equal(getattr(contacts, f.name),
+                                  getattr(expected[k].contacts, f.name)), (k, f.name)
+        diag = mapper.diagnostics_output.Eval(context)
+        assert np.array_equal(diag.counts, expected[k].diagnostics.counts)
+    assert diag.count(FaultKind.DUPLICATE) == 1
+
+
+def test_configuration_errors():
+    with pytest.raises(ValueError, match="off_threshold"):
+        MapperConfig(on_threshold=0.2, off_threshold=0.3)
+    with pytest.raises(ValueError, match="stale_timeout"):
+        MapperConfig(stale_timeout=0.0)
+    # YAML loading sets fields after __post_init__: the mapper checks again.
+    loaded = yaml_load_typed(schema=MapperConfig, data="{on_threshold: 0.1}")
+    with pytest.raises(ValueError, match="off_threshold"):
+        SegmentMapper(LAYOUT, loaded)
+    foreign = replace(LAYOUT, can_ids=np.array([0x101, 0x102, 0x103, 0x300]))
+    with pytest.raises(ConfigError, match=r"synthetic.yaml: can_ids: does not match the DBC.*"
+                                          r"0x300"):
+        SegmentMapper(foreign)
+    twice = replace(LAYOUT, can_ids=np.array([0x101, 0x102, 0x101, 0x103]))
+    with pytest.raises(ConfigError, match="synthetic.yaml: can_ids: CAN ids are not unique"):
+        SegmentMapper(twice)
+    wide = replace(LAYOUT, can_ids=np.array([0x101, 0x102, 0x103, 0x1000]))
+    with pytest.raises(ConfigError, match="synthetic.yaml: segment 4: can_ids: CAN id 4096"):
+        SegmentMapper(wide)
+    bowtie = LAYOUT.voltages.copy()
+    bowtie[1] = [(0.5, 0.5), (4.5, 4.5), (0.5, 4.5), (4.5, 0.5)]
+    with pytest.raises(CalibrationError, match="synthetic.yaml: segment 2: voltages"):
+        SegmentMapper(replace(LAYOUT, voltages=bowtie))
