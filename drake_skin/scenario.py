@@ -33,7 +33,7 @@ from drake_skin.errors import ConfigError
 from drake_skin.modes import ModeManagerConfig
 from drake_skin.segment_mapper import MapperConfig
 from drake_skin.signals import NUM_ARM_JOINTS
-from drake_skin.sim_hand import HandConfig
+from drake_skin.sim_hand import HandConfig, check_hand_script
 from drake_skin.sim_skin import SimSkinConfig
 from drake_skin.wrench_aggregator import ForceLawConfig
 
@@ -230,6 +230,7 @@ def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     for name in ("model", "skin_layout"):
         path = resolve_model_path(getattr(robot, name))
         need(path.exists(), "robot", name, f"file not found: {path}")
+    check_hand_script(scenario.hand, where=where)
     names = set()
     for i, box in enumerate(scenario.obstacles):
         item = f"obstacles[{i}] ({box.name})"

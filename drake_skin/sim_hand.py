@@ -140,6 +140,34 @@ class _Spot:
         self.point, self.normal = point, normal
 
 
+def check_hand_script(config: HandConfig, *, where: str = "hand.script") -> None:
+    """The checks that need no robot: actions, durations, sizes.  Raises ConfigError."""
+    for name in ("radius", "mass", "stiffness", "damping", "skin_stiffness"):
+        value = getattr(config, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"must be > 0, got {value}", where=where, item="hand", field=name)
+    if len(config.park) != 3:
+        raise ConfigError("needs [x, y, z]", where=where, item="hand", field="park")
+    for i, step in enumerate(config.script):
+        item = f"hand.script step {i} ({step.action})"
+        if step.action not in ACTIONS:
+            raise ConfigError(f"unknown action {step.action!r}; one of {', '.join(ACTIONS)}",
+                              where=where, item=f"hand.script step {i}", field="action")
+        if not (np.isfinite(step.duration) and step.duration >= 0):
+            raise ConfigError(f"must be >= 0, got {step.duration}", where=where, item=item,
+                              field="duration")
+        if step.action == "move" and len(step.position) != 3:
+            raise ConfigError("needs [x, y, z]", where=where, item=item, field="position")
+        if step.action == "tap":
+            if len(step.breaks) != max(len(step.taps) - 1, 0):
+                raise ConfigError(f"needs {max(len(step.taps) - 1, 0)} breaks for "
+                                  f"{len(step.taps)} taps, got {len(step.breaks)}",
+                                  where=where, item=item, field="breaks")
+            if any(length <= 2 * TAP_RAMP for length in step.taps):
+                raise ConfigError(f"a tap must last more than {2 * TAP_RAMP} s, got "
+                                  f"{min(step.taps)}", where=where, item=item, field="taps")
+
+
 def compile_hand_script(config: HandConfig, spot_of, *, where: str = "hand.script"
                         ) -> PiecewisePolynomial:
     """The script as a piecewise-linear trajectory of the fingertip (world) [m].
@@ -181,17 +209,9 @@ def compile_hand_script(config: HandConfig, spot_of, *, where: str = "hand.scrip
                               item=f"step {i} ({step.action})", field="action")
         return state["spot"]
 
+    check_hand_script(config, where=where)
     for i, step in enumerate(config.script):
-        if step.action not in ACTIONS:
-            raise ConfigError(f"unknown action {step.action!r}; one of {', '.join(ACTIONS)}",
-                              where=where, item=f"step {i}", field="action")
-        if not (np.isfinite(step.duration) and step.duration >= 0):
-            raise ConfigError(f"must be >= 0, got {step.duration}", where=where,
-                              item=f"step {i} ({step.action})", field="duration")
         if step.action == "move":
-            if len(step.position) != 3:
-                raise ConfigError("needs [x, y, z]", where=where, item=f"step {i} (move)",
-                                  field="position")
             add(step.duration, step.position)
             state["spot"] = None
         elif step.action == "approach":
@@ -223,18 +243,11 @@ def compile_hand_script(config: HandConfig, spot_of, *, where: str = "hand.scrip
                 state["spot"] = (p, n)
                 add(step.duration, p + step.standoff * n)
             p, n = need_spot(i, step)
-            if len(step.breaks) != max(len(step.taps) - 1, 0):
-                raise ConfigError(f"needs {max(len(step.taps) - 1, 0)} breaks for "
-                                  f"{len(step.taps)} taps, got {len(step.breaks)}",
-                                  where=where, item=f"step {i} (tap)", field="breaks")
             out = p + step.standoff * n
             deep = p - press_depth(step) * n
             if np.linalg.norm(points[-1] - out) > 1e-9:
                 add(0.05, out)
             for k, length in enumerate(step.taps):
-                if length <= 2 * TAP_RAMP:
-                    raise ConfigError(f"a tap must last more than {2 * TAP_RAMP} s, got {length}",
-                                      where=where, item=f"step {i} (tap)", field="taps")
                 add(TAP_RAMP, deep)
                 add(length - 2 * TAP_RAMP, deep)
                 add(TAP_RAMP, out)
