@@ -1,0 +1,22 @@
+"""Fixtures for every test."""
+
+import can
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def no_bus_left_open(monkeypatch):
+    """Fails a test that leaves a python-can bus open (and closes it)."""
+    created: list[can.BusABC] = []
+    original = can.BusABC.__init__
+
+    def tracking_init(self, *args, **kwargs):
+        created.append(self)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(can.BusABC, "__init__", tracking_init)
+    yield
+    leaked = [bus for bus in created if not bus._is_shutdown]
+    for bus in leaked:
+        bus.shutdown()
+    assert not leaked, f"buses left open: {[bus.channel_info for bus in leaked]}"
