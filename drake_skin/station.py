@@ -150,7 +150,9 @@ def add_robot_and_scene(builder: DiagramBuilder, scenario: Scenario):
 def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -> Diagram:
     """The robot side: simulated (MultibodyPlant) or, with ``hardware``, the real robot."""
     if hardware:
-        raise NotImplementedError("the hardware station is built in drake_skin.hardware")
+        from drake_skin.hardware import build_hardware_station
+
+        return build_hardware_station(scenario)
     builder = DiagramBuilder()
     # 1. Plant, scene graph, robot model, obstacles, hand; finalize; initial pose.
     plant, scene_graph, robot = add_robot_and_scene(builder, scenario)
