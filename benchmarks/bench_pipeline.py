@@ -1,0 +1,238 @@
+"""The whole pipeline: control tick, closed-loop cost against the plant, latency, memory.
+
+1. ``tick``: one tick of the whole controller diagram (frames → mapper → modes →
+   aggregator → Jᵀ → controller) with all 45 segments pressed, each sending a
+   frame every tick (worst case), stepped by a Simulator.  Goal ≤ 100 µs median.
+2. ``closed_loop``: wall time of the Push scenario (the full diagram) against
+   the plant alone (same model, same hand and contacts, the robot held by
+   constant set-points, no skin, no controller) in the same run.  Goal: ratio ≤ 1.5.
+3. ``latency``: simulated time from the first frame that reports a contact to the
+   first non-zero command, for a segment in an immediate mode (Obstacle) and in
+   Push (which holds a new press back for the alphabet's pulse length by design).
+   Goal (immediate): ≤ one control period plus one frame interval.
+4. ``memory``: peak RSS of a 60 s simulated run and its growth from 10 s to 60 s.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from benchmarks.runner import Row
+from drake_skin.builder import build_controller, build_diagram
+from drake_skin.can_frames import FrameList, SkinFrameCodec
+from drake_skin.can_sources import FrameSource
+from drake_skin.scenario import load_scenario
+from drake_skin.segments import bilinear
+from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
+from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
+
+TICK_GOAL_US = 100.0
+
+
+class _AllPressed(FrameSource):
+    """Every segment pressed at its patch centre, one frame each, every tick."""
+
+    def __init__(self, layout, period: float = 1e-3):
+        super().__init__(period)
+        self._codec = SkinFrameCodec(can_ids=layout.can_ids)
+        n = layout.num_segments
+        u = bilinear(layout.voltages, np.full(n, 0.45), np.full(n, 0.55))
+        self._u, self._up = u, layout.tare + 5.0 / layout.k_press
+        self._can_ids = layout.can_ids
+        self._counter = 0
+
+    def _poll(self, context, state):
+        self._counter = (self._counter + 1) % 16
+        n = len(self._can_ids)
+        return FrameList(self._codec.encode_batch(
+            self._can_ids, self._u[:, 0], self._u[:, 1], self._up, np.full(n, self._counter),
+            np.zeros(n, int), context.get_time()))
+
+
+def _tick_diagram(scenario):
+    layout = load_layout(scenario)
+    builder = DiagramBuilder()
+    controller = builder.AddSystem(build_controller(scenario, layout=layout))
+    source = builder.AddSystem(_AllPressed(layout))
+    builder.Connect(source.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
+    q0 = initial_robot_positions(scenario)
+    state = builder.AddSystem(ConstantVectorSource(np.concatenate([q0, np.zeros(13)])))
+    builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
+    return builder.Build(), source
+
+
+def bench_tick() -> list[Row]:
+    scenario = load_scenario()
+    diagram, source = _tick_diagram(scenario)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
+    dt = scenario.controller.period
+    samples = []
+    t = simulator.get_context().get_time()
+    for _ in range(7):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            t += dt
+            simulator.AdvanceTo(t)
+        samples.append((time.perf_counter() - t0) / 200)
+    median_us = float(np.median(samples) * 1e6)
+    # The frame source's own cost, to subtract: encoding 45 frames per tick.
+    t0 = time.perf_counter()
+    ctx = source.CreateDefaultContext()
+    for _ in range(200):
+        source._poll(ctx, None)
+    source_us = (time.perf_counter() - t0) / 200 * 1e6
+    controller_us = median_us - source_us
+    return [
+        Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
+            controller_us <= TICK_GOAL_US,
+            f"controller diagram per 1 ms tick (Simulator step minus the test source's "
+            f"{source_us:.0f} us encoding 45 frames)"),
+        Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%", "<= 10 %",
+            controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
+    ]
+
+
+def _plant_alone(scenario):
+    builder = DiagramBuilder()
+    plant, _, robot = add_robot_and_scene(builder, scenario)
+    q0 = initial_robot_positions(scenario)
+    from drake_skin.station import ActuatorCommandMux
+
+    actuated = [plant.get_joint(plant.get_joint_actuator(a).joint().index()).name()
+                for a in plant.GetJointActuatorIndices(robot)]
+    mux = builder.AddSystem(ActuatorCommandMux(actuated))
+    for port, value in ((mux.base_input, np.concatenate([q0[:3], np.zeros(3)])),
+                        (mux.arm_input, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
+                        (mux.gripper_input, [scenario.robot.gripper_opening])):
+        src = builder.AddSystem(ConstantVectorSource(value))
+        builder.Connect(src.get_output_port(), port)
+    builder.Connect(mux.output, plant.get_desired_state_input_port(robot))
+    if scenario.hand.enabled:
+        from pydrake.systems.primitives import TrajectorySource
+
+        from drake_skin.sim_hand import compile_hand_script, make_spot_resolver
+
+        trajectory = compile_hand_script(scenario.hand,
+                                         make_spot_resolver(plant, load_layout(scenario), robot))
+        script = builder.AddSystem(TrajectorySource(trajectory, output_derivative_order=1))
+        builder.Connect(script.get_output_port(),
+                        plant.get_desired_state_input_port(plant.GetModelInstanceByName("hand")))
+    return builder.Build()
+
+
+def _wall(diagram, duration: float) -> float:
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    t0 = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    return time.perf_counter() - t0
+
+
+def bench_closed_loop() -> list[Row]:
+    scenario = load_scenario("push")
+    duration = min(scenario.duration, 3.0)
+    full = min(_wall(build_diagram(scenario).diagram, duration) for _ in range(2))
+    plant = min(_wall(_plant_alone(scenario), duration) for _ in range(2))
+    ratio = full / plant
+    return [
+        Row("closed_loop/push_real_time_factor", duration / full, "x realtime", "", None,
+            f"{duration:g} s of the push scenario, whole diagram, best of 2"),
+        Row("closed_loop/plant_alone_real_time_factor", duration / plant, "x realtime", "",
+            None, "same model, hand and contacts, robot held, no skin/controller"),
+        Row("closed_loop/ratio_to_plant", ratio, "x", "<= 1.5", ratio <= 1.5,
+            "wall time of the whole diagram / the plant alone"),
+    ]
+
+
+def _latency(mode: str) -> float:
+    scenario = load_scenario("push", overrides=f"{{modes: {{initial: {{default: {mode}}}}}}}")
+    built = build_diagram(scenario)
+    simulator = Simulator(built.diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    d = built.diagram
+    first_contact = first_command = None
+    t, dt = 0.0, scenario.controller.period
+    while t < 2.0 and first_command is None:
+        t += dt
+        simulator.AdvanceTo(t)
+        if first_contact is None and d.GetOutputPort("skin.contacts").Eval(context).active.any():
+            first_contact = t
+        if first_contact is not None:
+            v = d.GetOutputPort("arm.desired_state").Eval(context)[8:]
+            if np.any(np.abs(v) > 0):
+                first_command = t
+    if first_contact is None or first_command is None:
+        return float("nan")
+    return first_command - first_contact
+
+
+def bench_latency() -> list[Row]:
+    scenario = load_scenario("push")
+    frame = scenario.sim_skin.min_interval
+    goal = scenario.controller.period + frame
+    immediate = _latency_immediate()
+    push = _latency("PUSH")
+    return [
+        Row("latency/touch_to_command_immediate", immediate * 1e3, "ms",
+            f"<= {goal * 1e3:g} ms", bool(immediate <= goal + 1e-9),
+            "mapper reports contact -> first non-zero arm velocity command (no hold-back)"),
+        Row("latency/touch_to_command_push", push * 1e3, "ms", "", None,
+            "Push holds a new press back for the alphabet's pulse (250 ms) by design"),
+    ]
+
+
+def _latency_immediate() -> float:
+    # Push law, but PUSH made an immediate mode: the pipeline's own latency.
+    scenario = load_scenario("push", overrides="{modes: {immediate_modes: [PUSH]}}")
+    built = build_diagram(scenario)
+    simulator = Simulator(built.diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    d = built.diagram
+    first_contact = None
+    t, dt = 0.0, scenario.controller.period
+    while t < 2.0:
+        t += dt
+        simulator.AdvanceTo(t)
+        if first_contact is None and d.GetOutputPort("skin.contacts").Eval(context).active.any():
+            first_contact = t
+        if first_contact is not None:
+            v = d.GetOutputPort("arm.desired_state").Eval(context)[8:]
+            if np.any(np.abs(v) > 0):
+                return t - first_contact
+    return float("nan")
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def bench_memory() -> list[Row]:
+    scenario = load_scenario("push", overrides="{duration: 60.0}")
+    built = build_diagram(scenario)
+    simulator = Simulator(built.diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(10.0)
+    rss10 = _rss_mb()
+    simulator.AdvanceTo(60.0)
+    rss60 = _rss_mb()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    growth = (rss60 - rss10) / rss10 * 100.0
+    return [
+        Row("memory/peak_rss_60s_run", peak, "MB", "", None, "whole process (benchmarks too)"),
+        Row("memory/rss_growth_10s_to_60s", growth, "%", "<= 3 %", growth <= 3.0,
+            f"RSS {rss10:.0f} MB after 10 s, {rss60:.0f} MB after 60 s of simulated time"),
+    ]
