@@ -18,6 +18,7 @@ event-driven protocol (:class:`drake_skin.skin_protocol.SkinTransmitter`):
 pressed segments at their maximum rate, idle ones as keep-alives.
 """
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,6 +71,41 @@ class SkinTruth:
     lam_alpha: np.ndarray  # (N, 2)
 
 
+NOISE_TABLE_SIZE = 1 << 16
+
+
+class _NoiseStream:
+    """Seeded standard-normal samples read in order from a fixed table (cheap to copy)."""
+
+    __slots__ = ("position", "table")
+
+    def __init__(self, table: np.ndarray, position: int = 0):
+        self.table, self.position = table, position
+
+    def take(self, shape) -> np.ndarray:
+        n = int(np.prod(shape))
+        idx = (self.position + np.arange(n)) % len(self.table)
+        self.position = (self.position + n) % len(self.table)
+        return self.table[idx].reshape(shape)
+
+
+class _SkinState:
+    """The simulated skin's abstract state; Drake copies it every tick, so keep that cheap."""
+
+    __slots__ = ("frames", "noise", "transmitter", "truth")
+
+    def __init__(self, transmitter, noise, frames, truth):
+        self.transmitter, self.noise, self.frames, self.truth = transmitter, noise, frames, truth
+
+    def __deepcopy__(self, memo) -> "_SkinState":
+        tx = copy.copy(self.transmitter)
+        for name in ("last_sent", "counter", "idle", "sent_count"):
+            setattr(tx, name, getattr(tx, name).copy())
+        # Frames and truth are never changed once stored: share them.
+        return _SkinState(tx, _NoiseStream(self.noise.table, self.noise.position),
+                          self.frames, self.truth)
+
+
 def distort_quads(nominal: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Nominal quads (N, 4, 2) moved by N(0, σ) per corner, kept valid and in 0–5 V."""
     true = nominal.copy()
@@ -101,7 +137,8 @@ class SimulatedSkin(LeafSystem):
         self.true_k_press = layout.k_press * (1.0 + config.k_press_spread * rng.standard_normal(n))
         self.true_tare = np.clip(layout.tare + config.tare_spread * rng.standard_normal(n),
                                  0.0, 1.0)
-        self._noise_seed = int(rng.integers(2**31))
+        self._noise_table = np.random.default_rng(int(rng.integers(2**31))).standard_normal(
+            NOISE_TABLE_SIZE)
         # Geometry id → segment index, and each segment's body index.
         inspector = scene_graph.model_inspector()
         self._segment_of_geometry = {}
@@ -141,10 +178,9 @@ class SimulatedSkin(LeafSystem):
         n = self._layout.num_segments
         return SkinTruth(np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)))
 
-    def _initial_state(self) -> dict:
-        return {"transmitter": SkinTransmitter(self._layout.num_segments, self._transmit),
-                "rng": np.random.default_rng(self._noise_seed),
-                "frames": FrameList(), "truth": self._empty_truth()}
+    def _initial_state(self) -> _SkinState:
+        return _SkinState(SkinTransmitter(self._layout.num_segments, self._transmit),
+                          _NoiseStream(self._noise_table), FrameList(), self._empty_truth())
 
     def _on_initialize(self, context, state):
         state.get_mutable_abstract_state(self._state).set_value(self._initial_state())
@@ -208,21 +244,21 @@ class SimulatedSkin(LeafSystem):
         s = state.get_mutable_abstract_state(self._state).get_mutable_value()
         truth = self.feel(self.contact_input.Eval(context), self.poses_input.Eval(context))
         pressed = truth.pressed & ~self._dead
-        transmitter: SkinTransmitter = s["transmitter"]
+        transmitter: SkinTransmitter = s.transmitter
         idx = transmitter.step(context.get_time(), pressed)
         idx = idx[~self._dead[idx]]
         frames = FrameList()
         if len(idx):
-            frames = self._encode(idx, truth, pressed, s["rng"], transmitter, context.get_time())
-        s["frames"], s["truth"] = frames, truth
+            frames = self._encode(idx, truth, pressed, s.noise, transmitter, context.get_time())
+        s.frames, s.truth = frames, truth
 
-    def _encode(self, idx, truth, pressed, rng, transmitter, t) -> FrameList:
+    def _encode(self, idx, truth, pressed, noise: _NoiseStream, transmitter, t) -> FrameList:
         cfg = self._config
         la = np.where(pressed[idx, None], truth.lam_alpha[idx], 0.5)
         u = bilinear(self.true_voltages[idx], la[:, 0], la[:, 1])
-        u = u + cfg.voltage_noise * rng.standard_normal(u.shape)
+        u = u + cfg.voltage_noise * noise.take(u.shape)
         up = (self.true_tare[idx] + np.where(pressed[idx], truth.force[idx], 0.0)
-              / self.true_k_press[idx] + cfg.pressure_noise * rng.standard_normal(len(idx)))
+              / self.true_k_press[idx] + cfg.pressure_noise * noise.take(len(idx)))
         saturated = (up >= V_MAX) | np.any(u >= V_MAX, axis=1) | np.any(u <= V_MIN, axis=1)
         u, up = np.clip(u, V_MIN, V_MAX), np.clip(up, V_MIN, V_MAX)
         status = (np.where(saturated, int(Status.SATURATED), 0)
@@ -233,7 +269,7 @@ class SimulatedSkin(LeafSystem):
     # ---------------------------------------------------------------- outputs
 
     def _calc_frames(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value()["frames"])
+        output.set_value(context.get_abstract_state(self._state).get_value().frames)
 
     def _calc_truth(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value()["truth"])
+        output.set_value(context.get_abstract_state(self._state).get_value().truth)

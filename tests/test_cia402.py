@@ -105,11 +105,12 @@ def test_controlwords_for_stop_disable_and_fault():
     assert _transition(State.SWITCHED_ON, CW_QUICK_STOP, True) is State.SWITCH_ON_DISABLED
     assert next_controlword(State.OPERATION_ENABLED, Goal.DISABLED, 0) == CW_SHUTDOWN
     assert _transition(State.OPERATION_ENABLED, CW_SHUTDOWN, True) is State.READY_TO_SWITCH_ON
-    # A fault is not reset unless asked, and then by a rising edge of bit 7 only.
+    # A fault is not reset unless asked; then bit 7 rises and is held while the drive
+    # is in FAULT (a drive sampling once per cycle cannot miss the edge).
     assert next_controlword(State.FAULT, Goal.ENABLED, 0) == CW_SHUTDOWN
     assert next_controlword(State.FAULT, Goal.ENABLED, 0, reset_fault=True) == CW_FAULT_RESET
     assert next_controlword(State.FAULT, Goal.ENABLED, CW_FAULT_RESET,
-                            reset_fault=True) == CW_SHUTDOWN
+                            reset_fault=True) == CW_FAULT_RESET
     # An unsupported mode of operation never reaches OPERATION_ENABLED.
     assert _transition(State.SWITCHED_ON, CW_ENABLE_OPERATION, False) is State.SWITCHED_ON
 

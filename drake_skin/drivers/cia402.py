@@ -148,7 +148,9 @@ def next_controlword(state: State, goal: Goal, previous: int, *,
     """The controlword that moves a drive in ``state`` one step towards ``goal``.
 
     A drive in FAULT stays there unless ``reset_fault`` (the master arms it once
-    per explicit enable): then bit 7 rises, which is the fault reset.
+    per explicit enable): then bit 7 rises, which is the fault reset, and stays
+    high while the drive is in FAULT, so a drive that samples its controlword
+    once per cycle cannot miss it; any other goal lowers it again.
     """
     if goal is Goal.QUICK_STOP:
         return CW_QUICK_STOP
@@ -156,7 +158,7 @@ def next_controlword(state: State, goal: Goal, previous: int, *,
         return CW_DISABLE_VOLTAGE if state is State.QUICK_STOP_ACTIVE else CW_SHUTDOWN
     # Goal.ENABLED
     if state is State.FAULT:
-        return CW_FAULT_RESET if reset_fault and not previous & CW_FAULT_RESET else CW_SHUTDOWN
+        return CW_FAULT_RESET if reset_fault else CW_SHUTDOWN
     return {
         State.SWITCH_ON_DISABLED: CW_SHUTDOWN,
         State.READY_TO_SWITCH_ON: CW_SWITCH_ON,
@@ -285,6 +287,7 @@ class Cia402Drive:
         self.goal = Goal.DISABLED
         self._controlword = CW_SHUTDOWN
         self._reset_armed = False
+        self._reset_rearm = False
         self._lock = threading.Lock()
         self._feedback = AxisFeedback()
         self._tpdo_stamps = [-math.inf, -math.inf]
@@ -414,6 +417,9 @@ class Cia402Drive:
         """Requests OPERATION_ENABLED; a drive in FAULT gets one fault reset first."""
         self.goal = Goal.ENABLED
         self._reset_armed = True
+        # Bit 7 still high from an earlier reset: drop it for one cycle, so this
+        # request makes a new rising edge.
+        self._reset_rearm = bool(self._controlword & CW_FAULT_RESET)
 
     def disable(self) -> None:
         """Requests READY_TO_SWITCH_ON (power stage off)."""
@@ -432,14 +438,14 @@ class Cia402Drive:
         """
         state = self.feedback().state
         cw = next_controlword(state, self.goal, self._controlword,
-                              reset_fault=self._reset_armed)
-        if cw & CW_FAULT_RESET:
-            self._reset_armed = False  # one reset per enable request
-            with self._lock:
+                              reset_fault=self._reset_armed and not self._reset_rearm)
+        self._reset_rearm = False
+        if cw & CW_FAULT_RESET and not self._controlword & CW_FAULT_RESET:
+            with self._lock:  # the reset's rising edge: the old fault's EMCYs are history
                 self._emcy.clear()
-        elif self._reset_armed and state is not State.FAULT and self.goal is Goal.ENABLED \
-                and state is not State.FAULT_REACTION_ACTIVE:
-            self._reset_armed = False  # nothing to reset
+        if self._reset_armed and state not in (State.FAULT, State.FAULT_REACTION_ACTIVE) \
+                and self.goal is Goal.ENABLED:
+            self._reset_armed = False  # reset done (or nothing to reset): one per enable
         self._controlword = cw
         if self.goal is not Goal.ENABLED or state is not State.OPERATION_ENABLED:
             target = self.feedback().position if self.mode == CYCLIC_SYNC_POSITION else 0
