@@ -1,0 +1,889 @@
+"""Self-collision avoidance in the skin's force paradigm (paper section 8).
+
+"A collision detection system is running in the background.  Potential
+self-collisions are detected by the system before the arm moves.  The collision
+detection system and the tactile interaction system are based on the same
+principle of generating forces acting on the robot."  Two systems do this, both
+evaluated from the *measured* robot state only (they run on hardware too), on
+the controller's own model of the robot (:class:`RobotCollisionModel`: a
+MultibodyPlant + SceneGraph of the robot alone, one Diagram built once, by
+default with one convex hull per link of its core and skin patches -- the same
+distances as the detailed geometry on this robot, 3-7 times cheaper):
+
+1. :class:`SelfCollisionWrenches` -- repulsive *virtual* forces.  For every pair
+   of robot links whose geometries (link cores and skin patches) come closer
+   than ``d_influence``, the closest pair of their geometries gives one force of
+   magnitude :func:`repulsion_magnitude` on each link at its witness point,
+   along the separating direction (A is pushed away from B and B from A).  The
+   result is a :class:`~drake_skin.signals.LinkWrenches` value of the skin's
+   form (control point = mean of the link's witness points, moment about it,
+   link frame) which :class:`~drake_skin.jacobian_torque.JacobianTransposeTorque`
+   superimposes with the skin's wrenches, exactly like a touch.
+
+   Force law (a saturated FIRAS-type repulsion)::
+
+       f(d) = min(gain * (1/d - 1/d_influence), force_max)   for 0 < d < d_influence
+       f(d) = 0                                              for d >= d_influence
+       f(d) = force_max                                      for d <= 0 (penetration)
+
+   It is continuous at ``d_influence`` (a pair entering the influence zone
+   feels no jolt), grows without bound as ``d -> 0`` before the saturation, and
+   is bounded by ``force_max`` so one pair cannot swamp the controller's limits.
+   With the defaults (gain 0.5 N m, 4 cm, 40 N): 4.2 N at 3 cm, 12.5 N at 2 cm,
+   saturated below 9.4 mm.  One force per *link pair* (the pair's closest
+   geometries), not per geometry pair, so the gain does not depend on how many
+   skin patches a link carries.  The two forces of a pair are equal and
+   opposite along the line through the witness points, so they exert no
+   generalized force on the platform's x / y / yaw (or any joint proximal to
+   both links): only the joints between the two links move.
+
+2. :class:`SelfCollisionGuard` -- the pre-command check ("detected before the
+   arm moves").  Between the controller and the station: each control tick it
+   predicts the configuration the arm command leads to within ``lookahead``
+   seconds and, if any two links would come closer than ``d_min`` (plus a
+   small margin on the set-point for the drive's compliance), scales the
+   command down (bisection on a factor s in [0, 1]) until they do not.
+
+   The two are complementary: the repulsion is a soft cushion that a strong
+   push can overpower (its force saturates; the skin's Push command does not
+   stop growing with the pressure), the guard is the hard limit.  In the
+   bundled ``self_collision`` scenario the repulsion alone keeps the upper arm
+   13.6 mm from the platform, the guard alone or both 20.7 mm, nothing 6.0 mm.
+
+Which pairs.  Drake already filters geometries of one body (a skin patch and its
+own link core; with link hulls there is one geometry per link anyway) and of
+joint-adjacent bodies.  Of the remaining pairs, those
+inside the gripper (``arm_link8`` vs. each finger: 4 cm apart at every
+configuration, the palm in between; finger vs. finger: the pads close on each
+other by design) are excluded by a collision filter on the model
+(``SelfCollisionConfig.ignored_pairs``).  Measured on the bundled robot with
+the default arm pose ``[0, 0.6, 0, 1.2, 0, 0.6, 0, 0]``: the closest remaining
+pair is ``arm_link3`` vs. ``arm_link5`` (upper arm vs. forearm across the
+elbow) at 43.1 mm, then ``arm_link7`` vs. ``gripper_palm`` at 60 mm and
+``arm_link5`` vs. ``arm_link7`` at 71.8 mm.  Hence ``d_influence`` = 4 cm: at
+the default pose nothing is inside it, so a robot at rest feels no
+self-collision force (an 8 cm zone would push the elbow open at start).
+Those "i, i+2" pairs across a short link are *not* excluded: folding the joint
+between them does bring them into contact within the joint limits (e.g.
+``arm_link7`` / ``gripper_palm`` penetrate at ``arm_joint8`` = 2 rad).
+
+Rates and cost (2 cores, drake 1.51.1, ``benchmarks/bench_self_collision.py``):
+one query with a 4 cm range costs 23 µs (nothing near) to 31 µs (two pairs
+near) on the link hulls, 74-218 µs on the detailed 57 geometries; turning its
+result into wrenches adds up to about 140 µs of Python when pairs are near.
+The repulsion is queried every ``query_period`` (default 2 ms, every second
+control tick) and held in state in between: its closed loop is slow (a time
+constant of about 0.1 s at 2 cm with the default gains), so the hold costs
+nothing in behaviour and halves the cost.  The guard decides every tick: one
+query when nothing is near (the common case, 57 µs per tick in all), two near
+a collision, up to ``2 (bisection_steps + 2)`` on a tick it scales, none while
+it holds.  Closed loop, CPU time of a whole simulation with and without
+self-collision avoidance: +12 % on ``push``, +17 % on ``self_collision``.
+"""
+
+# No ``from __future__ import annotations``: yaml_load_typed needs real field types.
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+from pathlib import Path
+
+import numpy as np
+from pydrake.common import MemoryFile
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    Box,
+    CollisionFilterDeclaration,
+    Convex,
+    Cylinder,
+    GeometrySet,
+    InMemoryMesh,
+    ProximityProperties,
+    Role,
+    SceneGraph,
+    Sphere,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import (
+    BasicVector,
+    Context,
+    DiagramBuilder,
+    DiscreteValues,
+    LeafSystem,
+    State,
+)
+
+from drake_skin import robot_model
+from drake_skin.errors import ConfigError
+from drake_skin.signals import (
+    ARM_JOINTS,
+    ARM_SLICE,
+    NUM_ARM_JOINTS,
+    NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_ROBOT_STATE,
+    LinkWrenches,
+)
+from drake_skin.wrench_aggregator import aggregate_link_wrenches
+
+PORT_SELF_COLLISION_WRENCHES = "self_collision.link_wrenches"
+PORT_SELF_COLLISION_DISTANCE = "self_collision.distance"
+PORT_SELF_COLLISION_STATUS = "self_collision.status"
+
+
+# --------------------------------------------------------------------------- config
+
+
+def _default_ignored_pairs() -> list[list[str]]:
+    return [["arm_link8", "finger_left"], ["arm_link8", "finger_right"],
+            ["finger_left", "finger_right"]]
+
+
+@dataclass
+class SelfCollisionConfig:
+    """Self-collision avoidance: repulsive wrenches and the pre-command guard.
+
+    YAML-loadable (``Scenario.self_collision``); see the module docstring for
+    the force law and for why the defaults are what they are.
+    """
+
+    # Add self-collision avoidance to the controller at all (false: the
+    # controller is exactly the skin pipeline).
+    enabled: bool = True
+    # Add the repulsive wrenches (an input of the J^T system).
+    repulsion: bool = True
+    # Add the pre-command guard between the P-controller and the station.
+    guard: bool = True
+    # [m] link pairs closer than this feel a repulsive force.
+    d_influence: float = 0.04
+    # [N m] gain k of f = k (1/d - 1/d_influence).
+    gain: float = 0.5
+    # [N] saturation of the repulsive force of one link pair.
+    force_max: float = 40.0
+    # [s] period of the repulsion's distance query (result held in between).
+    query_period: float = 2e-3
+    # [m] the guard keeps every link pair at least this far apart.
+    d_min: float = 0.02
+    # [m] extra distance the guard keeps on the *set-point*, so that an external
+    # push deflecting the arm through its drive's stiffness (about 0.1 mm per
+    # 10 N m on arm_joint2) does not bring the measured configuration below d_min.
+    compliance_margin: float = 0.001
+    # [s] horizon of the guard's prediction: the set-point's motion of a tick is
+    # extrapolated this far beyond the tick.
+    lookahead: float = 0.01
+    # Bisection steps of the guard's scale factor (resolution 2^-steps).
+    bisection_steps: int = 4
+    # [rad/s] after the guard has held the command back, the issued set-point
+    # rejoins the controller's at most this much faster than the command moves.
+    recovery_speed: float = 0.5
+    # Query one convex hull per link (its core + skin patches) instead of the
+    # detailed geometry: the same distances here, several times cheaper.
+    link_hulls: bool = True
+    # Link pairs never considered (pairs inside the gripper, see the module docstring).
+    ignored_pairs: list[list[str]] = field(default_factory=_default_ignored_pairs)
+
+
+def validate_self_collision_config(config: SelfCollisionConfig, *,
+                                   where: str = "self_collision") -> None:
+    """Raise :class:`ConfigError` for a value that cannot work (sign, order, size)."""
+
+    def need(ok: bool, fld: str, message: str) -> None:
+        if not ok:
+            raise ConfigError(message, where=where, field=fld)
+
+    def positive(name: str) -> None:
+        value = getattr(config, name)
+        need(math.isfinite(value) and value > 0, name, f"must be > 0, got {value!r}")
+
+    for name in ("d_influence", "query_period", "d_min", "recovery_speed"):
+        positive(name)
+    for name in ("gain", "force_max", "lookahead", "compliance_margin"):
+        value = getattr(config, name)
+        need(math.isfinite(value) and value >= 0, name, f"must be >= 0, got {value!r}")
+    need(config.d_min <= config.d_influence, "d_min",
+         f"must not exceed d_influence ({config.d_influence}), got {config.d_min}")
+    need(config.bisection_steps >= 1, "bisection_steps",
+         f"must be >= 1, got {config.bisection_steps}")
+    for i, pair in enumerate(config.ignored_pairs):
+        need(len(pair) == 2, "ignored_pairs", f"entry {i} needs 2 link names, got {pair}")
+
+
+# --------------------------------------------------------------------------- math
+
+
+def repulsion_magnitude(distance, d_influence: float, gain: float,
+                        force_max: float) -> np.ndarray:
+    """The repulsive force [N] of a link pair at signed distance ``distance`` [m].
+
+    ``min(gain (1/d - 1/d_influence), force_max)`` inside the influence zone,
+    0 at and beyond ``d_influence``, ``force_max`` at contact or penetration
+    (d <= 0; 0 if ``gain`` is 0); NaN distances give 0.  Vectorised over ``distance``.
+    """
+    d = np.asarray(distance, dtype=float)
+    ramp = gain * (1.0 / np.maximum(d, 1e-12) - 1.0 / d_influence)
+    contact = force_max if gain > 0.0 else 0.0  # the limit d -> 0+
+    f = np.where(d <= 0.0, contact, np.minimum(ramp, force_max))
+    return np.where((d < d_influence) & ~np.isnan(d), f, 0.0)
+
+
+def closest_per_link_pair(link_a: np.ndarray, link_b: np.ndarray,
+                          distance: np.ndarray) -> np.ndarray:
+    """Indices of the closest geometry pair of every unordered link pair.
+
+    ``link_a``, ``link_b`` (P,) int: the links of each geometry pair;
+    ``distance`` (P,).  Returns the indices (into P) of the minimum-distance
+    entry of each distinct ``{link_a, link_b}``, ordered by link pair.
+    """
+    lo = np.minimum(link_a, link_b)
+    hi = np.maximum(link_a, link_b)
+    order = np.lexsort((distance, hi, lo))
+    key = lo[order] * (int(max(hi.max(initial=0), lo.max(initial=0))) + 1) + hi[order]
+    first = np.ones(len(order), bool)
+    first[1:] = key[1:] != key[:-1]
+    return order[first]
+
+
+def pair_point_forces(magnitude: np.ndarray, nhat_BA_W: np.ndarray, R_WA: np.ndarray,
+                      R_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two forces of each pair, in their links' frames: ``(F_A (P, 3), F_B (P, 3))``.
+
+    ``nhat_BA_W`` is the unit separating direction (from B toward A, world);
+    A is pushed along it, B against it: ``F_A = f R_WA^T n``, ``F_B = -f R_WB^T n``.
+    """
+    f_W = magnitude[:, None] * nhat_BA_W
+    return np.einsum("pji,pj->pi", R_WA, f_W), -np.einsum("pji,pj->pi", R_WB, f_W)
+
+
+def link_wrenches_from_point_forces(num_links: int, link: np.ndarray, point: np.ndarray,
+                                    force: np.ndarray
+                                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point forces on links to per-link ``(p (L, 3), [M; F] (L, 6), active (L,))``.
+
+    ``link`` (K,) the link index of each force, ``point`` / ``force`` (K, 3) in
+    that link's frame.  Control point = mean of the link's points, moment about
+    it (eqs. 10-13 of the paper, as for the skin).
+    """
+    incidence = np.zeros((num_links, len(link)))
+    incidence[link, np.arange(len(link))] = 1.0
+    return aggregate_link_wrenches(incidence, point, force, np.ones(len(link), bool))
+
+
+def largest_safe_scale(is_safe: Callable[[float], bool], steps: int) -> float:
+    """Largest scale s in [0, 1] with ``is_safe(s)``, by bisection.
+
+    Tries s = 1 first; assumes s = 0 is safe (the caller makes it so).  With
+    ``steps`` bisection steps the result is within ``2**-steps`` below the
+    boundary for a predicate that switches once along [0, 1]; otherwise it is
+    still a safe s (the bisection keeps a safe lower end), never an unsafe one.
+    """
+    if is_safe(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        if is_safe(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def distance_slack(joint_reach: np.ndarray, q_error: np.ndarray) -> float:
+    """Bound on how much any link-pair distance can differ between two arm
+    configurations ``q_error`` apart (the guard's measured vs. set-point checks).
+
+    Joint i moves only the bodies outboard of it, each point at most
+    ``joint_reach[i] |dq_i|`` (its distance from the joint, bounded over every
+    configuration), so a point moves at most ``sum_i joint_reach[i] |dq_i|``
+    along the straight joint-space path and a distance between two links
+    changes by at most twice that.
+    """
+    return 2.0 * float(np.abs(q_error) @ joint_reach)
+
+
+# --------------------------------------------------------------------------- model
+
+
+@dataclass
+class LinkPairDistances:
+    """The closest geometry pair of each link pair within range (P pairs).
+
+    Points are in their link's frame; ``normal`` is Drake's ``nhat_BA_W``, the
+    unit direction from B toward A in the world; ``rotation_a`` / ``rotation_b``
+    the link orientations ``R_WA`` / ``R_WB``.
+    """
+
+    link_a: np.ndarray  # (P,) int: index into RobotCollisionModel.body_names
+    link_b: np.ndarray  # (P,) int
+    distance: np.ndarray  # (P,) signed distance [m] (< 0: penetration)
+    point_a: np.ndarray  # (P, 3) witness point on A, A's frame
+    point_b: np.ndarray  # (P, 3) witness point on B, B's frame
+    normal: np.ndarray  # (P, 3) nhat_BA_W: unit direction from B toward A, world
+    rotation_a: np.ndarray  # (P, 3, 3) R_WA
+    rotation_b: np.ndarray  # (P, 3, 3) R_WB
+
+    @classmethod
+    def empty(cls) -> "LinkPairDistances":
+        z3 = np.zeros((0, 3))
+        return cls(np.zeros(0, int), np.zeros(0, int), np.zeros(0), z3, z3.copy(), z3.copy(),
+                   np.zeros((0, 3, 3)), np.zeros((0, 3, 3)))
+
+
+def _shape_vertices(shape, segments: int = 48) -> np.ndarray:
+    """(K, 3) points whose convex hull contains ``shape`` (in its own frame)."""
+    if isinstance(shape, Box):
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        return corners * (0.5 * shape.size())
+    if isinstance(shape, Cylinder):
+        # A circumscribed polygon, so the hull contains the cylinder.
+        angle = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+        radius = shape.radius() / np.cos(np.pi / segments)
+        ring = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+        half = 0.5 * shape.length()
+        return np.vstack([np.column_stack([ring, np.full(segments, z)]) for z in (-half, half)])
+    if isinstance(shape, Sphere):
+        return _shape_vertices(Box(*(2.0 * shape.radius(),) * 3))
+    if isinstance(shape, Convex):
+        hull = shape.GetConvexHull()
+        return np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+    raise ValueError("self-collision link hulls: unsupported collision shape "
+                     f"{type(shape).__name__}")
+
+
+def link_hull_vertices(model_file: str | Path | None = None) -> dict[str, np.ndarray]:
+    """Per robot body with proximity geometry: the vertices (K, 3), in the body frame,
+    whose convex hull contains all of the body's collision geometry."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+    instance = robot_model.add_robot(plant, model_file=model_file, couple_fingers=False)
+    inspector = scene_graph.model_inspector()
+    points: dict[str, list[np.ndarray]] = {}
+    for g in inspector.GetAllGeometryIds(Role.kProximity):
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+        if body.model_instance() != instance:
+            continue
+        X_BG = inspector.GetPoseInFrame(g)
+        v = _shape_vertices(inspector.GetShape(g))
+        points.setdefault(body.name(), []).append(v @ X_BG.rotation().matrix().T
+                                                  + X_BG.translation())
+    return {name: np.vstack(v) for name, v in points.items()}
+
+
+def _hull_shape(vertices: np.ndarray, name: str) -> Convex:
+    obj = "".join(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in vertices)
+    return Convex(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", f"{name}_hull.obj")))
+
+
+class RobotCollisionModel:
+    """The controller's own MultibodyPlant + SceneGraph of the robot, for self-distances.
+
+    One Diagram, built once from the robot's SDF (robot only: no obstacles, no
+    hand); each user creates its own context with :meth:`create_context` and
+    sets q on it.  Robot bodies carrying proximity geometry are the link set
+    (``body_names``, base to tip); ``ignored_pairs`` are excluded from every
+    query by a collision filter on the model.
+
+    With ``link_hulls`` (the default) each link's collision geometry -- its core
+    and its skin patches -- is replaced by one convex hull of all of it
+    (cylinders by a circumscribed 48-gon).  Every link of this robot is convex
+    as a whole, so the hull *is* the link's outer surface (distances agree with
+    the detailed model to 0.1 mm at every pose checked, never larger) and a
+    query costs 15-35 µs instead of 35-370 µs (12 geometries instead of 57).
+    """
+
+    def __init__(self, model_file: str | Path | None = None, *,
+                 ignored_pairs: list[list[str]] | None = None, link_hulls: bool = True):
+        builder = DiagramBuilder()
+        if link_hulls:
+            hulls = link_hull_vertices(model_file)
+            # Parsed without a SceneGraph: no geometry; then one hull per link.
+            plant = builder.AddSystem(MultibodyPlant(time_step=0.0))
+            scene_graph = builder.AddSystem(SceneGraph())
+            instance = robot_model.add_robot(plant, model_file=model_file, couple_fingers=False)
+            plant.RegisterAsSourceForSceneGraph(scene_graph)
+            for name, vertices in hulls.items():
+                plant.RegisterCollisionGeometry(plant.GetBodyByName(name, instance),
+                                                RigidTransform(), _hull_shape(vertices, name),
+                                                f"{name}_hull", ProximityProperties())
+            plant.Finalize()
+            builder.Connect(plant.get_geometry_pose_output_port(),
+                            scene_graph.get_source_pose_port(plant.get_source_id()))
+            builder.Connect(scene_graph.get_query_output_port(),
+                            plant.get_geometry_query_input_port())
+        else:
+            # Continuous, contact-free plant: kinematics and geometry only.
+            plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+            instance = robot_model.add_robot(plant, model_file=model_file, couple_fingers=False)
+            plant.Finalize()
+        self.link_hulls = link_hulls
+        #: proximity geometries queried (12 with link hulls, 57 detailed)
+        self.num_geometries = 0
+        inspector = scene_graph.model_inspector()
+        gids = list(inspector.GetAllGeometryIds(Role.kProximity))
+        bodies = {}  # body index -> body
+        for g in gids:
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+            if body.model_instance() == instance:
+                bodies[body.index()] = body
+        ordered = [bodies[i] for i in sorted(bodies)]
+        self.body_names: tuple[str, ...] = tuple(b.name() for b in ordered)
+        index = {b.index(): k for k, b in enumerate(ordered)}
+        self._geometry: dict = {}  # GeometryId -> (link index, R_BG, p_BG)
+        by_link: dict[str, list] = {name: [] for name in self.body_names}
+        for g in gids:
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+            if body.index() not in index:
+                continue
+            X_BG = inspector.GetPoseInFrame(g)
+            self._geometry[g] = (index[body.index()], X_BG.rotation().matrix(),
+                                 X_BG.translation())
+            by_link[body.name()].append(g)
+        self.num_geometries = len(self._geometry)
+        for a, b in (ignored_pairs if ignored_pairs is not None else _default_ignored_pairs()):
+            for name in (a, b):
+                if name not in by_link:
+                    raise ConfigError(f"no robot link {name!r} with collision geometry "
+                                      f"(links: {', '.join(self.body_names)})",
+                                      where="self_collision", field="ignored_pairs")
+            scene_graph.collision_filter_manager().Apply(
+                CollisionFilterDeclaration().ExcludeBetween(GeometrySet(by_link[a]),
+                                                             GeometrySet(by_link[b])))
+        self._frame_of_link = [plant.GetBodyFrameIdOrThrow(b.index()) for b in ordered]
+        self._body_index_of_link = [b.index() for b in ordered]
+        self.diagram = builder.Build()
+        self.plant = plant
+        self.scene_graph = scene_graph
+        self.instance = instance
+        self.num_positions = plant.num_positions(instance)
+        if self.num_positions != NUM_ROBOT_DOFS:
+            raise ValueError(f"the robot model has {self.num_positions} positions, "
+                             f"expected {NUM_ROBOT_DOFS}")
+        self.joint_reach = self._joint_reach()
+
+    def _joint_reach(self) -> np.ndarray:
+        """(8,) for each arm joint, the radius [m] around its origin that holds every
+        geometry outboard of it (oriented bounding boxes at the straight arm, which
+        maximises it for this in-line chain; + 10 %)."""
+        context = self.create_context()
+        query = self._query(context, np.zeros(self.num_positions))
+        plant_context = self.plant.GetMyContextFromRoot(context)
+        reach = np.zeros(NUM_ARM_JOINTS)
+        for i, name in enumerate(ARM_JOINTS):
+            joint = self.plant.GetJointByName(name, self.instance)
+            origin = joint.frame_on_child().CalcPoseInWorld(plant_context).translation()
+            outboard = set(self.plant.GetBodiesKinematicallyAffectedBy([joint.index()]))
+            for g, (link, _, _) in self._geometry.items():
+                if self._body_index_of_link[link] in outboard:
+                    box = query.ComputeObbInWorld(g)
+                    reach[i] = max(reach[i], np.linalg.norm(box.center() - origin)
+                                   + np.linalg.norm(box.half_width()))
+        return 1.1 * reach
+
+    def create_context(self) -> Context:
+        """A new context of the model's Diagram (owned by the caller)."""
+        return self.diagram.CreateDefaultContext()
+
+    def _query(self, context: Context, q: np.ndarray):
+        plant_context = self.plant.GetMyMutableContextFromRoot(context)
+        self.plant.SetPositions(plant_context, self.instance, q)
+        sg_context = self.scene_graph.GetMyContextFromRoot(context)
+        return self.scene_graph.get_query_output_port().Eval(sg_context)
+
+    def min_distance(self, context: Context, q: np.ndarray, max_distance: float) -> float:
+        """Smallest signed distance [m] between any two considered links at ``q``
+        (the robot's 13 positions); ``inf`` when no pair is within ``max_distance``."""
+        pairs = self._query(context, q).ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        return min((r.distance for r in pairs), default=math.inf)
+
+    def link_pair_distances(self, context: Context, q: np.ndarray,
+                            max_distance: float) -> LinkPairDistances:
+        """The closest geometry pair of every link pair within ``max_distance`` at ``q``."""
+        query = self._query(context, q)
+        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        if not pairs:
+            return LinkPairDistances.empty()
+        geometry = self._geometry
+        a_info = [geometry[r.id_A] for r in pairs]
+        b_info = [geometry[r.id_B] for r in pairs]
+        link_a = np.array([i[0] for i in a_info])
+        link_b = np.array([i[0] for i in b_info])
+        distance = np.array([r.distance for r in pairs])
+        if len(pairs) > 1 and len({frozenset(k) for k in zip(link_a.tolist(), link_b.tolist(),
+                                                               strict=True)}) < len(pairs):
+            # Several geometry pairs of one link pair (the detailed model): the closest.
+            keep = closest_per_link_pair(link_a, link_b, distance)
+            pairs = [pairs[k] for k in keep]
+            a_info = [a_info[k] for k in keep]
+            b_info = [b_info[k] for k in keep]
+            link_a, link_b, distance = link_a[keep], link_b[keep], distance[keep]
+        # Witness points from the geometry frames G to the link frames B: R_BG p + p_BG.
+        p_A = np.array([R @ r.p_ACa + p for (_, R, p), r in zip(a_info, pairs, strict=True)])
+        p_B = np.array([R @ r.p_BCb + p for (_, R, p), r in zip(b_info, pairs, strict=True)])
+        nhat = np.array([r.nhat_BA_W for r in pairs], dtype=float)
+        poses = {link: query.GetPoseInWorld(self._frame_of_link[link])
+                 for link in np.unique(np.concatenate([link_a, link_b]))}
+        R_WA = np.array([poses[k].rotation().matrix() for k in link_a])
+        R_WB = np.array([poses[k].rotation().matrix() for k in link_b])
+        # Touching shapes may leave the normal undefined: use the witness points' line.
+        bad = ~(np.abs(np.einsum("pi,pi->p", nhat, nhat) - 1.0) <= 1e-6)  # NaN is bad too
+        for k in np.flatnonzero(bad):
+            delta = poses[link_a[k]].multiply(p_A[k]) - poses[link_b[k]].multiply(p_B[k])
+            norm = np.linalg.norm(delta)
+            nhat[k] = delta / norm if norm > 1e-12 else np.nan
+        return LinkPairDistances(link_a, link_b, distance, p_A, p_B, nhat, R_WA, R_WB)
+
+
+def self_collision_wrenches(pairs: LinkPairDistances, body_names: tuple[str, ...],
+                            config: SelfCollisionConfig) -> LinkWrenches:
+    """The repulsive :class:`LinkWrenches` of the link pairs (see the module docstring).
+
+    Pairs with an undefined separating direction contribute nothing.
+    """
+    n = len(body_names)
+    ok = np.isfinite(pairs.normal).all(axis=1)
+    magnitude = repulsion_magnitude(pairs.distance[ok], config.d_influence, config.gain,
+                                    config.force_max)
+    live = magnitude > 0.0
+    if not live.any():
+        return LinkWrenches.zeros(body_names)
+    sel = np.flatnonzero(ok)[live]
+    f_A, f_B = pair_point_forces(magnitude[live], pairs.normal[sel], pairs.rotation_a[sel],
+                                 pairs.rotation_b[sel])
+    link = np.concatenate([pairs.link_a[sel], pairs.link_b[sel]])
+    point = np.concatenate([pairs.point_a[sel], pairs.point_b[sel]])
+    force = np.concatenate([f_A, f_B])
+    p, wrench, active = link_wrenches_from_point_forces(n, link, point, force)
+    return LinkWrenches(tuple(body_names), p, wrench, active)
+
+
+# --------------------------------------------------------------------------- systems
+
+
+class SelfCollisionWrenches(LeafSystem):
+    """Repulsive link wrenches between robot links, from the measured state.
+
+    .. code-block:: text
+
+                              ┌───────────────────────┐
+                              │                       ├─ self_collision.link_wrenches
+      robot.state_measured ──►│ SelfCollisionWrenches │
+                              │                       ├─ self_collision.distance
+                              └───────────────────────┘
+
+    - ``robot.state_measured`` (26): ``[q; v]`` of the robot; only q is used,
+      set on the system's own context of ``model`` (created once).
+    - ``self_collision.link_wrenches``: abstract :class:`LinkWrenches` over
+      ``model.body_names`` (a second input of the J^T system).
+    - ``self_collision.distance`` (2): ``[smallest link-pair distance (inf when
+      none is within d_influence), number of link pairs within d_influence]``.
+
+    Both outputs come from abstract / discrete state, refreshed by an
+    initialization event and a periodic unrestricted update every
+    ``config.query_period`` (held in between: a zero-order hold, no direct
+    feedthrough).  Non-finite q gives zero wrenches and a NaN distance.
+    """
+
+    def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None):
+        super().__init__()
+        self.config = config = config if config is not None else SelfCollisionConfig()
+        validate_self_collision_config(config)
+        self.model = model
+        self.body_names = model.body_names
+        self._model_context = model.create_context()
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
+        self._wrench_index = self.DeclareAbstractState(
+            AbstractValue.Make(LinkWrenches.zeros(self.body_names)))
+        self._distance_index = self.DeclareDiscreteState(np.array([math.inf, 0.0]))
+        self.link_wrenches_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_WRENCHES,
+                                                                self._wrench_index)
+        self.distance_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE,
+                                                           self._distance_index)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._on_query)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.query_period, 0.0, self._on_query)
+
+    def calc_wrenches(self, q: np.ndarray) -> tuple[LinkWrenches, float, int]:
+        """The wrenches, the smallest distance and the pair count at robot positions q."""
+        pairs = self.model.link_pair_distances(self._model_context, q, self.config.d_influence)
+        wrenches = self_collision_wrenches(pairs, self.body_names, self.config)
+        d = float(pairs.distance.min()) if len(pairs.distance) else math.inf
+        return wrenches, d, len(pairs.distance)
+
+    def _on_query(self, context: Context, state: State) -> None:
+        q = np.asarray(self.state_input.Eval(context))[:NUM_ROBOT_DOFS]
+        if np.isfinite(q).all():
+            wrenches, d, n = self.calc_wrenches(q)
+        else:
+            wrenches, d, n = LinkWrenches.zeros(self.body_names), math.nan, 0
+        state.get_mutable_abstract_state(self._wrench_index).set_value(wrenches)
+        state.get_mutable_discrete_state(self._distance_index).SetFromVector([d, n])
+
+
+class GuardStatus(IntEnum):
+    """Entries of the ``self_collision.status`` output of :class:`SelfCollisionGuard`."""
+
+    MIN_DISTANCE = 0  # predicted smallest link-pair distance of the issued command [m]
+    #                   (inf: none within the query range, at least d_min + the slack)
+    SCALE = 1  # scale factor s of the last tick (1: passed unchanged)
+    SCALED_TICKS = 2  # count of ticks with s < 1
+    HELD_TICKS = 3  # count of ticks with s = 0 (the set-point held)
+    LOWEST_DISTANCE = 4  # smallest MIN_DISTANCE so far [m]
+    THRESHOLD = 5  # the smallest bound the last tick had to keep (d_min, less if already inside)
+    FAULT_TICKS = 6  # count of ticks with a non-finite input (command held, velocity 0)
+
+
+NUM_GUARD_STATUS = len(GuardStatus)
+
+# Layout of the guard's command state (discrete group 0).
+_Q = slice(0, NUM_ARM_JOINTS)
+_V = slice(NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS)
+_ARM = slice(0, 2 * NUM_ARM_JOINTS)
+_TWIST = slice(2 * NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS + 2)
+_ANCHORED = 2 * NUM_ARM_JOINTS + 2
+_RECOVERING = _ANCHORED + 1
+_HELD = _RECOVERING + 1  # 1 after a tick that held the set-point (s = 0)
+_HELD_STEP = slice(_HELD + 1, _HELD + 1 + NUM_ARM_JOINTS)  # that tick's step ...
+_HELD_Q = slice(_HELD_STEP.stop, _HELD_STEP.stop + NUM_ROBOT_DOFS)  # ... and measured q
+_NUM_COMMAND = _HELD_Q.stop
+#: [rad] (or m for the fingers) a held command is re-checked once its step or the
+#: measured q moved this much since the tick that held it (holding is always safe).
+HOLD_RECHECK = 1e-4
+
+
+class SelfCollisionGuard(LeafSystem):
+    """Pre-command self-collision check: scales arm commands that would collide.
+
+    .. code-block:: text
+
+                                  ┌────────────────────┐
+         arm.desired_state (in) ─►│                    ├─► arm.desired_state
+       base.twist_command (in) ──►│ SelfCollisionGuard ├─► base.twist_command
+         robot.state_measured ───►│                    ├─► self_collision.status
+                                  └────────────────────┘
+
+    - inputs: the P-controller's ``arm.desired_state`` ``[q_c (8); v_c (8)]`` and
+      ``base.twist_command`` ``[v; ω]``, and the measured ``[q; v]`` (26).
+    - outputs: the same command ports, guarded; ``self_collision.status``
+      (:data:`NUM_GUARD_STATUS`, see :class:`GuardStatus`).
+
+    Each tick (period ``period``) the controller asks to move the set-point
+    from ``q_p`` (issued last tick) by ``step = q_c - q_p``.  That motion,
+    scaled by s and extrapolated over the lookahead ``T`` (``(1 + T / period)
+    s step``: "where this command leads in T if it goes on"), is checked from
+    two starting points:
+
+    (a) the set-point ``q_p`` (where the drive takes the arm), and
+    (b) the measured arm q ``q_m`` (where the arm *is*: covers a tracking error
+        -- gravity sag, a hand's push -- that lies beyond the set-point; skipped
+        when :func:`distance_slack` proves it cannot matter).
+
+    The issued command is ``[q_p + s step; s v_c]`` with the largest s in
+    [0, 1] (:func:`largest_safe_scale`) for which every link pair stays at least
+    ``d_min + compliance_margin`` apart along (a) and ``d_min`` along (b)
+    (fingers at their measured positions).  The margin on the set-point covers
+    a push that comes *after* the guard has stopped the arm: no set-point
+    scaling can undo the deflection it causes through the drive's stiffness.
+    If a start point is itself already inside ``d_min``, its threshold is its
+    own distance: only motions that do not bring the links closer pass.  So a
+    safe command passes unchanged (s = 1), an approach toward ``d_min``
+    decelerates smoothly (each tick covers at most ``period / (period + T)`` of
+    the remaining gap), and s = 0 holds the last set-point (not the measured q,
+    which would let the arm sag away under gravity) with zero velocity.  After
+    a scaled tick the issued set-point rejoins the controller's, rate-limited
+    to ``|v_c| + recovery_speed`` per joint (and checked the same way).
+
+    The base twist passes through unscaled: every robot body rides on the
+    platform, so a platform motion moves the whole robot rigidly and leaves
+    every self-distance exactly unchanged (obstacles are not this guard's
+    business).  It goes through the guard all the same so that arm and base
+    commands leave on the same tick.
+
+    Holding is always safe, so a tick whose step and measured q are within
+    :data:`HOLD_RECHECK` of those of the tick that last decided to hold holds
+    again without a query (a held arm under a steady push costs nothing).
+
+    Outputs are state (one control period of delay on arm and base commands,
+    no direct feedthrough, no algebraic loop).  An initialization event
+    anchors the set-point to the measured q; a non-finite input holds the last
+    set-point with zero velocity and twist.
+    """
+
+    def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None,
+                 *, period: float = 1e-3):
+        super().__init__()
+        self.config = config = config if config is not None else SelfCollisionConfig()
+        validate_self_collision_config(config)
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"period must be > 0, got {period!r}")
+        self.model = model
+        self._dt = period
+        self._model_context = model.create_context()
+        self.queries = 0  # distance queries made (for benchmarks and tests)
+
+        self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
+                                                                   2 * NUM_ARM_JOINTS)
+        self.base_twist_input = self.DeclareVectorInputPort(PORT_BASE_TWIST, 2)
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
+        self._command_index = self.DeclareDiscreteState(_NUM_COMMAND)
+        status = np.zeros(NUM_GUARD_STATUS)
+        status[[GuardStatus.MIN_DISTANCE, GuardStatus.LOWEST_DISTANCE]] = math.inf
+        status[GuardStatus.SCALE] = 1.0
+        status[GuardStatus.THRESHOLD] = config.d_min
+        self._status_index = self.DeclareDiscreteState(status)
+        ticket = {self.discrete_state_ticket(self._command_index)}
+        self.arm_desired_state_output = self.DeclareVectorOutputPort(
+            PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_arm_desired_state,
+            prerequisites_of_calc=ticket)
+        self.base_twist_output = self.DeclareVectorOutputPort(
+            PORT_BASE_TWIST, 2, self._calc_base_twist, prerequisites_of_calc=ticket)
+        self.status_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS,
+                                                         self._status_index)
+        self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_tick)
+
+    # -- outputs (from state only)
+
+    def _calc_arm_desired_state(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_ARM])
+
+    def _calc_base_twist(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_TWIST])
+
+    # -- the distance of a predicted arm configuration
+
+    def distance(self, q_robot: np.ndarray, q_arm: np.ndarray, max_distance: float) -> float:
+        """Smallest link-pair distance with the arm at ``q_arm`` (the other
+        positions from ``q_robot``); ``inf`` when none is within ``max_distance``."""
+        q = np.array(q_robot, dtype=float)
+        q[ARM_SLICE] = q_arm
+        self.queries += 1
+        return self.model.min_distance(self._model_context, q, max_distance)
+
+    # -- events
+
+    def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
+        x = np.asarray(self.state_input.Eval(context))
+        if np.isfinite(x).all():
+            command = np.zeros(_NUM_COMMAND)
+            command[_Q] = x[ARM_SLICE]
+            command[_ANCHORED] = 1.0
+            discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
+
+    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
+        c, dt = self.config, self._dt
+        command = context.get_discrete_state(self._command_index).value().copy()
+        status = context.get_discrete_state(self._status_index).value().copy()
+        arm = np.asarray(self.arm_desired_state_input.Eval(context))
+        twist = np.asarray(self.base_twist_input.Eval(context))
+        x = np.asarray(self.state_input.Eval(context))
+        if not (np.isfinite(arm).all() and np.isfinite(twist).all() and np.isfinite(x).all()):
+            command[_V] = 0.0
+            command[_TWIST] = 0.0
+            status[GuardStatus.FAULT_TICKS] += 1
+            self._store(discrete_state, command, status)
+            return
+        q_c, v_c = arm[:NUM_ARM_JOINTS], arm[NUM_ARM_JOINTS:]
+        q_robot = x[:NUM_ROBOT_DOFS]
+        if command[_ANCHORED] < 0.5:
+            command[_Q] = q_c
+            command[_ANCHORED] = 1.0
+        q_p = command[_Q].copy()
+        target = q_c
+        if command[_RECOVERING] > 0.5:
+            reach = (np.abs(v_c) + c.recovery_speed) * dt
+            target = q_p + np.clip(q_c - q_p, -reach, reach)
+        step = target - q_p
+        if (command[_HELD] > 0.5 and np.all(np.abs(step - command[_HELD_STEP]) < HOLD_RECHECK)
+                and np.all(np.abs(q_robot[3:] - command[_HELD_Q][3:]) < HOLD_RECHECK)):
+            # Nothing moved since a tick that held: hold again without a query.
+            s, d_s, threshold = 0.0, status[GuardStatus.MIN_DISTANCE], \
+                status[GuardStatus.THRESHOLD]
+        else:
+            s, d_s, threshold = self.scale(q_robot, q_p, step)
+            if s == 0.0:
+                command[_HELD_STEP], command[_HELD_Q] = step, q_robot
+        command[_HELD] = float(s == 0.0)
+        command[_Q] = q_p + s * step
+        command[_V] = s * v_c
+        command[_TWIST] = twist
+        command[_RECOVERING] = float(bool(np.any(command[_Q] != q_c)))
+        status[GuardStatus.MIN_DISTANCE] = d_s
+        status[GuardStatus.SCALE] = s
+        status[GuardStatus.SCALED_TICKS] += s < 1.0
+        status[GuardStatus.HELD_TICKS] += s == 0.0
+        status[GuardStatus.LOWEST_DISTANCE] = min(status[GuardStatus.LOWEST_DISTANCE], d_s)
+        status[GuardStatus.THRESHOLD] = threshold
+        self._store(discrete_state, command, status)
+
+    def scale(self, q_robot: np.ndarray, q_p: np.ndarray, step: np.ndarray
+              ) -> tuple[float, float, float]:
+        """The guard's decision for one tick: ``(s, predicted distance, threshold)``.
+
+        ``q_robot`` the measured positions (13), ``q_p`` the set-point issued
+        last tick, ``step`` the set-point change the command asks for.  The
+        step is extrapolated over the lookahead (``(1 + lookahead / period)``
+        times) from the set-point (a) and from the measured arm q (b).
+        """
+        c = self.config
+        q_m = q_robot[ARM_SLICE]
+        gain = 1.0 + c.lookahead / self._dt
+        error = q_m - q_p
+        same = bool(np.all(np.abs(error) <= 1e-12))  # (b) is (a)
+        slack = distance_slack(self.model.joint_reach, error)
+        # Query ranges: only whether d >= d_min matters, so the first query looks
+        # as far as the slack needs (its value is reported when within range);
+        # a slack beyond d_influence (a large tracking error) always checks (b).
+        use_slack = slack < c.d_influence
+        d_set = c.d_min + c.compliance_margin  # what the set-point path (a) must keep
+        first_range = d_set + slack if use_slack else d_set
+        memo: dict[tuple[str, float], float] = {}
+
+        def d(which: str, s: float, max_distance: float = d_set) -> float:
+            if same:
+                which = "a"
+            key = (which, s)
+            if key not in memo:
+                start = q_p if which == "a" else q_m
+                memo[key] = self.distance(q_robot, start + (s * gain) * step, max_distance)
+            return memo[key]
+
+        d_a1 = d("a", 1.0, first_range)
+        if use_slack and d_a1 >= d_set + slack:
+            return 1.0, d_a1, c.d_min  # (b) cannot be below d_min either
+        if d_a1 >= d_set and d("b", 1.0) >= c.d_min:
+            return 1.0, min(d_a1, d("b", 1.0)), c.d_min
+        # A start point already inside its bound may only move outward from where it is.
+        threshold_a = min(d_set, d("a", 0.0))
+        threshold_b = min(c.d_min, d("b", 0.0))
+
+        def is_safe(s: float) -> bool:
+            return d("a", s) >= threshold_a and d("b", s) >= threshold_b
+
+        s = largest_safe_scale(is_safe, c.bisection_steps)
+        return s, min(d("a", s), d("b", s)), min(threshold_a, threshold_b)
+
+    def _store(self, discrete_state: DiscreteValues, command: np.ndarray,
+               status: np.ndarray) -> None:
+        discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
+        discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
+
+
+def make_self_collision_model(model_file: str | Path | None,
+                              config: SelfCollisionConfig) -> RobotCollisionModel:
+    """The collision model both systems share (the robot SDF, ``config.ignored_pairs``)."""
+    validate_self_collision_config(config)
+    return RobotCollisionModel(model_file, ignored_pairs=config.ignored_pairs,
+                               link_hulls=config.link_hulls)
+
+
+__all__ = [
+    "HOLD_RECHECK", "NUM_GUARD_STATUS", "PORT_SELF_COLLISION_DISTANCE",
+    "PORT_SELF_COLLISION_STATUS", "PORT_SELF_COLLISION_WRENCHES", "GuardStatus",
+    "LinkPairDistances", "RobotCollisionModel", "SelfCollisionConfig", "SelfCollisionGuard",
+    "SelfCollisionWrenches", "closest_per_link_pair", "distance_slack", "largest_safe_scale",
+    "link_hull_vertices", "link_wrenches_from_point_forces", "make_self_collision_model",
+    "pair_point_forces", "repulsion_magnitude", "self_collision_wrenches",
+    "validate_self_collision_config",
+]

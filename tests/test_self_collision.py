@@ -1,0 +1,514 @@
+"""Self-collision avoidance: force law, wrenches on the real robot, the guard, closed loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+
+from drake_skin import robot_model
+from drake_skin.builder import build_controller, build_diagram
+from drake_skin.errors import ConfigError
+from drake_skin.jacobian_torque import JacobianTransposeTorque
+from drake_skin.scenario import load_scenario
+from drake_skin.self_collision import (
+    PORT_SELF_COLLISION_DISTANCE,
+    PORT_SELF_COLLISION_STATUS,
+    PORT_SELF_COLLISION_WRENCHES,
+    GuardStatus,
+    RobotCollisionModel,
+    SelfCollisionConfig,
+    SelfCollisionGuard,
+    SelfCollisionWrenches,
+    closest_per_link_pair,
+    distance_slack,
+    largest_safe_scale,
+    link_wrenches_from_point_forces,
+    pair_point_forces,
+    repulsion_magnitude,
+    self_collision_wrenches,
+    validate_self_collision_config,
+)
+from drake_skin.signals import ARM_SLICE, BASE_SLICE, NUM_ARM_JOINTS, NUM_ROBOT_DOFS
+
+CONFIG = SelfCollisionConfig()
+DEFAULT_ARM = [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0]
+ELBOW_FOLDED = [0.0, 0.6, 0.0, 1.9, 0.0, 0.6, 0.0, 0.0]  # forearm 15.5 mm from the upper arm
+OVER_PLATFORM = [0.0, 1.8, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0]  # upper arm 8.4 mm over the platform
+ARM_GAIN = 0.2  # ControllerConfig.arm_gain: q_dot = K tau
+
+
+def robot_q(arm, finger: float = 0.03) -> np.ndarray:
+    q = np.zeros(NUM_ROBOT_DOFS)
+    q[ARM_SLICE] = arm
+    q[11:] = finger
+    return q
+
+
+@pytest.fixture(scope="module")
+def model() -> RobotCollisionModel:
+    return RobotCollisionModel(ignored_pairs=CONFIG.ignored_pairs)
+
+
+@pytest.fixture(scope="module")
+def kinematics() -> MultibodyPlant:
+    plant = MultibodyPlant(time_step=1e-3)
+    robot_model.add_robot(plant)
+    plant.Finalize()
+    return plant
+
+
+# --------------------------------------------------------------------------- force law
+
+
+def test_repulsion_is_zero_at_and_beyond_the_influence_distance():
+    d = np.array([0.04, 0.0400001, 0.05, 1.0, np.inf])
+    assert np.array_equal(repulsion_magnitude(d, 0.04, 0.5, 40.0), np.zeros(5))
+    # Continuous at d_influence: no jolt when a pair enters the zone.
+    assert repulsion_magnitude(0.04 - 1e-9, 0.04, 0.5, 40.0) < 1e-6
+
+
+def test_repulsion_values_and_saturation():
+    f = repulsion_magnitude(np.array([0.03, 0.02, 0.01, 0.005, 0.0, -0.01, np.nan]),
+                            0.04, 0.5, 40.0)
+    np.testing.assert_allclose(f[:3], [0.5 * (1 / 0.03 - 25), 12.5, 37.5])
+    assert np.array_equal(f[3:], [40.0, 40.0, 40.0, 0.0])  # saturated; contact; NaN -> 0
+
+
+def test_repulsion_is_monotonic_in_distance():
+    d = np.linspace(-0.01, 0.06, 2001)
+    f = repulsion_magnitude(d, 0.04, 0.5, 40.0)
+    assert np.all(np.diff(f) <= 0.0)  # closer never pushes less
+    inside = (d > 0.5 / (40.0 + 0.5 / 0.04)) & (d < 0.04)  # between saturation and edge
+    assert np.all(np.diff(f[inside]) < 0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(d_influence=st.floats(0.005, 0.2), gain=st.floats(0.0, 10.0),
+       force_max=st.floats(0.0, 500.0),
+       d=st.lists(st.floats(-0.1, 0.3), min_size=2, max_size=20))
+def test_repulsion_bounded_and_monotonic_for_any_parameters(d_influence, gain, force_max, d):
+    d = np.sort(np.asarray(d))
+    f = repulsion_magnitude(d, d_influence, gain, force_max)
+    assert np.all((f >= 0.0) & (f <= force_max))
+    assert np.all(np.diff(f) <= 1e-12)
+    assert np.all(f[d >= d_influence] == 0.0)
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def test_closest_per_link_pair_keeps_the_minimum_of_each_unordered_pair():
+    link_a = np.array([3, 5, 3, 0, 2, 0])
+    link_b = np.array([5, 3, 5, 3, 0, 3])
+    distance = np.array([0.03, 0.01, 0.02, 0.05, 0.04, 0.045])
+    keep = closest_per_link_pair(link_a, link_b, distance)
+    assert sorted(keep.tolist()) == [1, 4, 5]  # {3,5}: 0.01; {0,2}: 0.04; {0,3}: 0.045
+
+
+def test_pair_forces_are_equal_and_opposite_in_the_world():
+    rng = np.random.default_rng(1)
+    from pydrake.math import RotationMatrix
+
+    R_WA = np.array([RotationMatrix.MakeZRotation(0.7).matrix()])
+    R_WB = np.array([RotationMatrix.MakeXRotation(-1.2).matrix()])
+    n = rng.normal(size=(1, 3))
+    n /= np.linalg.norm(n)
+    f_A, f_B = pair_point_forces(np.array([7.0]), n, R_WA, R_WB)
+    np.testing.assert_allclose(R_WA[0] @ f_A[0], 7.0 * n[0], atol=1e-12)  # A pushed along n
+    np.testing.assert_allclose(R_WB[0] @ f_B[0], -7.0 * n[0], atol=1e-12)  # B against it
+
+
+def test_point_forces_to_link_wrenches():
+    point = np.array([[0.1, 0, 0], [-0.1, 0, 0], [0, 0, 0.2]])
+    force = np.array([[0, 0, 1.0], [0, 0, 1.0], [3.0, 0, 0]])
+    p, wrench, active = link_wrenches_from_point_forces(3, np.array([0, 0, 2]), point, force)
+    np.testing.assert_allclose(p[0], [0, 0, 0])  # mean of the two points
+    np.testing.assert_allclose(wrench[0], [0, 0, 0, 0, 0, 2.0])  # moments cancel about p
+    np.testing.assert_allclose(p[2], [0, 0, 0.2])
+    np.testing.assert_allclose(wrench[2], [0, 0, 0, 3.0, 0, 0])  # one force: no moment
+    assert active.tolist() == [True, False, True]
+
+
+def test_largest_safe_scale_bisects_to_the_boundary():
+    calls = []
+
+    def is_safe(s):
+        calls.append(s)
+        return s <= 0.3
+
+    s = largest_safe_scale(is_safe, 6)
+    assert 0.3 - 2 ** -6 <= s <= 0.3
+    assert calls[0] == 1.0 and len(calls) == 7
+    assert largest_safe_scale(lambda s: True, 6) == 1.0
+    assert largest_safe_scale(lambda s: s == 0.0, 4) == 0.0
+
+
+def test_distance_slack_bounds_the_distance_change(model):
+    reach = model.joint_reach
+    assert distance_slack(reach, np.zeros(8)) == 0.0
+    error = np.array([0.001, -0.002, 0, 0, 0, 0, 0, 0.003])
+    assert distance_slack(reach, error) == pytest.approx(
+        2 * (0.001 * reach[0] + 0.002 * reach[1] + 0.003 * reach[7]))
+    # It really bounds the change, here for random 20 mrad errors near the platform.
+    rng = np.random.default_rng(3)
+    context = model.create_context()
+    q = robot_q(OVER_PLATFORM)
+    d0 = model.min_distance(context, q, 0.2)
+    for _ in range(20):
+        e = rng.uniform(-0.02, 0.02, 8)
+        q2 = q.copy()
+        q2[ARM_SLICE] += e
+        assert abs(model.min_distance(context, q2, 0.2) - d0) <= distance_slack(reach, e)
+
+
+def test_config_validation():
+    validate_self_collision_config(SelfCollisionConfig())
+    for bad in ({"d_min": 0.05}, {"gain": -1.0}, {"d_influence": 0.0},
+                {"bisection_steps": 0}, {"query_period": -1e-3},
+                {"ignored_pairs": [["arm_link1"]]}):
+        with pytest.raises(ConfigError):
+            validate_self_collision_config(SelfCollisionConfig(**bad))
+    with pytest.raises(ConfigError, match="no robot link 'elbow'"):
+        RobotCollisionModel(ignored_pairs=[["elbow", "arm_link3"]])
+
+
+# --------------------------------------------------------------------------- the model
+
+
+def test_model_links_and_reach(model):
+    assert model.body_names == robot_model.ROBOT_BODIES
+    reach = model.joint_reach
+    assert 1.2 < reach[0] < 1.6  # the straight arm is about 1.3 m long
+    assert np.all(np.diff(reach) < 0.0) and 0.1 < reach[-1] < 0.3  # the wrist: the gripper
+
+
+def test_default_pose_has_nothing_within_the_influence_distance(model):
+    context = model.create_context()
+    q = robot_q(DEFAULT_ARM)
+    assert len(model.link_pair_distances(context, q, CONFIG.d_influence).distance) == 0
+    assert model.min_distance(context, q, CONFIG.d_influence) == math.inf
+    # What is near at the default pose (documented in the module docstring).
+    pairs = model.link_pair_distances(context, q, 0.08)
+    near = {(model.body_names[a], model.body_names[b]): d
+            for a, b, d in zip(pairs.link_a, pairs.link_b, pairs.distance, strict=True)}
+    assert set(near) == {("arm_link3", "arm_link5"), ("arm_link7", "gripper_palm"),
+                         ("arm_link5", "arm_link7")}
+    assert near[("arm_link3", "arm_link5")] == pytest.approx(0.0431, abs=5e-4)
+    assert near[("arm_link7", "gripper_palm")] == pytest.approx(0.060, abs=5e-4)
+
+
+def test_link_hulls_match_the_detailed_geometry(model):
+    detailed = RobotCollisionModel(ignored_pairs=CONFIG.ignored_pairs, link_hulls=False)
+    c_hull, c_detailed = model.create_context(), detailed.create_context()
+    rng = np.random.default_rng(7)
+    poses = [DEFAULT_ARM, ELBOW_FOLDED, OVER_PLATFORM, [0, 0, 0, 0, 0, 0, 0, 2.0]]
+    poses += [rng.uniform(-1.9, 1.9, 8) for _ in range(6)]
+    for arm in poses:
+        q = robot_q(arm)
+        d_hull = model.min_distance(c_hull, q, 0.1)
+        d_detailed = detailed.min_distance(c_detailed, q, 0.1)
+        if math.isinf(d_detailed):
+            assert d_hull > 0.09
+            continue
+        assert d_hull <= d_detailed + 1e-6  # the hull contains the link: conservative
+        assert d_detailed - d_hull < 1e-3, arm
+
+
+def test_gripper_internal_pairs_are_ignored(model):
+    closed = robot_q(DEFAULT_ARM, finger=0.0)  # pads touching: by design, not a collision
+    raw = RobotCollisionModel(ignored_pairs=[])
+    assert raw.min_distance(raw.create_context(), closed, 0.05) < 1e-3
+    assert model.min_distance(model.create_context(), closed, 0.05) > 0.04
+
+
+def _torques(kinematics, wrenches, q) -> np.ndarray:
+    jt = JacobianTransposeTorque(kinematics, "robot", wrench_input_names=["self_collision"])
+    context = jt.CreateDefaultContext()
+    jt.state_input.FixValue(context, np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]))
+    jt.get_wrench_input_port(0).FixValue(context, wrenches)
+    return np.asarray(jt.joint_torques_output.Eval(context))
+
+
+@pytest.mark.parametrize("arm, links", [
+    (ELBOW_FOLDED, {"arm_link3", "arm_link5"}),
+    (OVER_PLATFORM, {"platform", "arm_link1", "arm_link2", "arm_link3"}),
+])
+def test_wrenches_push_the_near_links_apart(model, kinematics, arm, links):
+    context = model.create_context()
+    q = robot_q(arm)
+    pairs = model.link_pair_distances(context, q, CONFIG.d_influence)
+    wrenches = self_collision_wrenches(pairs, model.body_names, CONFIG)
+    names = {n for n, on in zip(wrenches.body_names, wrenches.active, strict=True) if on}
+    assert names == links  # exactly the links of the near pairs
+    # Each pair's force is bounded by the saturation (a link sums its pairs').
+    per_link = np.linalg.norm(wrenches.wrench[:, 3:], axis=1)
+    assert np.all(per_link <= CONFIG.force_max * len(pairs.distance) + 1e-9)
+    tau = _torques(kinematics, wrenches, q)
+    # Internal forces: nothing on the platform's x / y / yaw.
+    np.testing.assert_allclose(tau[BASE_SLICE], 0.0, atol=1e-9)
+    assert np.linalg.norm(tau[ARM_SLICE]) > 1.0
+    # q_dot = K tau opens the gap (finite differences over 10 ms).
+    q_dot = np.zeros(NUM_ROBOT_DOFS)
+    q_dot[ARM_SLICE] = ARM_GAIN * tau[ARM_SLICE]
+    d0 = model.min_distance(context, q, CONFIG.d_influence)
+    for h in (1e-3, 1e-2):
+        d1 = model.min_distance(context, q + h * q_dot, CONFIG.d_influence)
+        assert d1 > d0 + 1e-5
+    # ... and the opposite motion closes it.
+    assert model.min_distance(context, q - 1e-2 * q_dot, CONFIG.d_influence) < d0
+
+
+def test_elbow_wrench_magnitude_and_joints(model, kinematics):
+    context = model.create_context()
+    q = robot_q(ELBOW_FOLDED)
+    pairs = model.link_pair_distances(context, q, CONFIG.d_influence)
+    assert pairs.distance == pytest.approx([0.0155], abs=5e-4)
+    wrenches = self_collision_wrenches(pairs, model.body_names, CONFIG)
+    expected = float(repulsion_magnitude(pairs.distance[0], 0.04, 0.5, 40.0))  # ~19.8 N
+    forces = np.linalg.norm(wrenches.wrench[wrenches.active][:, 3:], axis=1)
+    np.testing.assert_allclose(forces, [expected, expected])
+    tau = _torques(kinematics, wrenches, q)
+    # Only the joints between the two links move: arm_joint4 opens (tau < 0); the
+    # joints proximal to both (1-3) feel nothing.
+    np.testing.assert_allclose(tau[3:6], 0.0, atol=1e-9)
+    assert tau[6] < -1.0
+
+
+def test_wrench_system_holds_its_query_in_state(model):
+    system = SelfCollisionWrenches(model, CONFIG)
+    context = system.CreateDefaultContext()
+    fixed = system.state_input.FixValue(context, np.concatenate(
+        [robot_q(ELBOW_FOLDED), np.zeros(NUM_ROBOT_DOFS)]))
+    system.ExecuteInitializationEvents(context)
+    value = system.link_wrenches_output.Eval(context)
+    assert value.active.sum() == 2
+    d, n = system.distance_output.Eval(context)
+    assert d == pytest.approx(0.0155, abs=5e-4) and n == 1
+    # A new measured state changes nothing until the next periodic update (held).
+    fixed.GetMutableData().get_mutable_value().SetFromVector(
+        np.concatenate([robot_q(DEFAULT_ARM), np.zeros(NUM_ROBOT_DOFS)]))
+    assert system.link_wrenches_output.Eval(context).active.sum() == 2
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(CONFIG.query_period)
+    assert not system.link_wrenches_output.Eval(context).active.any()
+    assert system.distance_output.Eval(context)[0] == math.inf
+    # Non-finite q: no wrenches, NaN distance.
+    fixed.GetMutableData().get_mutable_value().SetFromVector(np.full(2 * NUM_ROBOT_DOFS, np.nan))
+    simulator.AdvanceTo(2 * CONFIG.query_period)
+    assert not system.link_wrenches_output.Eval(context).active.any()
+    assert math.isnan(system.distance_output.Eval(context)[0])
+
+
+# --------------------------------------------------------------------------- the guard
+
+
+class GuardBench:
+    """A guard with fixed inputs, stepped one control tick at a time."""
+
+    def __init__(self, model, arm, config=CONFIG):
+        self.guard = SelfCollisionGuard(model, config, period=1e-3)
+        self.context = self.guard.CreateDefaultContext()
+        self.q = robot_q(arm)
+        self.state = self.guard.state_input.FixValue(
+            self.context, np.concatenate([self.q, np.zeros(NUM_ROBOT_DOFS)]))
+        self.guard.ExecuteInitializationEvents(self.context)  # set-point = measured q
+
+    def tick(self, q_c, v_c, twist=(0.3, -0.2)):
+        g = self.guard
+        g.arm_desired_state_input.FixValue(self.context, np.concatenate([q_c, v_c]))
+        g.base_twist_input.FixValue(self.context, np.asarray(twist, float))
+        update = g.EvalUniquePeriodicDiscreteUpdate(self.context)
+        self.context.get_mutable_discrete_state().SetFrom(update)
+        arm = np.asarray(g.arm_desired_state_output.Eval(self.context))
+        return (arm[:NUM_ARM_JOINTS], arm[NUM_ARM_JOINTS:],
+                np.asarray(g.base_twist_output.Eval(self.context)),
+                np.asarray(g.status_output.Eval(self.context)))
+
+    def distance(self, model, q_arm, reach=0.04):
+        q = self.q.copy()
+        q[ARM_SLICE] = q_arm
+        return model.min_distance(model.create_context(), q, reach)
+
+
+def test_guard_passes_a_safe_command_unchanged(model):
+    bench = GuardBench(model, DEFAULT_ARM)
+    v = np.array([0.0, 0.5, 0.0, 1.0, 0.0, -0.5, 0.2, 0.0])
+    q_c = bench.q[ARM_SLICE] + v * 1e-3
+    q, v_out, twist, status = bench.tick(q_c, v)
+    assert np.array_equal(q, q_c) and np.array_equal(v_out, v)
+    assert np.array_equal(twist, [0.3, -0.2])
+    assert status[GuardStatus.SCALE] == 1.0 and status[GuardStatus.SCALED_TICKS] == 0
+    assert bench.guard.queries == 1  # far from everything: one query per tick
+
+
+def test_guard_scales_a_command_that_would_bring_links_below_d_min(model):
+    arm = [0.0, 0.6, 0.0, 1.8, 0.0, 0.6, 0.0, 0.0]  # elbow: forearm 23 mm from the upper arm
+    bench = GuardBench(model, arm)
+    d_start = bench.distance(model, bench.q[ARM_SLICE])
+    assert d_start == pytest.approx(0.023, abs=1e-3)
+    v = np.zeros(NUM_ARM_JOINTS)
+    v[3] = 1.0  # fold the elbow at 1 rad/s ...
+    q_c = bench.q[ARM_SLICE] + 0.01 * v  # ... the set-point 10 mrad ahead this tick
+    gain = 1.0 + CONFIG.lookahead / 1e-3  # the step extrapolated over the lookahead
+    unguarded = bench.distance(model, bench.q[ARM_SLICE] + gain * (q_c - bench.q[ARM_SLICE]))
+    assert unguarded < CONFIG.d_min  # where the command leads within the lookahead
+    q, v_out, twist, status = bench.tick(q_c, v)
+    s = status[GuardStatus.SCALE]
+    assert 0.0 < s < 1.0 and status[GuardStatus.SCALED_TICKS] == 1
+    np.testing.assert_allclose(q, bench.q[ARM_SLICE] + s * (q_c - bench.q[ARM_SLICE]))
+    np.testing.assert_allclose(v_out, s * v)
+    assert np.array_equal(twist, [0.3, -0.2])  # the base is not scaled
+    # The issued set-point, extrapolated over the lookahead, keeps d_min + margin.
+    extrapolated = bench.q[ARM_SLICE] + gain * (q - bench.q[ARM_SLICE])
+    assert bench.distance(model, extrapolated) >= CONFIG.d_min + CONFIG.compliance_margin
+    assert status[GuardStatus.MIN_DISTANCE] >= CONFIG.d_min
+    # The controller keeps running ahead: the set-point approaches the boundary
+    # (rate-limited, decelerating) and never crosses it.
+    lowest = math.inf
+    for k in range(2, 80):
+        q, _, _, status = bench.tick(bench.q[ARM_SLICE] + 0.01 * k * v, v)
+        lowest = min(lowest, bench.distance(model, q))
+    bound = CONFIG.d_min + CONFIG.compliance_margin
+    assert bound <= lowest < bound + 5e-4
+    assert status[GuardStatus.LOWEST_DISTANCE] >= CONFIG.d_min
+
+
+def test_guard_holds_when_already_inside_and_lets_the_arm_move_out(model):
+    arm = [0.0, 0.6, 0.0, 1.95, 0.0, 0.6, 0.0, 0.0]  # 12 mm: already inside d_min
+    bench = GuardBench(model, arm)
+    q0 = bench.q[ARM_SLICE].copy()
+    fold = np.zeros(NUM_ARM_JOINTS)
+    fold[3] = 0.5
+    q, v_out, _, status = bench.tick(q0 + fold * 1e-3, fold)
+    assert np.array_equal(q, q0) and np.array_equal(v_out, np.zeros(NUM_ARM_JOINTS))
+    assert status[GuardStatus.HELD_TICKS] == 1
+    assert status[GuardStatus.THRESHOLD] == pytest.approx(bench.distance(model, q0), abs=1e-9)
+    # Opening the elbow increases the distance: passed at once.
+    q, v_out, _, status = bench.tick(q0 - fold * 1e-3, -fold)
+    np.testing.assert_array_equal(q, q0 - fold * 1e-3)
+    np.testing.assert_array_equal(v_out, -fold)
+    assert status[GuardStatus.SCALE] == 1.0
+
+
+def test_guard_rejoins_the_controller_rate_limited_after_holding(model):
+    arm = [0.0, 0.6, 0.0, 1.85, 0.0, 0.6, 0.0, 0.0]  # 19 mm
+    bench = GuardBench(model, arm)
+    q0 = bench.q[ARM_SLICE].copy()
+    deep = q0.copy()
+    deep[3] += 0.05  # the controller's set-point ran 50 mrad ahead
+    q, _, _, _ = bench.tick(deep, np.zeros(NUM_ARM_JOINTS))
+    np.testing.assert_array_equal(q, q0)  # held
+    # The controller comes back to a safe set-point 30 mrad out: rejoined at
+    # recovery_speed (0.5 rad/s = 0.5 mrad per tick), never in one jump.
+    safe = q0.copy()
+    safe[3] -= 0.03
+    previous = q0
+    for k in range(80):  # noqa: B007 (k is checked after the loop)
+        q, _, _, status = bench.tick(safe, np.zeros(NUM_ARM_JOINTS))
+        assert np.max(np.abs(q - previous)) <= CONFIG.recovery_speed * 1e-3 + 1e-12
+        previous = q
+        if np.array_equal(q, safe):
+            break
+    assert np.array_equal(q, safe) and 55 <= k <= 62
+    q, _, _, _ = bench.tick(safe - 1e-3, np.full(NUM_ARM_JOINTS, -1.0))
+    np.testing.assert_array_equal(q, safe - 1e-3)  # recovered: pass-through again
+
+
+def test_guard_stops_on_non_finite_input(model):
+    bench = GuardBench(model, DEFAULT_ARM)
+    q0 = bench.q[ARM_SLICE].copy()
+    bench.tick(q0 + 1e-3, np.ones(NUM_ARM_JOINTS))
+    bench.state.GetMutableData().get_mutable_value().SetAtIndex(4, np.nan)
+    q, v_out, twist, status = bench.tick(q0 + 2e-3, np.ones(NUM_ARM_JOINTS))
+    np.testing.assert_array_equal(q, q0 + 1e-3)  # the last set-point, held
+    assert not v_out.any() and not twist.any() and status[GuardStatus.FAULT_TICKS] == 1
+
+
+# --------------------------------------------------------------------------- diagram
+
+
+def test_controller_ports_with_and_without_self_collision():
+    with_it = build_controller(load_scenario())
+    names = {with_it.get_output_port(i).get_name() for i in range(with_it.num_output_ports())}
+    assert {PORT_SELF_COLLISION_WRENCHES, PORT_SELF_COLLISION_DISTANCE,
+            PORT_SELF_COLLISION_STATUS} <= names
+    jt = with_it.GetSubsystemByName("jacobian_transpose")
+    assert [p.get_name() for p in jt.wrench_inputs] == ["skin", "self_collision"]
+    without = build_controller(load_scenario(overrides="{self_collision: {enabled: false}}"))
+    names = {without.get_output_port(i).get_name() for i in range(without.num_output_ports())}
+    assert not any(n.startswith("self_collision.") for n in names)
+    assert not without.HasSubsystemNamed("self_collision_guard")
+
+
+def _closed_loop(overrides: str | None) -> dict:
+    """Run the bundled self_collision scenario; the smallest distance between any
+    two robot links, measured from the station's SceneGraph every 10 ms."""
+    scenario = load_scenario("self_collision", overrides=overrides)
+    built = build_diagram(scenario)
+    diagram = built.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    plant = built.plant
+    robot = plant.GetModelInstanceByName("robot")
+    inspector = built.station.GetSubsystemByName("scene_graph").model_inspector()
+
+    def body(g):
+        return plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+
+    # Every robot pair the plant does not filter (joint-adjacent ones): the
+    # gripper-internal pairs included (4 cm and 6 cm apart here, never < d_min).
+    lowest, where = math.inf, None
+    query = diagram.GetOutputPort("sim.query_object")
+    has_status = diagram.HasOutputPort(PORT_SELF_COLLISION_STATUS)
+    largest_force = 0.0
+    for t in np.arange(0.01, scenario.duration + 1e-9, 0.01):
+        simulator.AdvanceTo(t)
+        for r in query.Eval(context).ComputeSignedDistancePairwiseClosestPoints(0.05):
+            a, b = body(r.id_A), body(r.id_B)
+            if a.model_instance() == robot and b.model_instance() == robot \
+                    and r.distance < lowest:
+                lowest, where = r.distance, (round(t, 2), {a.name(), b.name()})
+        if diagram.HasOutputPort(PORT_SELF_COLLISION_WRENCHES):
+            w = diagram.GetOutputPort(PORT_SELF_COLLISION_WRENCHES).Eval(context)
+            largest_force = max(largest_force, float(np.abs(w.wrench[:, 3:]).max()))
+    status = (np.asarray(diagram.GetOutputPort(PORT_SELF_COLLISION_STATUS).Eval(context))
+              if has_status else None)
+    x = diagram.GetOutputPort("robot.state_measured").Eval(context)
+    return {"lowest": lowest, "where": where, "status": status, "force": largest_force,
+            "q_arm": np.asarray(x[ARM_SLICE])}
+
+
+@pytest.mark.slow
+def test_closed_loop_avoidance_keeps_d_min_while_the_hand_pushes():
+    result = _closed_loop(None)
+    # Measured in the station plant: never closer than d_min (measured 20.7 mm).
+    assert result["lowest"] >= CONFIG.d_min, result
+    assert result["where"][1] == {"platform", "arm_link3"}
+    status = result["status"]
+    assert status[GuardStatus.SCALED_TICKS] > 100  # the guard held the arm back ...
+    assert result["force"] > 10.0  # ... and the repulsion pushed (14 N measured)
+    assert status[GuardStatus.LOWEST_DISTANCE] >= CONFIG.d_min
+    # The hand let go: the arm rests clear of the platform again.
+    assert 1.5 < result["q_arm"][1] < 1.76
+
+
+@pytest.mark.slow
+def test_closed_loop_without_avoidance_the_push_crosses_d_min():
+    result = _closed_loop("{self_collision: {enabled: false}}")
+    assert result["lowest"] < CONFIG.d_min - 0.01, result  # measured 6.0 mm
+    assert result["where"][1] == {"platform", "arm_link3"}
+
+
+@pytest.mark.slow
+def test_closed_loop_repulsion_alone_cushions_but_does_not_hold():
+    result = _closed_loop("{self_collision: {guard: false}}")
+    # The saturated skin push (50 N) beats the 40 N repulsion: it needs the guard,
+    # but the cushion keeps the arm well clear of the unprotected 6.0 mm.
+    assert 0.01 < result["lowest"] < CONFIG.d_min, result  # measured 13.6 mm
