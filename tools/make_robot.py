@@ -152,10 +152,13 @@ class BaseJointSpec:
     kd: float
 
 
+# Stiff: the x / y / yaw chain stands in for wheels that do not slip sideways, so
+# the arm's reactions and a finger's push must not make the platform slide
+# (the implicit PD of SAP stays stable at these gains with a 1 ms step).
 BASE = (
-    BaseJointSpec("base_x", "base_x_link", "prismatic", (1, 0, 0), 100.0, 1.0, 1500, 20000, 2500),
-    BaseJointSpec("base_y", "base_y_link", "prismatic", (0, 1, 0), 100.0, 1.0, 1500, 20000, 2500),
-    BaseJointSpec("base_yaw", "platform", "revolute", (0, 0, 1), 100.0, 1.5, 600, 6000, 350),
+    BaseJointSpec("base_x", "base_x_link", "prismatic", (1, 0, 0), 100.0, 1.0, 5000, 2e6, 3e4),
+    BaseJointSpec("base_y", "base_y_link", "prismatic", (0, 1, 0), 100.0, 1.0, 5000, 2e6, 3e4),
+    BaseJointSpec("base_yaw", "platform", "revolute", (0, 0, 1), 100.0, 1.5, 2000, 5e5, 5000),
 )
 BASE_DUMMY_MASS = 1.0
 FINGER_GAINS = dict(velocity=0.1, effort=40.0, kp=2000.0, kd=30.0)

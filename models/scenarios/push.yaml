@@ -2,7 +2,7 @@
 # The link must retreat along the touch; the pressure stays bounded.
 name: push
 description: "Push mode: a finger presses the upper arm from the side and advances 10 cm; the arm evades."
-duration: 4.0
+duration: 3.0
 hand:
   enabled: true
   park: [0.34, 0.4, 0.8]

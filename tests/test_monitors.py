@@ -1,0 +1,303 @@
+"""Outcome monitors: the pure helpers, each monitor on fixed inputs, and the wiring."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+
+from drake_skin.builder import make_controller_plant
+from drake_skin.can_frames import FaultKind
+from drake_skin.controller import NUM_STATUS, Status
+from drake_skin.monitors import (
+    BaseMotionMonitor,
+    ContactMonitor,
+    CounterMonitor,
+    JointLimitMonitor,
+    SegmentMotionMonitor,
+    TrackedSpot,
+    hand_spots,
+    lateral_slip,
+    limit_excess,
+    patch_normal,
+    robot_joint_limits,
+)
+from drake_skin.scenario import Scenario, load_scenario
+from drake_skin.segment_mapper import SkinDiagnostics
+from drake_skin.segments import contact_points
+from drake_skin.signals import NUM_ROBOT_DOFS, ROBOT_JOINTS, SkinContacts
+from drake_skin.sim_hand import HandConfig, HandStep
+from drake_skin.sim_skin import SkinTruth
+from drake_skin.station import initial_robot_positions, load_layout
+
+NQ = NUM_ROBOT_DOFS
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return load_layout(Scenario())
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return make_controller_plant(Scenario())
+
+
+def _truth(n: int, forces: dict[int, float]) -> SkinTruth:
+    force = np.zeros(n)
+    for i, f in forces.items():
+        force[i] = f
+    return SkinTruth(force > 0.1, force, np.zeros((n, 3)), np.zeros((n, 2)))
+
+
+def _contacts(n: int, pressures: dict[int, float]) -> SkinContacts:
+    c = SkinContacts.zeros(n)
+    for i, p in pressures.items():
+        c.pressure[i] = p
+        c.active[i] = p > 0.5
+    return c
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def test_limit_excess_is_the_distance_outside_the_range():
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    np.testing.assert_allclose(limit_excess(np.array([-1.5, 0.3, 1.25]), lo, hi),
+                               [0.5, 0.0, 0.25])
+
+
+def test_lateral_slip_of_a_unicycle_is_zero_and_of_a_sideways_motion_its_speed():
+    yaw = 0.7
+    assert lateral_slip(0.3 * np.cos(yaw), 0.3 * np.sin(yaw), yaw) == pytest.approx(0.0, abs=1e-15)
+    # Moving 2 cm/s toward the base's left (+90 degrees from the heading).
+    assert lateral_slip(-0.02 * np.sin(yaw), 0.02 * np.cos(yaw), yaw) == pytest.approx(0.02)
+
+
+def test_patch_normal_matches_contact_points(layout):
+    i = layout.index_of_id(24)
+    for lam, alpha in ((0.5, 0.5), (0.1, 0.9), (1.0, 0.0)):
+        expected = contact_points(layout.corners[i], layout.normals[i], lam, alpha,
+                                  layout.bulge[i])[1]
+        np.testing.assert_allclose(patch_normal(layout.normals[i], lam, alpha), expected,
+                                   atol=1e-12)
+
+
+def test_robot_joint_limits_follow_the_model(plant):
+    q_min, q_max, v_max = robot_joint_limits(plant)
+    k = ROBOT_JOINTS.index("arm_joint1")
+    assert (q_min[k], q_max[k], v_max[k]) == (-2.9, 2.9, 1.5)
+    assert q_min.shape == q_max.shape == v_max.shape == (NQ,)
+
+
+def test_hand_spots_are_the_segments_the_script_names_first():
+    hand = HandConfig(enabled=True, script=[
+        HandStep(action="approach", segment=24, lam=0.3, alpha=0.6),
+        HandStep(action="press"),
+        HandStep(action="slide", segment=24, lam=0.9, alpha=0.9),
+        HandStep(action="tap", segment=3, taps=[0.1]),
+    ])
+    spots = hand_spots(hand)
+    assert [(s.segment, s.lam, s.alpha) for s in spots] == [(24, 0.3, 0.6), (3, 0.5, 0.5)]
+    hand.enabled = False
+    assert hand_spots(hand) == []
+
+
+# --------------------------------------------------------------------------- monitors
+
+
+def test_contact_monitor_keeps_per_segment_peaks_and_the_overall_peak(layout):
+    n = layout.num_segments
+    monitor = ContactMonitor(layout, period=0.001)
+    sim = Simulator(monitor)
+    ctx = sim.get_mutable_context()
+    i, j = layout.index_of_id(24), layout.index_of_id(3)
+    monitor.truth_input.FixValue(ctx, AbstractValue.Make(_truth(n, {})))
+    monitor.contacts_input.FixValue(ctx, AbstractValue.Make(_contacts(n, {})))
+    sim.AdvanceTo(0.0095)  # samples at 0, 1, ..., 9 ms: nothing touches
+    monitor.truth_input.FixValue(ctx, AbstractValue.Make(_truth(n, {i: 12.0, j: 3.0})))
+    monitor.contacts_input.FixValue(ctx, AbstractValue.Make(_contacts(n, {i: 11.5, j: 2.5})))
+    sim.AdvanceTo(0.0195)  # 10 samples in contact, 10..19 ms
+    monitor.truth_input.FixValue(ctx, AbstractValue.Make(_truth(n, {i: 4.0})))
+    monitor.contacts_input.FixValue(ctx, AbstractValue.Make(_contacts(n, {i: 4.5})))
+    sim.AdvanceTo(0.0295)  # 10 more samples on segment 24 only
+    m = monitor.metrics(ctx)
+    json.dumps(m)
+    assert set(m["segments"]) == {"24", "3"}
+    s24, s3 = m["segments"]["24"], m["segments"]["3"]
+    assert (s24["peak_contact_force"], s24["peak_pressure"]) == (12.0, 11.5)
+    assert (s3["peak_contact_force"], s3["peak_pressure"]) == (3.0, 2.5)
+    assert s24["contact_time_s"] == pytest.approx(0.020)
+    assert s3["contact_time_s"] == pytest.approx(0.010)
+    assert s24["first_contact_s"] == pytest.approx(0.010)
+    assert s24["last_contact_s"] == pytest.approx(0.029)
+    assert s3["last_contact_s"] == pytest.approx(0.019)
+    assert m["peak_contact_force"] == {"segment": 24, "time_s": pytest.approx(0.010),
+                                       "value": 12.0}
+    assert m["peak_pressure"]["segment"] == 24 and m["peak_pressure"]["value"] == 11.5
+
+
+def test_contact_monitor_reports_no_segment_before_any_touch(layout):
+    monitor = ContactMonitor(layout)
+    ctx = monitor.CreateDefaultContext()
+    m = monitor.metrics(ctx)
+    assert m["segments"] == {}
+    assert m["peak_contact_force"] == {"segment": None, "time_s": None, "value": 0.0}
+
+
+def _run_state_monitor(monitor, states: list[np.ndarray], dt: float = 0.001):
+    sim = Simulator(monitor)
+    ctx = sim.get_mutable_context()
+    for k, x in enumerate(states):
+        monitor.state_input.FixValue(ctx, x)
+        sim.AdvanceTo((k + 0.5) * dt)  # one sample per state
+    return monitor.metrics(ctx)
+
+
+def test_joint_limit_monitor_counts_position_and_velocity_violations(plant):
+    monitor = JointLimitMonitor.from_plant(plant, period=0.001)
+    q_min, q_max, v_max = robot_joint_limits(plant)
+    k = ROBOT_JOINTS.index("arm_joint2")
+    inside = np.zeros(2 * NQ)
+    at_limit = inside.copy()
+    at_limit[k] = q_max[k] + 0.9e-3  # within the 1e-3 tolerance
+    beyond = inside.copy()
+    beyond[k] = q_min[k] - 2e-3
+    fast = inside.copy()
+    fast[NQ + k] = 1.06 * v_max[k]  # over the 5 % tolerance
+    m = _run_state_monitor(monitor, [inside, at_limit, beyond, beyond, fast])
+    json.dumps(m)
+    assert m["samples"] == 5
+    assert m["position_violations"] == 2
+    assert m["velocity_violations"] == 1
+    joint = m["joints"]["arm_joint2"]
+    assert joint["q_min_seen"] == pytest.approx(q_min[k] - 2e-3)
+    assert joint["q_max_seen"] == pytest.approx(q_max[k] + 0.9e-3)
+    assert joint["peak_position_excess"] == pytest.approx(2e-3)
+    assert joint["min_margin"] == pytest.approx(-2e-3)
+    assert joint["peak_speed"] == pytest.approx(1.06 * v_max[k])
+
+
+def test_joint_limit_monitor_is_quiet_inside_the_limits(plant):
+    monitor = JointLimitMonitor.from_plant(plant)
+    x = np.concatenate([initial_robot_positions(Scenario()), np.full(NQ, 0.01)])
+    m = _run_state_monitor(monitor, [x] * 3)
+    assert (m["position_violations"], m["velocity_violations"]) == (0, 0)
+    assert m["joints"]["arm_joint4"]["min_margin"] == pytest.approx(2.0 - 1.2)
+
+
+def test_base_motion_monitor_measures_slip_displacement_and_yaw():
+    monitor = BaseMotionMonitor(period=0.001)
+
+    def state(x, y, yaw, xd, yd, wz):
+        s = np.zeros(2 * NQ)
+        s[[0, 1, 2, NQ, NQ + 1, NQ + 2]] = x, y, yaw, xd, yd, wz
+        return s
+
+    yaw = 0.5
+    states = [state(1.0, 2.0, yaw, 0.0, 0.0, 0.0),
+              # driving forward at 0.2 m/s, turning at 0.3 rad/s: no slip
+              state(1.0 + 0.03 * np.cos(yaw), 2.0 + 0.03 * np.sin(yaw), yaw + 0.1,
+                    0.2 * np.cos(yaw + 0.1), 0.2 * np.sin(yaw + 0.1), 0.3),
+              # sliding sideways at 4 mm/s
+              state(1.0, 2.0, yaw, -0.004 * np.sin(yaw), 0.004 * np.cos(yaw), 0.0)]
+    m = _run_state_monitor(monitor, states)
+    json.dumps(m)
+    assert m["start_pose"] == pytest.approx([1.0, 2.0, yaw])
+    assert m["peak_lateral_slip_mps"] == pytest.approx(0.004)
+    assert m["peak_forward_speed_mps"] == pytest.approx(0.2)
+    assert m["peak_yaw_rate_radps"] == pytest.approx(0.3)
+    assert m["peak_displacement_m"] == pytest.approx(0.03)
+    assert m["peak_yaw_change_rad"] == pytest.approx(0.1)
+    assert m["final_displacement_m"] == pytest.approx(0.0, abs=1e-12)
+    assert m["path_length_m"] == pytest.approx(0.06)
+
+
+def test_counter_monitor_reports_fault_totals_and_saturation_counters(layout):
+    n = layout.num_segments
+    monitor = CounterMonitor(n)
+    ctx = monitor.CreateDefaultContext()
+    diagnostics = SkinDiagnostics.zeros(n)
+    diagnostics.counts[int(FaultKind.COUNTER_GAP), 3] = 2
+    diagnostics.counts[int(FaultKind.UNKNOWN_ID), n] = 1
+    diagnostics.frames, diagnostics.readings = 40, 37
+    status = np.zeros(NUM_STATUS)
+    status[Status.ARM_POSITION_SATURATED] = 12
+    status[Status.BASE_VELOCITY_SATURATED] = 3
+    monitor.diagnostics_input.FixValue(ctx, AbstractValue.Make(diagnostics))
+    monitor.status_input.FixValue(ctx, status)
+    m = monitor.metrics(ctx)
+    json.dumps(m)
+    assert m["skin_faults"] == {"frames": 40, "readings": 37, "total": 3,
+                                "by_kind": {"COUNTER_GAP": 2, "UNKNOWN_ID": 1}}
+    assert m["controller"]["arm_position_saturated"] == 12
+    assert m["controller"]["base_velocity_saturated"] == 3
+    assert m["controller"]["fault_ticks"] == 0
+
+
+def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, layout):
+    """The base slides 1 mm per sample along -y (segment 24 faces +y)."""
+    spot = TrackedSpot(24)  # the centre, for the net displacement
+    monitor = SegmentMotionMonitor(plant, layout, [spot], period=0.001)
+    n = layout.num_segments
+    i = layout.index_of_id(24)
+    pctx = plant.CreateDefaultContext()
+    robot = plant.GetModelInstanceByName("robot")
+    q0 = initial_robot_positions(Scenario())
+    sim = Simulator(monitor)
+    ctx = sim.get_mutable_context()
+    for k in range(6):
+        q = q0.copy()
+        q[1] = -0.001 * k
+        plant.SetPositions(pctx, robot, q)
+        poses = plant.get_body_poses_output_port().Allocate()
+        poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
+        monitor.poses_input.FixValue(ctx, poses)
+        # In contact from the third sample on (samples 2..5: 4 steps of -1 mm), at
+        # the spot itself (λ = α = 0.75, on the segment's +y-facing patch).
+        truth = _truth(n, {i: 5.0} if k >= 2 else {})
+        truth.point_link[i] = contact_points(layout.corners[i], layout.normals[i], 0.75, 0.75,
+                                             layout.bulge[i])[0]
+        truth.lam_alpha[i] = 0.75
+        monitor.truth_input.FixValue(ctx, AbstractValue.Make(truth))
+        sim.AdvanceTo((k + 0.5) * 0.001)
+    m = monitor.metrics(ctx)["24"]
+    json.dumps(m)
+    # The touched point's normal (curved sector, off centre) is not quite +y.
+    link = plant.GetBodyByName(layout.links[i], robot)
+    n_y = (plant.EvalBodyPoseInWorld(pctx, link).rotation().matrix()
+           @ patch_normal(layout.normals[i], 0.75, 0.75))[1]
+    assert 0.8 < n_y < 0.99
+    assert m["contact_time_s"] == pytest.approx(0.004)
+    assert m["normal_travel_in_contact_m"] == pytest.approx(-0.004 * n_y, abs=1e-9)
+    assert m["mean_normal_velocity_in_contact_mps"] == pytest.approx(-n_y, abs=1e-6)
+    assert m["max_normal_velocity_in_contact_mps"] == pytest.approx(-n_y, abs=1e-6)
+    # The centre's net displacement along its (+y) start normal: 5 steps of -1 mm.
+    assert m["normal_displacement_m"] == pytest.approx(-0.005, abs=1e-9)
+    assert m["displacement_m"] == pytest.approx(0.005, abs=1e-9)
+    # The spot is the segment's centre at the initial pose (sim_hand's resolver).
+    p, nrm = monitor.spot_in_world(plant.get_body_poses_output_port().Eval(
+        plant.CreateDefaultContext()))
+    np.testing.assert_allclose(nrm[0], [0.0, 1.0, 0.0], atol=1e-9)
+
+
+# --------------------------------------------------------------------------- wiring
+
+
+def test_build_diagram_wires_the_monitors_and_run_scenario_writes_them(tmp_path):
+    from drake_skin.builder import build_diagram
+    from drake_skin.simulation import run_scenario
+
+    scenario = load_scenario(overrides="{duration: 0.05}")
+    assert build_diagram(scenario, monitors=False).monitors == {}
+    summary = run_scenario(scenario, tmp_path)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    metrics = written["metrics"]
+    assert set(metrics) == {"contact", "joint_limits", "base", "counters"}
+    # t = 0, 1, ..., 49 ms (the update at the final time belongs to the next step)
+    assert metrics["joint_limits"]["samples"] == 50
+    assert metrics["joint_limits"]["position_violations"] == 0
+    assert metrics["contact"]["segments"] == {}
+    assert metrics["counters"]["skin_faults"]["total"] == 0
+    assert summary["metrics"]["base"]["peak_displacement_m"] < 1e-4
