@@ -1,0 +1,393 @@
+"""Grasp and hand-over (paper 4.2): the robot wriggles the object, the user wriggles back.
+
+The paper's dialogue, after the grasp pattern (left-right-left-right on the pads
+within one second) has closed the gripper:
+
+1. the robot tells the user that it is ready to hand the object over by
+   *moving the object left-right-left-right in one second*;
+2. the user takes the object and tells the robot that he or she holds it by
+   *wriggling it left-right-left-right in one second between the fingers*;
+3. the robot opens the gripper.
+
+:class:`HandoverBehaviour` runs this dialogue from the skin alone:
+
+- **grasped**: after a ``gripper_close`` behaviour command, both pads report a
+  pressure of at least ``grip_pressure`` and the fingers are at rest (speed
+  below ``finger_rest_speed``) for ``settle`` seconds (pressures and speed
+  low-passed with ``filter_time``: a closed gripper chatters);
+- **ready wriggle**: ``ready_delay`` later, a wrist joint oscillates
+  ``q(τ) = A sin³(2π f τ)`` for ``cycles / f`` seconds (:func:`wriggle_profile`;
+  the cube makes velocity *and* acceleration start and end at zero, so the
+  controller's limits do not distort it; its extremes are exactly ±A at
+  τ = (2k + 1) / (4f), i.e. left-right-left-right in one second for f = 2 Hz);
+- **listening**: after ``quiet`` seconds (the baseline ``d0`` of the pad load
+  difference ``d = p_left - p_right`` is the mean over the quiet time), a
+  *load event* happens when ``d - d0`` passes ``+threshold`` (the object pushed
+  toward the left pad) or ``-threshold`` (toward the right pad) with the
+  opposite sign of the previous event.  ``alternations`` successive events
+  within ``window`` seconds (first to last) are the user's wriggle;
+- **release**: a ``gripper_open`` behaviour command on ``handover.command``
+  (its own sequence numbers), then idle again.  A ``gripper_open`` from
+  elsewhere (the ``modes.command`` port) aborts the dialogue at any step.
+
+The pure logic is :class:`HandoverMachine`; :class:`HandoverBehaviour` is the
+LeafSystem around it.
+"""
+
+# No `from __future__ import annotations` here: the config dataclasses are loaded
+# with yaml_load_typed, which reads the real field types.
+
+import copy
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+
+from drake_skin.errors import ConfigError
+from drake_skin.modes import BehaviourCommand, BehaviourCommands
+from drake_skin.signals import (
+    ARM_JOINTS,
+    FINGER_SLICE,
+    NUM_ARM_JOINTS,
+    NUM_ROBOT_DOFS,
+    PORT_ROBOT_STATE,
+    SkinContacts,
+)
+from drake_skin.skin_layout import SkinLayout
+
+PORT_HANDOVER_VELOCITY = "handover.velocity"  # [q̇_arm (8); v; ω]
+PORT_HANDOVER_COMMAND = "handover.command"  # BehaviourCommands (gripper_open)
+PORT_HANDOVER_EVENTS = "handover.events"
+PORT_HANDOVER_STATUS = "handover.status"  # [stage, load events in the window]
+NUM_AUTONOMY_VELOCITY = NUM_ARM_JOINTS + 2
+
+# Stages of the dialogue (the first entry of handover.status).
+IDLE, CLOSING, GRASPED, WRIGGLING, LISTENING, RELEASING = range(6)
+STAGE_NAMES = ("idle", "closing", "grasped", "wriggling", "listening", "releasing")
+
+
+@dataclass
+class Wriggle:
+    """An oscillation of one arm joint: ``q(τ) = q0 + A sin³(2π f τ)``, ``cycles / f`` long."""
+
+    # The joint (arm_joint1 .. arm_joint8); the wrist's roll (arm_joint7) turns the object.
+    joint: str = "arm_joint7"
+    # Amplitude A [rad] (the extremes are exactly ±A).
+    amplitude: float = 0.08
+    # Frequency f [Hz]: 2 Hz gives left-right-left-right in one second.
+    frequency: float = 2.0
+    # Number of full cycles.
+    cycles: float = 2.0
+
+    @property
+    def duration(self) -> float:
+        return self.cycles / self.frequency
+
+
+@dataclass
+class HandoverConfig:
+    """The hand-over dialogue (see the module docstring)."""
+
+    # Run the dialogue at all.
+    enabled: bool = False
+    # Segment ids of the left and the right gripper pad.
+    left_pad: int = 44
+    right_pad: int = 45
+    # Both pads at least this pressure [N]: the object is held.
+    grip_pressure: float = 2.0
+    # Held with the fingers at rest this long [s]: grasped.
+    settle: float = 0.3
+    # Gap rate [m/s] (low-passed) below which the fingers are at rest.
+    finger_rest_speed: float = 0.005
+    # Time [s] from grasped to the robot's wriggle.
+    ready_delay: float = 0.2
+    # The robot's ready-to-hand-over wriggle.
+    wriggle: Wriggle = field(default_factory=Wriggle)
+    # Time [s] after the wriggle before listening; the baseline is taken over it.
+    quiet: float = 0.3
+    # A load event: the pad load difference moves this far [N] from its baseline
+    # (low-passed; the chatter of a closed gripper stays within about ±2.4 N in
+    # the bundled scenario, a user's push reaches about ±8 N).
+    threshold: float = 4.0
+    # This many alternating load events ...
+    alternations: int = 4
+    # ... within this window [s] (first to last event) are the user's wriggle.
+    window: float = 1.0
+    # A release is done when both pads are below grip_pressure, or after this [s].
+    release_timeout: float = 1.0
+    # Time constant [s] of the first-order low-pass on the pad pressures and
+    # the finger speed.  A closed gripper chatters (fingers at about 30 Hz,
+    # pad loads +-4 N, sampled unsynchronized every 10 ms by the skin); the
+    # filter keeps that from looking like a wriggle or a moving finger.
+    filter_time: float = 0.05
+
+
+def wriggle_profile(tau: float, amplitude: float, frequency: float,
+                    duration: float) -> tuple[float, float]:
+    """Offset and velocity ``(q, q̇)`` of the wriggle ``A sin³(2π f τ)`` at time ``tau``.
+
+    Zero outside ``[0, duration]``.  Velocity and acceleration are zero at both
+    ends (for a whole number of half cycles), so a rate- and
+    acceleration-limited controller follows it without a jump.
+    """
+    if not 0.0 <= tau <= duration:
+        return 0.0, 0.0
+    w = 2.0 * math.pi * frequency
+    s, c = math.sin(w * tau), math.cos(w * tau)
+    return amplitude * s ** 3, 3.0 * amplitude * w * s * s * c
+
+
+class HandoverEvent(NamedTuple):
+    """One step of the dialogue."""
+
+    time: float  # [s]
+    kind: str  # "grasped", "ready_wriggle", "listening", "load", "user_wriggle",
+    # "gripper_open", "released", "aborted"
+    detail: str
+
+
+class HandoverState:
+    """The dialogue's state (copied per update; the event tuple is shared)."""
+
+    def __init__(self):
+        self.stage = IDLE
+        self.since = 0.0  # [s] when the stage (or its current condition) began
+        self.last_seq = 0  # last behaviour.command seq looked at
+        self.next_seq = 1  # seq of the next command we issue
+        self.commands: tuple[BehaviourCommand, ...] = ()
+        self.events: tuple[HandoverEvent, ...] = ()
+        self.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
+        self.held_since: float | None = None
+        self.baseline_sum = 0.0
+        self.baseline_n = 0
+        self.baseline = 0.0
+        self.load_times: tuple[float, ...] = ()
+        self.last_sign = 0
+        self.filtered = np.zeros(3)  # low-passed [p_left, p_right, gap rate]
+
+    def copy(self) -> "HandoverState":
+        other = copy.copy(self)
+        other.velocity = self.velocity.copy()
+        other.filtered = self.filtered.copy()
+        return other
+
+    def __deepcopy__(self, memo) -> "HandoverState":
+        return self.copy()
+
+
+class HandoverMachine:
+    """The pure dialogue logic (no Drake): :meth:`advance` once per control tick."""
+
+    def __init__(self, config: HandoverConfig, layout: SkinLayout, period: float = 1e-3):
+        self.config = config
+        self.period = float(period)
+        item = "autonomy.handover"
+        try:
+            self.left = layout.index_of_id(int(config.left_pad))
+            self.right = layout.index_of_id(int(config.right_pad))
+        except ValueError as exc:
+            raise ConfigError(str(exc), item=item, field="left_pad/right_pad") from None
+        if config.wriggle.joint not in ARM_JOINTS:
+            raise ConfigError(f"must be one of {', '.join(ARM_JOINTS)}, got "
+                              f"{config.wriggle.joint!r}", item=item, field="wriggle.joint")
+        self.joint = ARM_JOINTS.index(config.wriggle.joint)
+        for name in ("frequency", "cycles", "window", "threshold"):
+            value = getattr(config.wriggle if name in ("frequency", "cycles") else config, name)
+            if not value > 0:
+                raise ConfigError(f"must be > 0, got {value}", item=item, field=name)
+        if config.alternations < 2:
+            raise ConfigError(f"must be >= 2, got {config.alternations}", item=item,
+                              field="alternations")
+
+    def initial_state(self) -> HandoverState:
+        return HandoverState()
+
+    def pad_pressures(self, contacts: SkinContacts) -> tuple[float, float]:
+        """``(p_left, p_right)`` [N]; 0 for a pad that is inactive, stale or faulted."""
+        ok = contacts.active & ~contacts.stale & ~contacts.fault
+        return (float(contacts.pressure[self.left]) if ok[self.left] else 0.0,
+                float(contacts.pressure[self.right]) if ok[self.right] else 0.0)
+
+    def advance(self, state: HandoverState, t: float, contacts: SkinContacts,
+                behaviours: BehaviourCommands, x: np.ndarray) -> None:
+        """Update ``state`` in place for the tick at time ``t``."""
+        c = self.config
+        state.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
+        for command in behaviours.since(state.last_seq):
+            state.last_seq = command.seq
+            if command.name == "gripper_close":
+                if state.stage == IDLE:
+                    self._enter(state, t, CLOSING)
+            elif command.name == "gripper_open" and state.stage not in (IDLE, RELEASING):
+                self._log(state, t, "aborted", f"gripper_open #{command.seq} ({command.source})")
+                self._enter(state, t, IDLE)
+        # The fingers' opening rate (signed: the chatter averages out).
+        raw = (*self.pad_pressures(contacts), float(np.sum(x[NUM_ROBOT_DOFS:][FINGER_SLICE])))
+        gain = min(1.0, self.period / c.filter_time) if c.filter_time > 0 else 1.0
+        state.filtered = state.filtered + gain * (np.asarray(raw) - state.filtered)
+        p_left, p_right, finger_speed = (float(v) for v in state.filtered)
+        finger_speed = abs(finger_speed)
+        held = min(p_left, p_right) >= c.grip_pressure
+        if state.stage == CLOSING:
+            if held and finger_speed < c.finger_rest_speed:
+                state.held_since = t if state.held_since is None else state.held_since
+                if t - state.held_since >= c.settle - 1e-9:
+                    self._log(state, t, "grasped",
+                              f"pads {p_left:.1f} N / {p_right:.1f} N")
+                    self._enter(state, t, GRASPED)
+            else:
+                state.held_since = None
+        elif state.stage == GRASPED:
+            if not held:
+                self._log(state, t, "aborted", "the object slipped out before the wriggle")
+                self._enter(state, t, IDLE)
+            elif t - state.since >= c.ready_delay - 1e-9:
+                w = c.wriggle
+                self._log(state, t, "ready_wriggle",
+                          f"{w.joint} ±{w.amplitude:g} rad at {w.frequency:g} Hz, "
+                          f"{w.cycles:g} cycles")
+                self._enter(state, t, WRIGGLING)
+        if state.stage == WRIGGLING:
+            w = c.wriggle
+            tau = t - state.since
+            if tau > w.duration + 1e-9:
+                self._enter(state, t, LISTENING)
+                state.baseline_sum, state.baseline_n = 0.0, 0
+                state.load_times, state.last_sign = (), 0
+            else:
+                state.velocity[self.joint] = wriggle_profile(tau, w.amplitude, w.frequency,
+                                                             w.duration)[1]
+        elif state.stage == LISTENING:
+            self._listen(state, t, p_left - p_right, held)
+        elif state.stage == RELEASING and (max(p_left, p_right) < c.grip_pressure
+                                           or t - state.since >= c.release_timeout):
+            self._log(state, t, "released", f"pads {p_left:.1f} N / {p_right:.1f} N")
+            self._enter(state, t, IDLE)
+
+    def _listen(self, state: HandoverState, t: float, d: float, held: bool) -> None:
+        c = self.config
+        if t - state.since < c.quiet - 1e-9:
+            state.baseline_sum += d
+            state.baseline_n += 1
+            return
+        if state.baseline_n:
+            state.baseline = state.baseline_sum / state.baseline_n
+            state.baseline_n = 0
+            self._log(state, t, "listening", f"baseline p_left - p_right = "
+                                             f"{state.baseline:.2f} N")
+        if not held and not (state.load_times and t - state.load_times[-1] < c.window):
+            return  # a pad may unload while wriggled; otherwise wait for a firm hold
+        dev = d - state.baseline
+        sign = 1 if dev >= c.threshold else (-1 if dev <= -c.threshold else 0)
+        if sign == 0 or sign == state.last_sign:
+            return
+        state.last_sign = sign
+        times = (*state.load_times, t)
+        times = tuple(x for x in times if t - x <= c.window + 1e-9)
+        state.load_times = times
+        self._log(state, t, "load", f"{'left' if sign > 0 else 'right'} pad "
+                                    f"({dev:+.1f} N), {len(times)} in the window")
+        if len(times) >= c.alternations:
+            self._log(state, t, "user_wriggle",
+                      f"{len(times)} alternating loads in {times[-1] - times[0]:.2f} s")
+            command = BehaviourCommand(state.next_seq, "gripper_open", t, "handover")
+            state.next_seq += 1
+            state.commands = (*state.commands, command)[-8:]
+            self._log(state, t, "gripper_open", f"#{command.seq}")
+            self._enter(state, t, RELEASING)
+
+    def _enter(self, state: HandoverState, t: float, stage: int) -> None:
+        state.stage, state.since, state.held_since = stage, t, None
+
+    def _log(self, state: HandoverState, t: float, kind: str, detail: str) -> None:
+        state.events = (*state.events, HandoverEvent(t, kind, detail))
+
+
+class HandoverBehaviour(LeafSystem):
+    """The hand-over dialogue as a system; outputs from state only.
+
+    .. code-block:: text
+
+                              ┌───────────────────┐
+           skin.contacts ────►│                   ├─► handover.velocity (10) the wriggle
+       behaviour.command ────►│ HandoverBehaviour ├─► handover.command  BehaviourCommands
+    robot.state_measured ────►│                   ├─► handover.events   tuple[HandoverEvent]
+                              └───────────────────┘─► handover.status   [stage, loads]
+
+    - ``skin.contacts``: the mapper's :class:`SkinContacts` (pad pressures).
+    - ``behaviour.command``: the mode manager's behaviour commands (to see the
+      grasp's ``gripper_close``, or an outside ``gripper_open``).
+    - ``handover.velocity``: ``[q̇_arm (8); v; ω]`` added to the autonomous motion.
+    - ``handover.command``: ``gripper_open`` with this system's own sequence
+      numbers, for :class:`~drake_skin.behaviours.GripperBehaviour`.
+
+    State: one abstract :class:`HandoverState`, periodic unrestricted update.
+    """
+
+    def __init__(self, config: HandoverConfig, layout: SkinLayout, *, period: float = 1e-3):
+        super().__init__()
+        self.machine = HandoverMachine(config, layout, period)
+        n = layout.num_segments
+        self.contacts_input = self.DeclareAbstractInputPort(
+            "skin.contacts", AbstractValue.Make(SkinContacts.zeros(n)))
+        self.behaviour_input = self.DeclareAbstractInputPort(
+            "behaviour.command", AbstractValue.Make(BehaviourCommands()))
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(self.machine.initial_state()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._on_tick)
+        state_only = {self.abstract_state_ticket(self._state_index)}
+        self.velocity_output = self.DeclareVectorOutputPort(
+            PORT_HANDOVER_VELOCITY, NUM_AUTONOMY_VELOCITY, self._calc_velocity,
+            prerequisites_of_calc=state_only)
+        self.command_output = self.DeclareAbstractOutputPort(
+            PORT_HANDOVER_COMMAND, lambda: AbstractValue.Make(BehaviourCommands()),
+            self._calc_command, prerequisites_of_calc=state_only)
+        self.events_output = self.DeclareAbstractOutputPort(
+            PORT_HANDOVER_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
+            prerequisites_of_calc=state_only)
+        self.status_output = self.DeclareVectorOutputPort(
+            PORT_HANDOVER_STATUS, 2, self._calc_status, prerequisites_of_calc=state_only)
+
+    def _on_tick(self, context: Context, state: State) -> None:
+        value = state.get_mutable_abstract_state(self._state_index)
+        handover = value.get_value()
+        if handover is self.handover_state(context):
+            handover = handover.copy()
+            value.set_value(handover)
+        self.machine.advance(handover, context.get_time(), self.contacts_input.Eval(context),
+                             self.behaviour_input.Eval(context),
+                             np.asarray(self.state_input.Eval(context)))
+
+    def _calc_velocity(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.handover_state(context).velocity)
+
+    def _calc_command(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(BehaviourCommands(self.handover_state(context).commands))
+
+    def _calc_events(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.handover_state(context).events)
+
+    def _calc_status(self, context: Context, output: BasicVector) -> None:
+        s = self.handover_state(context)
+        output.SetFromVector([float(s.stage), float(len(s.load_times))])
+
+    def handover_state(self, context: Context) -> HandoverState:
+        """The :class:`HandoverState` in this system's context (do not modify it)."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+
+def handover_events_to_dicts(events) -> list[dict]:
+    """The dialogue's events as JSON-ready dicts ``{time, kind, detail}``."""
+    return [{"time": float(e.time), "kind": e.kind, "detail": e.detail} for e in events]
+
+
+__all__ = [
+    "PORT_HANDOVER_COMMAND", "PORT_HANDOVER_EVENTS", "PORT_HANDOVER_STATUS",
+    "PORT_HANDOVER_VELOCITY", "STAGE_NAMES", "HandoverBehaviour", "HandoverConfig",
+    "HandoverEvent", "HandoverMachine", "HandoverState", "Wriggle",
+    "handover_events_to_dicts", "wriggle_profile",
+]

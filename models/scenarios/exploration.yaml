@@ -1,0 +1,56 @@
+# Exploration (paper 4.3): the robot seeks contact carefully and builds a model
+# of its environment.  The forearm (arm_link5, held horizontal) probes a fixed
+# box below and beside it: its top, then its left (+y) and right (-y) faces.
+# Each probe is a free move to a start point, a slow guarded move that stops at
+# the first EXPLORE contact of 1 N, a short trace along the face (an L, so the
+# face gets a 2-D patch of points) with the pressure held near 1.5 N, and a
+# 2 cm back-off.  Every contact point goes into the environment model (world
+# frame), which triangulates it face by face; export it as PLY after the run.
+name: exploration
+description: "Exploration: the forearm probes a box (top, left, right faces) and builds a triangulated environment model."
+duration: 9.2
+robot:
+  # The forearm horizontal at z = 0.85 m, the wrist bent up (the gripper
+  # points forward-up, clear of the box).
+  arm_positions: [0.0, 0.6, 0.0, 0.971, 0.0, -0.6, 0.0, 0.0]
+obstacles:
+  - name: box
+    size: [0.40, 0.08, 0.78]
+    position: [0.65, 0.0, 0.39]
+    mass: 0.0
+    color: [0.55, 0.45, 0.35, 1.0]
+modes:
+  phases:
+    - name: explore
+      start: 0.0
+      modes: {default: EXPLORE, links: {platform: OBSTACLE, gripper_pads: "OFF"}}
+      motion: explore_box
+autonomy:
+  joint_speed_max: 1.0
+  motions:
+    explore_box: !Explore
+      link: arm_link5
+      point: [0.0, 0.0, 0.1]      # on the forearm's axis, 10 cm from its joint
+      free_speed: 0.25
+      acceleration: 0.8
+      search_speed: 0.04
+      trace_speed: 0.05
+      contact_force: 1.0
+      trace_force: 1.5
+      back_off: 0.02
+      home: []
+      probes:
+        # Top face (z = 0.78, 1.2 cm below the forearm): straight down.
+        - direction: [0.0, 0.0, -1.0]
+          max_distance: 0.05
+          trace: [[-0.025, 0.0, 0.0], [0.0, 0.02, 0.0]]
+        # Left face (y = +0.04): beside the box, then toward it (-y).
+        - via: [[0.0, 0.115, 0.0], [0.0, 0.115, -0.10]]
+          direction: [0.0, -1.0, 0.0]
+          max_distance: 0.07
+          trace: [[-0.025, 0.0, 0.0], [0.0, 0.0, -0.02]]
+        # Right face (y = -0.04): up, across, down, toward it (+y).
+        - via: [[0.0, 0.115, 0.0], [0.0, -0.115, 0.0], [0.0, -0.115, -0.10]]
+          direction: [0.0, 1.0, 0.0]
+          max_distance: 0.07
+          trace: [[-0.025, 0.0, 0.0], [0.0, 0.0, -0.02]]
