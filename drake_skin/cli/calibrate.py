@@ -1,0 +1,181 @@
+"""``drake-skin calibrate [SCENARIO] [--sim] [--segments IDS] --out FILE``: calibrate the skin.
+
+Interactive calibration (paper section 4.4, ``docs/calibration.md``): the
+characteristic points of each requested segment are highlighted one by one (on
+the terminal, and in Meshcat with ``--meshcat``); the person presses them on
+the live CAN bus (or, with ``--sim``, a virtual user presses them with the
+simulated hand).  The result is written to ``--out`` in the skin-layout schema
+once every requested segment is done; progress is kept in
+``OUT.progress.json``, so the same command resumes an interrupted calibration.
+The report goes to the terminal and to ``OUT.report.json``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="interactive skin calibration (live bus or --sim)",
+        description="Calibrate the skin's voltage quads, tares and pressure gains by "
+                    "pressing highlighted points; resume an interrupted run with the same "
+                    "command.")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario YAML file or bundled name (robot, skin layout, sim skin)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="calibration file to write (skin-layout YAML); its previous content, "
+                        "if any, is the starting calibration")
+    p.add_argument("--segments", default=None, metavar="IDS",
+                   help="segment ids to calibrate, e.g. '3,21,40-42' (default: all)")
+    p.add_argument("--sim", action="store_true",
+                   help="simulate: a seeded virtual user presses with the simulated hand")
+    p.add_argument("--set", dest="overrides", default=None, metavar="YAML",
+                   help="scenario overrides, e.g. '{sim_skin: {quad_distortion: 0.2}}'")
+    p.add_argument("--config", dest="config", default=None, metavar="YAML",
+                   help="calibration settings, e.g. '{press_timeout: 20, check_points: 0}'")
+    p.add_argument("--user", dest="user", default=None, metavar="YAML",
+                   help="virtual user settings (--sim), e.g. '{offset: 0.003}'")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed of the simulated skin and of the virtual user")
+    p.add_argument("--keep-pose", action="store_true",
+                   help="use the scenario's robot configuration instead of the calibration "
+                        "pose (arm straight up, every point reachable)")
+    p.add_argument("--restart", action="store_true",
+                   help="discard the progress file and start afresh")
+    p.add_argument("--meshcat", action="store_true",
+                   help="show the robot and the highlighted points in Meshcat (localhost)")
+    p.add_argument("--interface", default="socketcan",
+                   help="python-can interface of the live bus (default: socketcan)")
+    p.add_argument("--channel", default="can0", help="CAN channel (default: can0)")
+    p.add_argument("--bitrate", type=int, default=1_000_000, help="bit rate (default: 1e6)")
+    p.add_argument("--press-force", type=float, default=None, metavar="N",
+                   help="live bus: the known force [N] of every press (a force probe or "
+                        "weight) for fitting k_press; without it k_press is kept")
+    p.set_defaults(handler=run)
+
+
+def _yaml(schema, text: str | None, where: str, defaults=None):
+    from pydrake.common.yaml import yaml_load_typed
+
+    from drake_skin.errors import ConfigError
+
+    defaults = defaults if defaults is not None else schema()
+    if not text:
+        return defaults
+    try:
+        return yaml_load_typed(schema=schema, data=text, defaults=defaults)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise ConfigError(str(exc).strip().splitlines()[0], where=where) from None
+
+
+def run(args) -> int:
+    from drake_skin.calibration import (
+        CalibrationConfig,
+        CalibrationDisplay,
+        CalibrationSession,
+        calibration_pose,
+        format_report,
+        layout_fingerprint,
+        parse_segment_ids,
+        report_path,
+        write_report,
+    )
+    from drake_skin.errors import ConfigError
+    from drake_skin.scenario import load_scenario
+    from drake_skin.skin_layout import load_skin_layout
+    from drake_skin.station import load_layout
+
+    scenario = load_scenario(args.scenario, overrides=args.overrides)
+    if args.seed is not None:
+        scenario.random_seed = args.seed
+    if not args.keep_pose:
+        scenario = calibration_pose(scenario)
+    layout = load_layout(scenario)
+    base = layout
+    if args.out.exists():  # the previous calibration: unrequested segments keep it
+        base = load_skin_layout(args.out)
+        if layout_fingerprint(base) != layout_fingerprint(layout):
+            raise ConfigError(f"its geometry differs from the scenario's skin layout "
+                              f"{layout.source}; choose another --out", where=str(args.out))
+    segments = parse_segment_ids(args.segments, base)
+    sim = None
+    if args.sim:
+        from drake_skin.calibration_sim import sim_calibration_config
+
+        config = _yaml(CalibrationConfig, args.config, "--config", sim_calibration_config())
+    else:
+        config = _yaml(CalibrationConfig, args.config, "--config")
+    config.validate("--config")
+    meshcat = None
+    if args.meshcat:
+        from drake_skin.visualization import start_meshcat
+
+        meshcat = start_meshcat()
+        print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
+    if args.sim:
+        from drake_skin.calibration_sim import build_calibration_sim
+
+        sim = build_calibration_sim(scenario, meshcat=meshcat)
+    listeners = [lambda event: print(event.message, file=sys.stderr)]
+
+    def on_event(event) -> None:
+        for listener in listeners:
+            listener(event)
+
+    session = CalibrationSession(base, segments, args.out, config=config, restart=args.restart,
+                                 on_event=on_event)
+    already = session.done
+    extra = {"scenario": scenario.name, "segments": segments, "sim": bool(args.sim)}
+    if already:
+        print(f"{args.out}: the calibration of segments {segments} is already complete "
+              f"(see {session.progress_file}; --restart calibrates again)", file=sys.stderr)
+    elif args.sim:
+        extra.update(_run_sim(args, sim, session, meshcat, listeners))
+    else:
+        _run_live(args, scenario, session, base, meshcat, listeners, CalibrationDisplay)
+    reports = session.reports()
+    if args.sim:  # the simulation knows the truth: 100 random presses per segment
+        from drake_skin.calibration_sim import truth_errors
+
+        truth = truth_errors(session, sim)
+        for r in reports:
+            r.extra["random_presses"] = truth.get(r.segment_id, {})
+    print(format_report(reports))
+    if not already:
+        write_report(report_path(args.out), reports, **extra)
+        print(f"wrote {args.out} and {report_path(args.out)}", file=sys.stderr)
+    return 0
+
+
+def _run_sim(args, sim, session, meshcat, listeners) -> dict:
+    from drake_skin.calibration import CalibrationDisplay
+    from drake_skin.calibration_sim import VirtualUserConfig, run_simulated_calibration
+
+    user = _yaml(VirtualUserConfig, args.user, "--user")
+    if args.seed is not None:
+        user.seed = args.seed
+    if meshcat is not None:
+        listeners.append(CalibrationDisplay(meshcat, session.layout, sim.spot_of))
+    stats = run_simulated_calibration(session, sim, user)
+    stats.pop("gauge_vs_truth", None)
+    print(f"simulated {stats['episodes']} presses: {stats['sim_time_s']:.1f} s simulated in "
+          f"{stats['wall_time_s']:.1f} s", file=sys.stderr)
+    return {"simulation": stats}
+
+
+def _run_live(args, scenario, session, base, meshcat, listeners, display_class) -> None:
+    from drake_skin.calibration import display_model, run_bus_calibration
+    from drake_skin.can_sources import CanBusConfig, open_bus
+
+    if meshcat is not None:
+        listeners.append(display_class(meshcat, base, display_model(scenario, meshcat, base)))
+    bus = open_bus(CanBusConfig(interface=args.interface, channel=args.channel,
+                                bitrate=args.bitrate))
+    force = args.press_force
+    try:
+        run_bus_calibration(session, bus,
+                            force_gauge=None if force is None else (lambda: force))
+    finally:
+        bus.shutdown()
