@@ -31,6 +31,7 @@ from drake_skin.modes import (
     PORT_MODES_PHASE,
     ModeManager,
 )
+from drake_skin.monitors import add_monitors
 from drake_skin.scenario import Scenario, resolve_model_path
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SegmentMapper
 from drake_skin.signals import (
@@ -66,11 +67,22 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
 
     Inputs ``skin.frames``, ``robot.state_measured`` and ``modes.command``
     (optional: Python API / keyboard commands); outputs the three command
-    ports of the station plus :data:`CONTROLLER_OUTPUTS`.
+    ports of the station plus :data:`CONTROLLER_OUTPUTS` and, with
+    ``scenario.self_collision.enabled``, ``self_collision.link_wrenches``,
+    ``self_collision.distance`` (repulsion) and ``self_collision.status`` (guard).
     """
+    from drake_skin.self_collision import (
+        SelfCollisionGuard,
+        SelfCollisionWrenches,
+        make_self_collision_model,
+    )
+
     layout = layout if layout is not None else load_layout(scenario)
     plant = plant if plant is not None else make_controller_plant(scenario)
     period = scenario.controller.period
+    avoid = scenario.self_collision
+    repulsion = avoid.enabled and avoid.repulsion
+    guarded = avoid.enabled and avoid.guard
     builder = DiagramBuilder()
     # 1. Frames -> per-segment contacts.
     mapper = builder.AddNamedSystem("segment_mapper", SegmentMapper(layout, scenario.mapper))
@@ -82,10 +94,22 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
         "wrench_aggregator", LinkWrenchAggregator(layout, scenario.force_laws, period=period))
     builder.Connect(modes.motion_contacts_output, aggregator.contacts_input)
     builder.Connect(modes.modes_output, aggregator.modes_input)
+    # 3b. Self-collision: the controller's own plant + SceneGraph of the robot
+    #     (built once, shared by the repulsion and the guard), repulsive wrenches.
+    collision_model = (make_self_collision_model(resolve_model_path(scenario.robot.model), avoid)
+                       if repulsion or guarded else None)
+    extra = []
+    if repulsion:
+        repel = builder.AddNamedSystem("self_collision_wrenches",
+                                       SelfCollisionWrenches(collision_model, avoid))
+        extra.append(repel)
     # 4. Jacobian transpose (eq. 15), superposition of all wrench sources.
     jt = builder.AddNamedSystem("jacobian_transpose", JacobianTransposeTorque(
-        plant, ROBOT_INSTANCE, wrench_input_names=["skin"]))
+        plant, ROBOT_INSTANCE,
+        wrench_input_names=["skin", "self_collision"] if repulsion else ["skin"]))
     builder.Connect(aggregator.link_wrenches_output, jt.get_wrench_input_port(0))
+    if repulsion:
+        builder.Connect(repel.link_wrenches_output, jt.get_wrench_input_port(1))
     # 5. The P-controller with limits, and the gripper behaviour.
     controller = builder.AddNamedSystem(
         "reactive_controller", ReactiveController(plant, scenario.controller,
@@ -95,22 +119,101 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
         open_gap=scenario.controller.gripper_initial_gap, period=period))
     builder.Connect(modes.behaviour_output, gripper.command_input)
     builder.Connect(gripper.request_output, controller.gripper_request_input)
+    # 5b. The pre-command self-collision check between controller and station.
+    arm_out, base_out = controller.arm_desired_state_output, controller.base_twist_output
+    if guarded:
+        guard = builder.AddNamedSystem("self_collision_guard", SelfCollisionGuard(
+            collision_model, avoid, period=period))
+        builder.Connect(arm_out, guard.arm_desired_state_input)
+        builder.Connect(base_out, guard.base_twist_input)
+        arm_out, base_out = guard.arm_desired_state_output, guard.base_twist_output
+        extra.append(guard)
     # 6. Exported ports.
     builder.ExportInput(mapper.frames_input, PORT_SKIN_FRAMES)
     builder.ExportInput(jt.state_input, PORT_ROBOT_STATE)
     builder.ConnectToSame(jt.state_input, controller.state_input)
+    for system in extra:
+        builder.ConnectToSame(jt.state_input, system.state_input)
     builder.ExportInput(modes.command_input, PORT_MODES_COMMAND)
-    builder.ExportOutput(controller.arm_desired_state_output, PORT_ARM_DESIRED_STATE)
-    builder.ExportOutput(controller.base_twist_output, PORT_BASE_TWIST)
+    builder.ExportOutput(arm_out, PORT_ARM_DESIRED_STATE)
+    builder.ExportOutput(base_out, PORT_BASE_TWIST)
     builder.ExportOutput(controller.gripper_command_output, PORT_GRIPPER_COMMAND)
     for system in (mapper, modes, aggregator, jt, controller):
         for i in range(system.num_output_ports()):
             port = system.get_output_port(i)
             if port.get_name() in CONTROLLER_OUTPUTS:
                 builder.ExportOutput(port, port.get_name())
+    for system in extra:
+        for i in range(system.num_output_ports()):
+            port = system.get_output_port(i)
+            if port.get_name().startswith("self_collision."):
+                builder.ExportOutput(port, port.get_name())
+    add_autonomy(builder, scenario, layout=layout, plant=plant, mapper=mapper, modes=modes,
+                 controller=controller, gripper=gripper)
     diagram = builder.Build()
     diagram.set_name("controller")
     return diagram
+
+
+def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLayout,
+                 plant: MultibodyPlant, mapper, modes, controller, gripper) -> dict:
+    """Adds the autonomy (paper 4.2-4.3) to a controller diagram being built.
+
+    ``AutonomousMotion`` (the phase's motion, Obstacle Detection, Exploration)
+    and, with ``scenario.autonomy.handover.enabled``, the ``HandoverBehaviour``
+    (summed by an Adder) drive the controller's ``autonomy.velocity``; the
+    recorded world contacts feed the ``EnvironmentModelSystem``; the hand-over's
+    ``gripper_open`` goes to the gripper behaviour's ``handover.command``.
+    Exports ``autonomy.velocity`` / ``.events`` / ``.status`` /
+    ``.recorded_contacts``, ``environment.model`` and ``handover.velocity`` /
+    ``.events`` / ``.status``.  Returns the added systems by name.
+    """
+    from pydrake.systems.primitives import Adder
+
+    from drake_skin.autonomy import NUM_AUTONOMY_VELOCITY, AutonomousMotion
+    from drake_skin.environment_model import EnvironmentModelSystem
+    from drake_skin.errors import ConfigError
+    from drake_skin.handover import HandoverBehaviour
+
+    config = scenario.autonomy
+    for k, phase in enumerate(scenario.modes.phases):
+        if phase.motion and phase.motion not in config.motions:
+            raise ConfigError(f"names motion {phase.motion!r}, which autonomy.motions does not "
+                              f"define ({', '.join(config.motions) or 'none defined'})",
+                              item=f"modes.phases[{k}] ({phase.name})", field="motion")
+    added = {}
+    auto = added["autonomous_motion"] = builder.AddNamedSystem(
+        "autonomous_motion", AutonomousMotion(plant, layout, config,
+                                              pulse_max=scenario.modes.alphabet.pulse[1]))
+    builder.Connect(modes.motion_output, auto.motion_input)
+    builder.Connect(modes.phase_output, auto.phase_input)
+    builder.Connect(mapper.contacts_output, auto.contacts_input)
+    builder.Connect(modes.modes_output, auto.modes_input)
+    builder.ConnectToSame(controller.state_input, auto.state_input)
+    velocity = auto.velocity_output
+    exported = [auto.velocity_output, auto.events_output, auto.status_output,
+                auto.recorded_contacts_output]
+    if config.handover.enabled:
+        handover = added["handover"] = builder.AddNamedSystem(
+            "handover", HandoverBehaviour(config.handover, layout, period=config.period))
+        builder.Connect(mapper.contacts_output, handover.contacts_input)
+        builder.Connect(modes.behaviour_output, handover.behaviour_input)
+        builder.ConnectToSame(controller.state_input, handover.state_input)
+        builder.Connect(handover.command_output, gripper.handover_input)
+        adder = added["autonomy_sum"] = builder.AddNamedSystem(
+            "autonomy_sum", Adder(2, NUM_AUTONOMY_VELOCITY))
+        builder.Connect(auto.velocity_output, adder.get_input_port(0))
+        builder.Connect(handover.velocity_output, adder.get_input_port(1))
+        velocity = adder.get_output_port()
+        exported += [handover.velocity_output, handover.events_output, handover.status_output]
+    builder.Connect(velocity, controller.autonomy_input)
+    environment = added["environment_model"] = builder.AddNamedSystem(
+        "environment_model", EnvironmentModelSystem(config.environment))
+    builder.Connect(auto.recorded_contacts_output, environment.contacts_input)
+    exported.append(environment.model_output)
+    for port in exported:
+        builder.ExportOutput(port, port.get_name())
+    return added
 
 
 @dataclass
@@ -134,8 +237,12 @@ class BuiltDiagram:
         return system.GetMyContextFromRoot(root)
 
 
-def build_diagram(scenario: Scenario, *, meshcat=None) -> BuiltDiagram:
-    """Station + controller (+ hand and obstacles from the station) as one Diagram."""
+def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True) -> BuiltDiagram:
+    """Station + controller (+ hand and obstacles from the station) as one Diagram.
+
+    With ``monitors`` (default) the outcome monitors of :mod:`drake_skin.monitors`
+    sample the run; ``BuiltDiagram.collect_metrics`` reads them.
+    """
     builder = DiagramBuilder()
     layout = load_layout(scenario)
     station = builder.AddNamedSystem("station", build_station(scenario, meshcat=meshcat))
@@ -151,7 +258,11 @@ def build_diagram(scenario: Scenario, *, meshcat=None) -> BuiltDiagram:
             port = system.get_output_port(i)
             if port.get_name() not in (PORT_SKIN_FRAMES,) or system is station:
                 builder.ExportOutput(port, port.get_name())
+    # Outcome monitors (summary.json metrics).
+    plant = station_plant(station)
+    added = (add_monitors(builder, station=station, controller=controller, plant=plant,
+                          layout=layout, scenario=scenario) if monitors else {})
     diagram = builder.Build()
     diagram.set_name("drake_skin")
     return BuiltDiagram(diagram=diagram, station=station, controller=controller,
-                        plant=station_plant(station), layout=layout, scenario=scenario)
+                        plant=plant, layout=layout, scenario=scenario, monitors=added)

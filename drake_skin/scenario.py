@@ -28,10 +28,13 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
+from drake_skin.autonomy import AutonomyConfig
 from drake_skin.controller import ControllerConfig
 from drake_skin.errors import ConfigError
+from drake_skin.hardware import HardwareConfig
 from drake_skin.modes import ModeManagerConfig
 from drake_skin.segment_mapper import MapperConfig
+from drake_skin.self_collision import SelfCollisionConfig
 from drake_skin.signals import NUM_ARM_JOINTS
 from drake_skin.sim_hand import HandConfig, check_hand_script
 from drake_skin.sim_skin import SimSkinConfig
@@ -122,6 +125,15 @@ class Scenario:
     force_laws: ForceLawConfig = field(default_factory=ForceLawConfig)
     # The P-controller: gains, control period and limits.
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    # The real robot: driver, drive and skin buses, control period, watchdogs
+    # (used by build_station(hardware=True) and the robot emulator).
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    # Self-collision avoidance: repulsive wrenches between links and the
+    # pre-command guard (influence distance, gain, d_min, lookahead, ...).
+    self_collision: SelfCollisionConfig = field(default_factory=SelfCollisionConfig)
+    # Autonomous motions of the task phases, Obstacle Detection, Exploration, the
+    # environment model and the grasp / hand-over dialogue (drake_skin.autonomy).
+    autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
 
 
 def _use_real_field_types(cls, seen: set | None = None) -> None:

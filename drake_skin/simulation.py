@@ -67,7 +67,9 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         "final_configuration": dict(zip(ROBOT_JOINTS, map(float, state[:nq]), strict=True)),
         "final_velocities": dict(zip(ROBOT_JOINTS, map(float, state[nq:]), strict=True)),
     }
-    summary.update(built.collect_metrics(context))
+    # Outcome metrics of the monitors (drake_skin.monitors): peak pressure and
+    # contact force per segment, limit violations, fault and saturation counters.
+    summary["metrics"] = built.collect_metrics(context)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -111,7 +111,7 @@ def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
     plant.RegisterCollisionGeometry(body, X_body, shape, box.name, props)
     plant.RegisterVisualGeometry(body, X_body, shape, box.name, np.asarray(box.color, float))
     if box.mass > 0:
-        plant.SetDefaultFreeBodyPose(body, X)
+        plant.SetDefaultFloatingBaseBodyPose(body, X)
 
 
 def initial_robot_positions(scenario: Scenario) -> np.ndarray:
