@@ -16,12 +16,14 @@ hardware one) and returns a :class:`BuiltDiagram` with handles to the parts.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from drake_skin import robot_model
 from drake_skin.behaviours import GripperBehaviour
+from drake_skin.can_sources import FrameRecorder, LogFrameSource
 from drake_skin.controller import PORT_CONTROLLER_STATUS, ReactiveController
 from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, JacobianTransposeTorque
 from drake_skin.modes import (
@@ -32,6 +34,7 @@ from drake_skin.modes import (
     ModeManager,
 )
 from drake_skin.monitors import add_monitors
+from drake_skin.recording import TimeSeriesLogs, add_time_series
 from drake_skin.scenario import Scenario, resolve_model_path
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SegmentMapper
 from drake_skin.signals import (
@@ -227,42 +230,111 @@ class BuiltDiagram:
     layout: SkinLayout
     scenario: Scenario
     monitors: dict = field(default_factory=dict)
+    # Time-series log sinks (drake_skin.recording), when asked for.
+    time_series: TimeSeriesLogs | None = None
+    # The skin visualizer on Meshcat, when a meshcat was given.
+    visualizer: object = None
+    # Systems holding files or buses (a CAN log recorder): shut down after the run.
+    resources: list = field(default_factory=list)
 
     def collect_metrics(self, context: Context) -> dict:
         """Outcome metrics gathered by the diagram's monitors (for summary.json)."""
         return {name: monitor.metrics(monitor.GetMyContextFromRoot(context))
                 for name, monitor in self.monitors.items()}
 
+    def mode_events(self, context: Context) -> list[dict]:
+        """The mode manager's event log (symbols, mode changes, phases) as dicts."""
+        return self.controller.GetSubsystemByName("mode_manager").events_as_dicts(context)
+
     def subsystem_context(self, system, root: Context) -> Context:
         return system.GetMyContextFromRoot(root)
 
+    def shutdown(self) -> None:
+        """Close what the diagram holds open (log files); idempotent."""
+        for resource in self.resources:
+            resource.shutdown()
 
-def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True) -> BuiltDiagram:
+
+def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
+                  time_series: bool = False, skin_log: str | Path | None = None,
+                  record_can: str | Path | None = None, mode_buttons: bool = False,
+                  mode_commands=None) -> BuiltDiagram:
     """Station + controller (+ hand and obstacles from the station) as one Diagram.
 
-    With ``monitors`` (default) the outcome monitors of :mod:`drake_skin.monitors`
-    sample the run; ``BuiltDiagram.collect_metrics`` reads them.
+    - ``monitors`` (default): the outcome monitors of :mod:`drake_skin.monitors`
+      sample the run; ``BuiltDiagram.collect_metrics`` reads them.
+    - ``time_series``: log pressures, modes, wrenches, torques, commands, state
+      (:mod:`drake_skin.recording`).
+    - ``skin_log``: feed the controller a recorded CAN log instead of the
+      simulated skin (replay); ``record_can``: record the frames the controller
+      gets to a python-can log (``.log``, ``.asc``, ``.blf``).
+    - ``meshcat``: draw the robot and the skin; ``mode_buttons`` adds Meshcat
+      buttons for the modes.  ``mode_commands``: a system whose output feeds
+      ``modes.command`` (e.g. :class:`drake_skin.keyboard.KeyboardCommands`);
+      otherwise ``modes.command`` is exported for the caller.
     """
     builder = DiagramBuilder()
     layout = load_layout(scenario)
     station = builder.AddNamedSystem("station", build_station(scenario, meshcat=meshcat))
     controller = builder.AddNamedSystem("controller", build_controller(scenario, layout=layout))
-    # The closed loop: commands to the station, skin and state back.
+    resources = []
+    # 1. The closed loop: commands to the station, skin and state back.
     for port in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
         builder.Connect(controller.GetOutputPort(port), station.GetInputPort(port))
-    for port in (PORT_SKIN_FRAMES, PORT_ROBOT_STATE):
-        builder.Connect(station.GetOutputPort(port), controller.GetInputPort(port))
-    builder.ExportInput(controller.GetInputPort(PORT_MODES_COMMAND), PORT_MODES_COMMAND)
+    builder.Connect(station.GetOutputPort(PORT_ROBOT_STATE),
+                    controller.GetInputPort(PORT_ROBOT_STATE))
+    # 2. The skin frames: the simulated skin, or a recorded log (replay).
+    frames = station.GetOutputPort(PORT_SKIN_FRAMES)
+    if skin_log is not None:
+        source = builder.AddNamedSystem("skin_log", LogFrameSource(
+            skin_log, period=scenario.mapper.period))
+        frames = source.frames_output
+    builder.Connect(frames, controller.GetInputPort(PORT_SKIN_FRAMES))
+    if record_can is not None:
+        recorder = builder.AddNamedSystem("can_recorder", FrameRecorder(
+            record_can, period=scenario.mapper.period))
+        builder.Connect(frames, recorder.frames_input)
+        resources.append(recorder)
+    # 3. Mode commands: Meshcat buttons, a given source (keyboard), or exported.
+    command_input = controller.GetInputPort(PORT_MODES_COMMAND)
+    if meshcat is not None and mode_buttons:
+        from drake_skin.visualization import add_mode_controls
+
+        add_mode_controls(builder, meshcat, layout, command_input)
+    elif mode_commands is not None:
+        builder.AddSystem(mode_commands)
+        builder.Connect(mode_commands.get_output_port(0), command_input)
+    else:
+        builder.ExportInput(command_input, PORT_MODES_COMMAND)
+    # 4. Exported outputs: the station's (incl. sim.*) and the controller's.
     for system in (station, controller):
         for i in range(system.num_output_ports()):
             port = system.get_output_port(i)
-            if port.get_name() not in (PORT_SKIN_FRAMES,) or system is station:
+            if system is station or port.get_name() != PORT_SKIN_FRAMES:
                 builder.ExportOutput(port, port.get_name())
-    # Outcome monitors (summary.json metrics).
+    # 5. Outcome monitors (summary.json metrics) and time series.
     plant = station_plant(station)
     added = (add_monitors(builder, station=station, controller=controller, plant=plant,
                           layout=layout, scenario=scenario) if monitors else {})
+    logs = None
+    if time_series:
+        logs = add_time_series(
+            builder, layout=layout, period=max(scenario.controller.period, 0.01),
+            contacts=controller.GetOutputPort("skin.contacts"),
+            modes=controller.GetOutputPort("skin.modes"),
+            link_wrenches=controller.GetOutputPort(PORT_LINK_WRENCHES),
+            joint_torques=controller.GetOutputPort(PORT_JOINT_TORQUES),
+            robot_state=station.GetOutputPort(PORT_ROBOT_STATE),
+            commands={p: controller.GetOutputPort(p) for p in (PORT_ARM_DESIRED_STATE,
+                                                               PORT_BASE_TWIST)})
+    # 6. The skin on Meshcat (the station already draws the robot).
+    visualizer = None
+    if meshcat is not None:
+        from drake_skin.visualization import add_visualization
+
+        visualizer = add_visualization(builder, station, controller, meshcat, layout, plant)
     diagram = builder.Build()
     diagram.set_name("drake_skin")
     return BuiltDiagram(diagram=diagram, station=station, controller=controller,
-                        plant=plant, layout=layout, scenario=scenario, monitors=added)
+                        plant=plant, layout=layout, scenario=scenario, monitors=added,
+                        time_series=logs, visualizer=visualizer, resources=resources)

@@ -68,3 +68,54 @@ def test_bad_scenarios_fail_in_one_line(tmp_path, capsys, content, field):
 def test_missing_scenario_file_fails_in_one_line(capsys):
     assert main(["simulate", "/nonexistent.yaml", "--no-progress"]) == 1
     assert capsys.readouterr().err.startswith("error: /nonexistent.yaml")
+
+
+def test_simulate_writes_every_output_and_replay_reproduces_the_mapper(tmp_path):
+    import numpy as np
+
+    live, replayed = tmp_path / "live", tmp_path / "replay"
+    log = live / "skin.log"
+    assert main(["simulate", "push", "--duration", "0.7", "--out", str(live), "--no-progress",
+                 "--record-can", str(log)]) == 0
+    for name in ("summary.json", "timeseries.csv", "timeseries.npz", "pressures.png",
+                 "joint_positions.png", "meshcat.html", "skin.log"):
+        assert (live / name).stat().st_size > 0, name
+    summary = json.loads((live / "summary.json").read_text())
+    assert summary["metrics"]["joint_limits"]["position_violations"] == 0
+    assert summary["metrics"]["contact"]["peak_pressure"]["segment"] == 24
+    assert "<html" in (live / "meshcat.html").read_text()[:2000].lower()
+    assert main(["replay", str(log), "push", "--out", str(replayed), "--no-progress",
+                 "--no-recording"]) == 0
+    a, b = np.load(live / "timeseries.npz"), np.load(replayed / "timeseries.npz")
+    n = min(len(a["time"]), len(b["time"]))
+    assert n > 50
+    for key in (k for k in a.files if k.startswith(("pressure.", "active."))):
+        np.testing.assert_array_equal(a[key][:n], b[key][:n], err_msg=key)
+    assert np.max(a["pressure.24"]) > 1.0  # the replay did carry the touch
+
+
+def test_replay_of_an_unknown_format_fails_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "frames.xyz"
+    bad.write_text("not a log\n")
+    assert main(["replay", str(bad), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {bad}") and len(err.splitlines()) == 1
+
+
+def _bundled():
+    from drake_skin.scenario import bundled_scenarios
+
+    return list(bundled_scenarios())
+
+
+@pytest.mark.parametrize("name", _bundled())
+def test_every_bundled_scenario_runs_through_simulate(tmp_path, name):
+    # Smoke: a short run of each bundled scenario writes its outputs and its metrics.
+    assert main(["simulate", name, "--duration", "0.15", "--out", str(tmp_path),
+                 "--no-progress", "--no-recording"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["scenario"] == name
+    metrics = summary["metrics"]
+    assert metrics["joint_limits"]["position_violations"] == 0
+    assert metrics["joint_limits"]["velocity_violations"] == 0
+    assert (tmp_path / "timeseries.csv").stat().st_size > 0

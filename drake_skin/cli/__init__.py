@@ -11,10 +11,10 @@ import argparse
 import logging
 import sys
 
-from drake_skin.cli import bench, calibrate, diagram, emulate, scenarios, simulate
+from drake_skin.cli import bench, calibrate, diagram, emulate, replay, scenarios, simulate
 from drake_skin.errors import DrakeSkinError
 
-SUBCOMMANDS = (simulate, scenarios, diagram, bench, calibrate, emulate)
+SUBCOMMANDS = (simulate, replay, scenarios, diagram, bench, calibrate, emulate)
 
 
 def make_parser() -> argparse.ArgumentParser:
