@@ -125,6 +125,8 @@ CW_ENABLE_OPERATION = 0x0F
 CW_DISABLE_VOLTAGE = 0x00
 CW_QUICK_STOP = 0x02
 CW_FAULT_RESET = 0x80
+#: Writes with bit 7 low before a repeated fault reset raises it again.
+REARM_CYCLES = 3
 
 
 def decode_statusword(statusword: int) -> State:
@@ -287,7 +289,7 @@ class Cia402Drive:
         self.goal = Goal.DISABLED
         self._controlword = CW_SHUTDOWN
         self._reset_armed = False
-        self._reset_rearm = False
+        self._reset_rearm = 0
         self._lock = threading.Lock()
         self._feedback = AxisFeedback()
         self._tpdo_stamps = [-math.inf, -math.inf]
@@ -417,9 +419,9 @@ class Cia402Drive:
         """Requests OPERATION_ENABLED; a drive in FAULT gets one fault reset first."""
         self.goal = Goal.ENABLED
         self._reset_armed = True
-        # Bit 7 still high from an earlier reset: drop it for one cycle, so this
-        # request makes a new rising edge.
-        self._reset_rearm = bool(self._controlword & CW_FAULT_RESET)
+        # Bit 7 still high from an earlier reset: drop it for a few cycles (a drive
+        # that samples once per cycle must see it low), so this makes a new edge.
+        self._reset_rearm = REARM_CYCLES if self._controlword & CW_FAULT_RESET else 0
 
     def disable(self) -> None:
         """Requests READY_TO_SWITCH_ON (power stage off)."""
@@ -439,7 +441,7 @@ class Cia402Drive:
         state = self.feedback().state
         cw = next_controlword(state, self.goal, self._controlword,
                               reset_fault=self._reset_armed and not self._reset_rearm)
-        self._reset_rearm = False
+        self._reset_rearm = max(self._reset_rearm - 1, 0)
         if cw & CW_FAULT_RESET and not self._controlword & CW_FAULT_RESET:
             with self._lock:  # the reset's rising edge: the old fault's EMCYs are history
                 self._emcy.clear()
