@@ -1,7 +1,7 @@
 # Push on the platform: the hand presses the middle of the platform's +y side
 # (segment 4) and keeps advancing; the differential-drive base gives way.
 name: push_platform
-description: "Push mode on the platform: a finger presses the +y side and advances 10 cm; the base turns and drives away without slipping sideways."
+description: "Push mode on the platform: a finger presses the front of the +y side and advances 10 cm; the base turns away, never slipping sideways."
 duration: 2.8
 hand:
   enabled: true
