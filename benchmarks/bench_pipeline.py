@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from benchmarks.runner import Row
@@ -55,16 +55,80 @@ class _AllPressed(FrameSource):
             np.zeros(n, int), context.get_time()))
 
 
-def _tick_diagram(scenario):
+class _AllPressedMoving(_AllPressed):
+    """Like _AllPressed, but every segment's reading moves every tick (16 positions)."""
+
+    def __init__(self, layout, period: float = 1e-3):
+        super().__init__(layout, period)
+        n = layout.num_segments
+        self._positions = [bilinear(layout.voltages, np.full(n, 0.3 + 0.02 * k),
+                                    np.full(n, 0.6 - 0.015 * k)) for k in range(16)]
+
+    def _poll(self, context, state):
+        self._u = self._positions[self._counter]
+        return super()._poll(context, state)
+
+
+class _AlternatingState(LeafSystem):
+    """The measured state, alternating each tick between q0 and q0 + 0.01 on the arm."""
+
+    def __init__(self, q0, period: float = 1e-3):
+        super().__init__()
+        a = np.concatenate([q0, np.zeros(13)])
+        b = a.copy()
+        b[ARM_SLICE] += 0.01
+        self._states, self._period = (a, b), period
+        self.DeclareVectorOutputPort("x", 26, self._calc, prerequisites_of_calc={
+            self.time_ticket()})
+
+    def _calc(self, context, output):
+        output.SetFromVector(self._states[int(round(context.get_time() / self._period)) % 2])
+
+
+def _tick_diagram(scenario, *, moving: bool = False):
     layout = load_layout(scenario)
     builder = DiagramBuilder()
     controller = builder.AddSystem(build_controller(scenario, layout=layout))
-    source = builder.AddSystem(_AllPressed(layout))
+    source = builder.AddSystem(_AllPressedMoving(layout) if moving else _AllPressed(layout))
     builder.Connect(source.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
     q0 = initial_robot_positions(scenario)
-    state = builder.AddSystem(ConstantVectorSource(np.concatenate([q0, np.zeros(13)])))
+    state = builder.AddSystem(_AlternatingState(q0) if moving else ConstantVectorSource(
+        np.concatenate([q0, np.zeros(13)])))
     builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
     return builder.Build(), source
+
+
+def bench_tick_moving() -> list[Row]:
+    """The tick with nothing repeating: every reading moves and q changes every tick.
+
+    (``bench_tick`` holds q and the readings still, so kept kinematics apply there.)
+    """
+    controller_us, source_us = _tick_us(*_tick_diagram(load_scenario(), moving=True))
+    return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
+                f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
+                f"readings and q change every tick (minus the source's {source_us:.0f} us)")]
+
+
+def _tick_us(diagram, source) -> tuple[float, float]:
+    """Median controller cost per tick and the source's own encoding cost [us]."""
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
+    samples = []
+    t = simulator.get_context().get_time()
+    for _ in range(7):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            t += 1e-3
+            simulator.AdvanceTo(t)
+        samples.append((time.perf_counter() - t0) / 200)
+    median_us = float(np.median(samples) * 1e6)
+    t0 = time.perf_counter()
+    ctx = source.CreateDefaultContext()
+    for _ in range(200):
+        source._poll(ctx, None)
+    source_us = (time.perf_counter() - t0) / 200 * 1e6
+    return median_us - source_us, source_us
 
 
 def bench_tick() -> list[Row]:

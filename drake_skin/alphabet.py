@@ -511,6 +511,10 @@ class TapRecognizer:
         self._time = -math.inf
         self._symbols: list[Symbol] = []
         self._rejections: list[Rejection] = []
+        # The last update's usable contact mask (replaced, never mutated) when it left the
+        # recognizer steady: no open sequence, no young press, no dropout.  The same
+        # mask again then changes nothing but the time (see _is_steady).
+        self._steady_on: np.ndarray | None = None
 
     def copy(self) -> "TapRecognizer":
         other = object.__new__(TapRecognizer)
@@ -572,11 +576,19 @@ class TapRecognizer:
         active = np.asarray(active, bool).reshape(-1)
         if active.shape != (n,):
             raise ValueError(f"active mask needs {n} entries, got {active.shape[0]}")
-        pressed = ~np.isnan(self._press)
-        if not (self._taps or active.any() or pressed.any()):
-            return []  # idle: nothing pressed, nothing open
         if unusable is not None:
             unusable = np.asarray(unusable, bool).reshape(n)
+        steady_on = self._steady_on
+        if steady_on is not None:
+            self._steady_on = None
+            usable = active if unusable is None else active & ~unusable
+            if np.array_equal(usable, steady_on):
+                self._steady_on = steady_on
+                return []  # steady, and the same contacts: nothing can change
+        pressed = ~np.isnan(self._press)
+        if not (self._taps or np.count_nonzero(active) or np.count_nonzero(pressed)):
+            return []  # idle: nothing pressed, nothing open
+        if unusable is not None:
             for i in np.flatnonzero(pressed & unusable):
                 self._end_press(int(i))
                 self._cancel_if_involved(t, int(i), "its segment went stale or faulted")
@@ -604,9 +616,23 @@ class TapRecognizer:
             self._sustained[i] = True
             self._cancel_if_involved(t, int(i), "a press on its segment lasted longer than "
                                                  f"a pulse ({self.alphabet.pulse.hi:g} s)")
-        if self._taps and self._is_quiet(t, held & ~self._sustained):
+        young = held & ~self._sustained
+        if self._taps and self._is_quiet(t, young):
             self._close(t)
+        if self._is_steady(young):
+            self._steady_on = active.copy()  # (the unusable ones removed above)
         return self._symbols
+
+    def _is_steady(self, young: np.ndarray) -> bool:
+        """Nothing in the recognizer can change while the usable contacts stay as they are.
+
+        With no open sequence, no press shorter than a pulse (so none can become
+        sustained, nor a tap) and no dropout of a sustained press (so no debounce
+        can expire), an update with the same usable mask ends no press, starts
+        none and decides nothing: it only advances the time.
+        """
+        return (not self._taps and not np.count_nonzero(young)
+                and not np.count_nonzero(~np.isnan(self._gap)))
 
     def _end_press(self, i: int) -> tuple[float, bool]:
         start, sustained = float(self._press[i]), bool(self._sustained[i])

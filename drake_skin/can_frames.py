@@ -32,6 +32,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
+from operator import attrgetter
 from pathlib import Path
 
 import can
@@ -118,6 +119,15 @@ _CHECK_ORDER = [int(k) for k in (
     FaultKind.MALFORMED, FaultKind.ERROR_FRAME, FaultKind.REMOTE_FRAME, FaultKind.FD_FRAME,
     FaultKind.EXTENDED_ID, FaultKind.UNKNOWN_ID, FaultKind.WRONG_LENGTH, FaultKind.NON_FINITE,
     FaultKind.OUT_OF_RANGE)]
+
+
+# Attribute getters of the decoder's fast path (map() over them runs in C).
+_GET_ID = attrgetter("arbitration_id")
+_GET_DATA = attrgetter("data")
+_GET_TIMESTAMP = attrgetter("timestamp")
+
+# Largest status-bit span [bits] decoded through a lookup table.
+_STATUS_LUT_BITS = 12
 
 
 class FrameList(list):
@@ -315,6 +325,59 @@ class SkinFrameCodec:
         self._v_max = np.array([np.inf if f.maximum is None else f.maximum for f in volt])
         self._s_shift = np.array([f.start for f in stat], np.uint64)
         self._s_mask = np.array([f.mask for f in stat], np.uint64)
+        self._init_fast_path(volt, stat, can_ids)
+
+    def _init_fast_path(self, volt: list[_SignalField], stat: list[_SignalField],
+                        can_ids: tuple[int, ...]) -> None:
+        """Tables of :meth:`_decode_good`, the decoder's path for a batch of good frames.
+
+        They give exactly the results of :meth:`_decode_arrays` (the same integer
+        and float operations, evaluated once here over all codes).
+        """
+        # The id lookup shifted by one, so that take(ids + 1, mode="clip") maps any
+        # negative id to slot 0 and any id >= 0x800 to the last slot, both -1.
+        self._lut_shifted = np.full(0x802, -1, np.int64)
+        self._lut_shifted[np.asarray(can_ids, np.int64) + 1] = np.arange(len(can_ids))
+        # Largest raw code of each voltage whose scaled value is in its DBC range, when
+        # the in-range codes are exactly 0..that (checked over every code).
+        self._v_raw_max = None
+        if all(f.mask <= 0xFFFF for f in volt):
+            highest = []
+            for f, lo, hi in zip(volt, self._v_min, self._v_max, strict=True):
+                codes = np.arange(f.mask + 1, dtype=np.uint64)
+                value = codes * f.scale + f.offset
+                ok = ~((value > hi) | (value < lo))
+                top = int(np.count_nonzero(ok)) - 1
+                if top < 0 or not ok[:top + 1].all():
+                    highest = None
+                    break
+                highest.append(top)
+            if highest is not None:
+                self._v_raw_max = np.array(highest, np.uint64)
+                # Every in-range code's value, computed as _decode_arrays does.
+                size = max(highest) + 1
+                codes = np.arange(size, dtype=np.uint64)
+                self._v_rows = None
+                if len({(f.scale, f.offset) for f in volt}) == 1 and len(set(highest)) == 1:
+                    self._v_raw_max = highest[0]  # one threshold: one reduction
+                    self._v_table = codes * self._v_scale[0] + self._v_offset[0]
+                else:  # one table per signal, end to end
+                    self._v_table = (codes[None, :] * self._v_scale[:, None]
+                                     + self._v_offset[:, None]).ravel()
+                    self._v_rows = np.arange(len(volt), dtype=np.uint64) * np.uint64(size)
+        # The status bits (counter, fault, saturated, idle) as one small field, decoded
+        # by table: counter and flags of every value of that field.
+        lo_bit = min(f.start for f in stat)
+        span = max(f.start + f.mask.bit_length() for f in stat) - lo_bit
+        self._status_lut = None
+        if span <= _STATUS_LUT_BITS:
+            field = np.arange(1 << span, dtype=np.uint64)
+            words = field << np.uint64(lo_bit)
+            parts = [((words >> np.uint64(f.start)) & np.uint64(f.mask)).astype(np.uint8)
+                     for f in stat]
+            self._status_shift = np.uint64(lo_bit)
+            self._status_mask = np.uint64((1 << span) - 1)
+            self._status_lut = (parts[0], parts[1] | parts[2] << 1 | parts[3] << 2)
 
     # ------------------------------------------------------------------ encoding
 
@@ -389,6 +452,14 @@ class SkinFrameCodec:
         if n == 0:
             return self._empty()
         try:
+            good = self._decode_good(messages, n)
+        except Exception:  # something unusual in the batch: the general path sorts it out
+            good = None
+        return good if good is not None else self._decode_any(messages, n)
+
+    def _decode_any(self, messages: Sequence[can.Message], n: int) -> DecodedFrames:
+        """The general path of :meth:`decode_batch`: per-frame arrays of every check."""
+        try:
             ids = np.fromiter([m.arbitration_id for m in messages], np.int64, n)
             kind = np.fromiter([m.is_extended_id | m.is_remote_frame << 1
                                 | m.is_error_frame << 2 | m.is_fd << 3 for m in messages],
@@ -403,6 +474,43 @@ class SkinFrameCodec:
         except Exception:  # a broken object in the batch: take the frames one by one
             ids, kind, dlc, ts, length, buf, malformed = self._extract_robust(messages)
         return self._decode_arrays(ids, kind, dlc, ts, length, buf, malformed)
+
+    def _decode_good(self, messages: Sequence[can.Message], n: int) -> DecodedFrames | None:
+        """The batch decoded, if every frame is good (the common case); else None.
+
+        Cheap whole-batch checks (C-level ``map`` over the frames, one reduction per
+        check) instead of per-frame arrays; identical results to the general path.
+        """
+        if self._v_raw_max is None or self._status_lut is None:
+            return None
+        if any([m.is_extended_id | m.is_remote_frame | m.is_error_frame | m.is_fd
+                for m in messages]):
+            return None
+        if [m.dlc for m in messages].count(FRAME_LENGTH) != n:
+            return None
+        payload = list(map(_GET_DATA, messages))
+        if list(map(len, payload)).count(FRAME_LENGTH) != n:
+            return None
+        ts = np.fromiter(map(_GET_TIMESTAMP, messages), np.float64, n)
+        if np.count_nonzero(np.isfinite(ts)) != n:
+            return None
+        ids = np.fromiter(map(_GET_ID, messages), np.int64, n)
+        index = self._lut_shifted.take(ids + 1, mode="clip")
+        if index.min() < 0:
+            return None
+        words = np.frombuffer(b"".join(payload), "<u8")
+        raw = (words[:, None] >> self._v_shift) & self._v_mask  # (n, 3) voltage codes
+        if isinstance(self._v_raw_max, int):  # some voltage outside its DBC range?
+            if raw.max() > self._v_raw_max:
+                return None
+        elif np.count_nonzero(raw.max(axis=0) > self._v_raw_max):
+            return None
+        volts = self._v_table.take(raw if self._v_rows is None else raw + self._v_rows)
+        field = (words >> self._status_shift) & self._status_mask
+        counter, flags = (lut.take(field) for lut in self._status_lut)
+        return DecodedFrames(can_id=ids, index=index, ux=volts[:, 0], uy=volts[:, 1],
+                             up=volts[:, 2], counter=counter, flags=flags, timestamp=ts,
+                             error=np.zeros(n, np.uint8))
 
     @staticmethod
     def _empty() -> DecodedFrames:

@@ -43,6 +43,7 @@ zero velocity demand through all the limits.
 
 # No ``from __future__ import annotations``: yaml_load_typed needs real field types.
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -87,6 +88,16 @@ class Status(IntEnum):
 
 
 NUM_STATUS = len(Status)
+
+# Plain ints for the per-tick code (IntEnum members index slowly).
+_FAULT, _FAULT_BITS, _HELD, _FAULT_TICKS = (int(Status.FAULT), int(Status.FAULT_BITS),
+                                            int(Status.HELD), int(Status.FAULT_TICKS))
+_ARM_VEL, _ARM_POS, _ARM_ACC, _ARM_TRACK = (
+    int(Status.ARM_VELOCITY_SATURATED), int(Status.ARM_POSITION_SATURATED),
+    int(Status.ARM_ACCELERATION_SATURATED), int(Status.ARM_TRACKING_SATURATED))
+_BASE_VEL, _BASE_ACC, _GRIP = (int(Status.BASE_VELOCITY_SATURATED),
+                               int(Status.BASE_ACCELERATION_SATURATED),
+                               int(Status.GRIPPER_SATURATED))
 
 
 class FaultBit(IntEnum):
@@ -188,6 +199,10 @@ def _clip(x, lo, hi):
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def _all_finite(x: np.ndarray) -> bool:
+    return np.count_nonzero(np.isfinite(x)) == x.size
+
+
 def braking_speed(distance: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
     """Largest speed toward a limit ``distance`` away that can still stop before it.
 
@@ -207,7 +222,7 @@ def reanchor(q_d: np.ndarray, q_measured: np.ndarray, bound: float,
     """
     q_new = _clip(q_measured + _clip(q_d - q_measured, -bound, bound),
                     limits.q_min, limits.q_max)
-    return q_new, bool((q_new != q_d).any())
+    return q_new, np.count_nonzero(q_new != q_d) > 0
 
 
 def arm_velocity_step(v_des: np.ndarray, v_prev: np.ndarray, q_d: np.ndarray,
@@ -223,15 +238,19 @@ def arm_velocity_step(v_des: np.ndarray, v_prev: np.ndarray, q_d: np.ndarray,
     feasible (it can stop before the margin) the braking bound is met too.
     """
     v1 = _clip(v_des, -limits.v_max, limits.v_max)
-    up = braking_speed(limits.q_max - margin - q_d, limits.a_max, dt)
-    down = braking_speed(q_d - (limits.q_min + margin), limits.a_max, dt)
+    # The braking bounds toward both limits in one call (rows: up, down).
+    distance = np.empty((2,) + np.shape(q_d))
+    np.subtract(limits.q_max - margin, q_d, out=distance[0])
+    np.subtract(q_d, limits.q_min + margin, out=distance[1])
+    up, down = braking_speed(distance, limits.a_max, dt)
     v2 = _clip(v1, -down, up)
     step = limits.a_max * dt
     v = _clip(v2, v_prev - step, v_prev + step)
     q_free = q_d + v * dt
     q_next = _clip(q_free, limits.q_min, limits.q_max)
-    flags = (bool((v1 != v_des).any()), bool(((v2 != v1) | (q_next != q_free)).any()),
-             bool((v != v2).any()))
+    flags = (np.count_nonzero(v1 != v_des) > 0,
+             np.count_nonzero((v2 != v1) | (q_next != q_free)) > 0,
+             np.count_nonzero(v != v2) > 0)
     return v, q_next, flags
 
 
@@ -269,11 +288,12 @@ def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega
     would flip the choice tick by tick) turns the front.  The yaw moment of an
     off-centre push (already in ``tau_yaw``) adds to this.
     """
-    c, s_yaw = np.cos(yaw), np.sin(yaw)
-    forward = tau_base[0] * c + tau_base[1] * s_yaw
-    sideways = -tau_base[0] * s_yaw + tau_base[1] * c
+    tau_x, tau_y, tau_yaw = (float(t) for t in tau_base[:3])  # Python floats: fast scalars
+    c, s_yaw = math.cos(yaw), math.sin(yaw)
+    forward = tau_x * c + tau_y * s_yaw
+    sideways = -tau_x * s_yaw + tau_y * c
     direction = -1.0 if forward < -0.5 * abs(sideways) else 1.0
-    return float(k_v * forward), float(k_omega * tau_base[2] + k_lateral * sideways * direction)
+    return float(k_v * forward), float(k_omega * tau_yaw + k_lateral * sideways * direction)
 
 
 # --------------------------------------------------------------------------- system
@@ -286,6 +306,8 @@ _TWIST = slice(2 * NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS + 2)
 _GAP = 2 * NUM_ARM_JOINTS + 2
 _ANCHORED = _GAP + 1
 _NUM_COMMAND = _ANCHORED + 1
+_NO_AUTONOMY = np.zeros(NUM_ARM_JOINTS + 2)
+_NO_AUTONOMY.setflags(write=False)
 
 
 class ReactiveController(LeafSystem):
@@ -404,34 +426,43 @@ class ReactiveController(LeafSystem):
     def _read_optional(self, port, context: Context, default: float) -> float:
         return float(port.Eval(context)[0]) if port.HasValue(context) else default
 
-    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
-        c, limits, dt = self.config, self.limits, self._dt
-        command = context.get_discrete_state(self._command_index).value().copy()
-        status = context.get_discrete_state(self._status_index).value().copy()
-        tau = np.asarray(self.joint_torques_input.Eval(context))
-        x = np.asarray(self.state_input.Eval(context))
-        request = self._read_optional(self.gripper_request_input, context, command[_GAP])
-        enable = self._read_optional(self.enable_input, context, 1.0)
-        auto = (np.asarray(self.autonomy_input.Eval(context))
-                if self.autonomy_input.HasValue(context) else np.zeros(NUM_ARM_JOINTS + 2))
-
-        bits = ((FaultBit.TORQUE if not np.isfinite(tau).all() else 0)
+    def _fault_bits(self, tau: np.ndarray, x: np.ndarray, request: float, enable: float,
+                    auto: np.ndarray) -> int:
+        """The :class:`FaultBit` set of this tick's inputs (0: all finite)."""
+        if (math.isfinite(request) and math.isfinite(enable) and _all_finite(tau)
+                and _all_finite(x) and _all_finite(auto)):
+            return 0  # the common case
+        return ((FaultBit.TORQUE if not np.isfinite(tau).all() else 0)
                 | (FaultBit.STATE if not np.isfinite(x).all() else 0)
                 | (FaultBit.GRIPPER_REQUEST if not np.isfinite(request) else 0)
                 | (FaultBit.ENABLE if not np.isfinite(enable) else 0)
                 | (FaultBit.TORQUE if not np.isfinite(auto).all() else 0))
-        status[Status.FAULT_BITS] = bits
-        status[Status.FAULT] = float(bits != 0)
+
+    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
+        c, limits, dt = self.config, self.limits, self._dt
+        command = context.get_discrete_state(self._command_index).value().copy()
+        status = context.get_discrete_state(self._status_index).value().tolist()
+        tau = np.asarray(self.joint_torques_input.Eval(context))
+        x = np.asarray(self.state_input.Eval(context))
+        gap_now, twist_now = float(command[_GAP]), command[_TWIST].tolist()
+        request = self._read_optional(self.gripper_request_input, context, gap_now)
+        enable = self._read_optional(self.enable_input, context, 1.0)
+        auto = (np.asarray(self.autonomy_input.Eval(context))
+                if self.autonomy_input.HasValue(context) else _NO_AUTONOMY)
+
+        bits = self._fault_bits(tau, x, request, enable, auto)
+        status[_FAULT_BITS] = float(bits)
+        status[_FAULT] = float(bits != 0)
         if bits:
             # Zero command at once: q_d frozen, velocities and twist zero, gap held.
             command[_VD] = 0.0
             command[_TWIST] = 0.0
-            status[Status.FAULT_TICKS] += 1
+            status[_FAULT_TICKS] += 1
             self._store(discrete_state, command, status)
             return
 
         held = enable < 0.5
-        status[Status.HELD] = float(held)
+        status[_HELD] = float(held)
         q_meas = x[ARM_SLICE]
         if command[_ANCHORED] < 0.5:
             command[_QD] = _clip(q_meas, limits.q_min, limits.q_max)
@@ -445,29 +476,30 @@ class ReactiveController(LeafSystem):
         v, q_next, (vel_sat, pos_sat, acc_sat) = arm_velocity_step(
             v_des, command[_VD], q_d, limits, self._margin, dt)
         command[_QD], command[_VD] = q_next, v
-        status[Status.ARM_VELOCITY_SATURATED] += vel_sat
-        status[Status.ARM_POSITION_SATURATED] += pos_sat
-        status[Status.ARM_ACCELERATION_SATURATED] += acc_sat
-        status[Status.ARM_TRACKING_SATURATED] += tracking
+        status[_ARM_VEL] += vel_sat
+        status[_ARM_POS] += pos_sat
+        status[_ARM_ACC] += acc_sat
+        status[_ARM_TRACK] += tracking
 
         # Base.
         v_des_b, w_des = (0.0, 0.0) if held else base_twist_from_torque(
-            tau[BASE_SLICE], x[BASE_SLICE][2], c.base_k_v, c.base_k_omega, c.base_k_lateral)
+            tau[BASE_SLICE], float(x[BASE_SLICE.start + 2]), c.base_k_v, c.base_k_omega,
+            c.base_k_lateral)
         if not held:
-            v_des_b, w_des = v_des_b + auto[NUM_ARM_JOINTS], w_des + auto[NUM_ARM_JOINTS + 1]
-        v_b, v_sat, v_acc = rate_limit(v_des_b, command[_TWIST][0], c.base_v_max,
-                                       c.base_a_max, dt)
-        w_b, w_sat, w_acc = rate_limit(w_des, command[_TWIST][1], c.base_omega_max,
+            v_des_b = v_des_b + float(auto[NUM_ARM_JOINTS])
+            w_des = w_des + float(auto[NUM_ARM_JOINTS + 1])
+        v_b, v_sat, v_acc = rate_limit(v_des_b, twist_now[0], c.base_v_max, c.base_a_max, dt)
+        w_b, w_sat, w_acc = rate_limit(w_des, twist_now[1], c.base_omega_max,
                                        c.base_alpha_max, dt)
-        command[_TWIST] = (v_b, w_b)
-        status[Status.BASE_VELOCITY_SATURATED] += v_sat or w_sat
-        status[Status.BASE_ACCELERATION_SATURATED] += v_acc or w_acc
+        command[_TWIST.start], command[_TWIST.start + 1] = v_b, w_b
+        status[_BASE_VEL] += v_sat or w_sat
+        status[_BASE_ACC] += v_acc or w_acc
 
         # Gripper: held at its current gap while the controller holds.
-        target = command[_GAP] if held else request
-        gap, range_sat, rate_sat = self._gripper_step(target, command[_GAP])
+        target = gap_now if held else request
+        gap, range_sat, rate_sat = self._gripper_step(target, gap_now)
         command[_GAP] = gap
-        status[Status.GRIPPER_SATURATED] += range_sat or rate_sat
+        status[_GRIP] += range_sat or rate_sat
         self._store(discrete_state, command, status)
 
     def _gripper_step(self, target: float, gap: float) -> tuple[float, bool, bool]:

@@ -18,7 +18,7 @@ point to the body origin Bo (``M_Bo = M_p + p x F``, exact: the torque does not
 depend on the point).  Then all sources acting on one body share a single
 Jacobian evaluation at Bo, so a second source costs a few numpy operations, not
 a second set of Jacobians.  Links whose wrench is inactive in every source are
-skipped.
+skipped, and the Jacobians are kept while q does not change.
 """
 
 from __future__ import annotations
@@ -101,8 +101,15 @@ class JacobianTransposeTorque(LeafSystem):
         self._frames = [plant.GetBodyByName(name, instance).body_frame()
                         for name in self.body_names]
         self._body_index = {name: i for i, name in enumerate(self.body_names)}
-        self._maps: dict[tuple[str, ...], np.ndarray] = {}  # names -> selection
+        if np.array_equal(self._v_index, np.arange(plant.num_velocities())):
+            self._v_index = None  # the robot is the plant's only instance with velocities
+        self._zero_torque = np.zeros(nv)
+        self._maps: dict[tuple[str, ...], np.ndarray] = {}  # names -> rows
+        # Kinematics of the last q (a cache; never part of the Drake context).
         self._q_set: np.ndarray | None = None
+        self._jacobian_cache: dict[int, np.ndarray] = {}
+        self._stack_key: bytes | None = None
+        self._stack: np.ndarray | None = None
         self._origin = np.zeros(3)
 
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE,
@@ -118,46 +125,66 @@ class JacobianTransposeTorque(LeafSystem):
         """The i-th LinkWrenches input port."""
         return self.wrench_inputs[i]
 
-    def _selection(self, names: tuple[str, ...]) -> np.ndarray:
-        """(bodies, len(names)) 0/1 matrix mapping a value's rows onto our bodies."""
-        selection = self._maps.get(names)
-        if selection is None:
+    def _rows(self, names: tuple[str, ...]) -> np.ndarray:
+        """Our body index of each row of a value with these ``body_names``."""
+        rows = self._maps.get(names)
+        if rows is None:
             unknown = [n for n in names if n not in self._body_index]
             if unknown:
                 raise ValueError(f"JacobianTransposeTorque: bodies {unknown} are not among "
                                  f"the bodies it was built for {list(self.body_names)}")
-            selection = np.zeros((len(self.body_names), len(names)))
-            selection[[self._body_index[n] for n in names], np.arange(len(names))] = 1.0
-            self._maps[names] = selection
-        return selection
+            rows = np.array([self._body_index[n] for n in names], dtype=np.int64)
+            self._maps[names] = rows
+        return rows
+
+    def _jacobians(self, q: np.ndarray, bodies: np.ndarray) -> np.ndarray:
+        """Stacked ``J_B(Bo)`` (len(bodies), 6, nv) at ``q``, expressed in B.
+
+        Positions are set in the own plant context only when q changed; the
+        Jacobians of the current q are kept (per body, and the last stack), so a
+        tick with an unchanged q and the same touched links computes none.
+        """
+        if self._q_set is None or not np.array_equal(q, self._q_set):
+            self._plant.SetPositions(self._plant_context, self._instance, q)
+            self._q_set = np.array(q)
+            self._jacobian_cache.clear()
+            self._stack_key = None
+        key = bodies.tobytes()
+        if key != self._stack_key:
+            cache = self._jacobian_cache
+            for i in bodies.tolist():
+                if i not in cache:
+                    cache[i] = self._plant.CalcJacobianSpatialVelocity(
+                        self._plant_context, JacobianWrtVariable.kV, self._frames[i],
+                        self._origin, self._world, self._frames[i])
+            self._stack = np.array([cache[i] for i in bodies.tolist()])
+            self._stack_key = key
+        return self._stack
 
     def _calc_joint_torques(self, context: Context, output: BasicVector) -> None:
         q = self.state_input.Eval(context)[:self._nq]
-        if not np.isfinite(q).all():
-            output.SetFromVector(np.full(len(self._v_index), np.nan))
+        if np.count_nonzero(np.isfinite(q)) != len(q):
+            output.SetFromVector(np.full(len(self._zero_torque), np.nan))
             return
         # Accumulate every source's wrench about each body's origin Bo.
         total = np.zeros((len(self.body_names), 6))
-        weight = np.zeros(len(self.body_names))
+        hit = np.zeros(len(self.body_names), bool)
         for port in self.wrench_inputs:
             value: LinkWrenches = port.Eval(context)
-            if not value.active.any():
+            k = np.flatnonzero(value.active)
+            if not len(k):
                 continue
-            selection = self._selection(value.body_names)
-            about_origin = shift_wrench(value.wrench, value.point, self._origin)
-            total += selection @ np.where(value.active[:, None], about_origin, 0.0)
-            weight += selection @ value.active
-        tau = np.zeros(self._plant.num_velocities())
-        touched = np.flatnonzero(weight)
-        if len(touched):
-            if self._q_set is None or not (q == self._q_set).all():
-                self._plant.SetPositions(self._plant_context, self._instance, q)
-                self._q_set = np.array(q)
-            jacobians = [self._plant.CalcJacobianSpatialVelocity(
-                self._plant_context, JacobianWrtVariable.kV, self._frames[i], self._origin,
-                self._world, self._frames[i]) for i in touched]
-            tau = torque_from_wrenches(np.array(jacobians), total[touched])
-        output.SetFromVector(tau[self._v_index])
+            rows = self._rows(value.body_names)[k]
+            wrench = value.wrench[k]
+            about_origin = shift_wrench(wrench, value.point[k], self._origin)
+            total[rows] += about_origin  # rows are distinct: one row per body
+            hit[rows] = True
+        touched = np.flatnonzero(hit)
+        if not len(touched):
+            output.SetFromVector(self._zero_torque)
+            return
+        tau = torque_from_wrenches(self._jacobians(q, touched), total[touched])
+        output.SetFromVector(tau if self._v_index is None else tau[self._v_index])
 
 
 __all__ = ["PORT_JOINT_TORQUES", "JacobianTransposeTorque", "resolve_model_instance",

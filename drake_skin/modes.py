@@ -214,7 +214,13 @@ class BehaviourCommands:
 
 
 class ModeState:
-    """The mode machine's abstract state (copied per update; tuples are shared)."""
+    """The mode machine's abstract state.
+
+    Copy-on-write: :class:`ModeManager` copies it (:meth:`copy`) once per tick
+    and never mutates one stored in a context, so Drake's copies of the
+    abstract state (``deepcopy``) share it.  :meth:`ModeMachine.advance` mutates
+    the state it is given; :meth:`ModeMachine.step` copies first.
+    """
 
     __slots__ = ("behaviours", "events", "last_commands", "modes", "motion", "next_phase",
                  "next_seq", "phase", "recognizer")
@@ -222,7 +228,9 @@ class ModeState:
     def __init__(self, modes: np.ndarray, recognizer: TapRecognizer, motion: SkinContacts):
         self.modes = modes  # (N,) int Mode values
         self.recognizer = recognizer
-        self.motion = motion  # held-back contacts of the last tick (replaced, never mutated)
+        # Held-back contacts of the last tick (replaced, never mutated; read-only once
+        # set by advance, and then possibly the input contacts themselves).
+        self.motion = motion
         self.phase = -1  # current phase index (-1: none)
         self.next_phase = 0  # index of the next phase to start
         self.last_commands: tuple = ()  # the command port's value last tick
@@ -238,8 +246,11 @@ class ModeState:
         other.recognizer = self.recognizer.copy()
         return other
 
+    def __copy__(self) -> "ModeState":
+        return self
+
     def __deepcopy__(self, memo) -> "ModeState":
-        return self.copy()
+        return self  # shared: never mutated once stored in a context (see above)
 
 
 # --------------------------------------------------------------------------- logic
@@ -250,16 +261,26 @@ def hold_back(contacts: SkinContacts, passed: np.ndarray) -> SkinContacts:
 
     Stale, fault and stamp are kept as they are.
     """
-    out = contacts.copy()
+    c = contacts
+    out = SkinContacts(c.active.copy(), c.point.copy(), c.normal.copy(), c.force.copy(),
+                       c.pressure.copy(), c.lam_alpha.copy(), c.stale.copy(), c.fault.copy(),
+                       c.stamp.copy())
     blocked = ~np.asarray(passed, bool)
-    if np.any(blocked & out.active):
+    if np.count_nonzero(blocked & out.active):
         out.active &= ~blocked
         for name in ("point", "normal", "force", "pressure", "lam_alpha"):
             getattr(out, name)[blocked] = 0.0
-    elif np.any(blocked):  # inactive rows are zero by contract; make sure of it cheaply
+    elif np.count_nonzero(blocked):  # inactive rows are zero by contract; make sure of it
         out.pressure[blocked] = 0.0
         out.force[blocked] = 0.0
     return out
+
+
+def _frozen(contacts: SkinContacts) -> SkinContacts:
+    """``contacts`` with its arrays made read-only (a state value, shared on outputs)."""
+    for array in contacts.__dict__.values():
+        array.setflags(write=False)
+    return contacts
 
 
 def resolve_phase_starts(phases: Sequence[PhaseConfig], *,
@@ -413,7 +434,10 @@ class ModeMachine:
             self._log(state, ModeEvent(t, EVENT_REJECTED, self._ids(rejection.segments),
                                        rejection.reason))
         passed = usable & (recognizer.motion_mask | self._immediate[state.modes])
-        state.motion = hold_back(contacts, passed)
+        if np.count_nonzero(passed) == len(passed) and not contacts.active.flags.writeable:
+            state.motion = contacts  # nothing held back, read-only (the mapper's): share it
+        else:
+            state.motion = _frozen(hold_back(contacts, passed))
 
     # ---- sources of mode changes
 
@@ -646,7 +670,9 @@ class ModeManager(LeafSystem):
         output.SetFromVector(self.mode_state(context).modes.astype(float))
 
     def _calc_motion_contacts(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.mode_state(context).motion.copy())
+        motion = self.mode_state(context).motion
+        # Read-only contacts (advance's) are handed out as they are; others copied.
+        output.set_value(motion if not motion.active.flags.writeable else motion.copy())
 
     def _calc_behaviour(self, context: Context, output: AbstractValue) -> None:
         output.set_value(BehaviourCommands(self.mode_state(context).behaviours))

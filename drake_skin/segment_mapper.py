@@ -40,7 +40,7 @@ occurrence of each kind is kept there and logged (module logger, with the frame)
 # with pydrake's yaml_load_typed, which needs the real field types.
 
 import logging
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -50,11 +50,11 @@ from drake_skin.can_frames import DBC_PATH, FaultKind, FrameList, SkinFrameCodec
 from drake_skin.errors import ConfigError
 from drake_skin.segments import (
     DEFAULT_OUTSIDE_TOL,
+    ContactGeometry,
     QuadInverse,
     ReadingStatus,
     check_quads,
     contact_forces,
-    contact_points,
 )
 from drake_skin.signals import PORT_SKIN_FRAMES, SkinContacts
 from drake_skin.skin_layout import SkinLayout
@@ -193,7 +193,9 @@ class SkinDiagnostics:
 @dataclass
 class MapperState:
     """The mapper's abstract state.  Never mutated once stored in a context, so
-    copying it (Drake copies abstract state often) shares it."""
+    copying it (Drake copies abstract state often) shares it.  The arrays of
+    the contacts that :meth:`SegmentMapper.update` returns are read-only: the
+    ``skin.contacts`` output hands out this very object (no copy per tick)."""
 
     contacts: SkinContacts
     diagnostics: SkinDiagnostics
@@ -275,6 +277,13 @@ def latest_per_segment(seg: np.ndarray, mask: np.ndarray, num_segments: int
     return segments, latest[segments]
 
 
+def _copy_contacts(c: SkinContacts) -> SkinContacts:
+    """``c.copy()`` (writable arrays), without the generic copy's overhead."""
+    return SkinContacts(c.active.copy(), c.point.copy(), c.normal.copy(), c.force.copy(),
+                        c.pressure.copy(), c.lam_alpha.copy(), c.stale.copy(), c.fault.copy(),
+                        c.stamp.copy())
+
+
 # --------------------------------------------------------------------------- the system
 
 
@@ -317,10 +326,7 @@ class SegmentMapper(LeafSystem):
             raise ConfigError(f"does not match the DBC: {exc}", where=layout.source,
                               field="can_ids") from exc
         self._inverse = QuadInverse(layout.voltages)
-        self._corners = np.asarray(layout.corners, float)
-        self._normals = np.asarray(layout.normals, float)
-        bulge = np.asarray(layout.bulge, float)
-        self._bulge = bulge if np.any(bulge) else None
+        self._geometry = ContactGeometry(layout.corners, layout.normals, layout.bulge)
         self._k_press = np.asarray(layout.k_press, float)
         self._tare = np.asarray(layout.tare, float)
         self._n = n
@@ -346,10 +352,8 @@ class SegmentMapper(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(new)
 
     def _calc_contacts(self, context, output) -> None:
-        src = context.get_abstract_state(self._state_index).get_value().contacts
-        dst = output.get_mutable_value()
-        for f in fields(SkinContacts):
-            np.copyto(getattr(dst, f.name), getattr(src, f.name))
+        # The state's contacts themselves: replaced every tick, never mutated.
+        output.set_value(context.get_abstract_state(self._state_index).get_value().contacts)
 
     def _calc_diagnostics(self, context, output) -> None:
         output.set_value(context.get_abstract_state(self._state_index).get_value()
@@ -360,8 +364,10 @@ class SegmentMapper(LeafSystem):
     def initial_state(self) -> MapperState:
         """The state before any frame: every segment stale, nothing counted."""
         n = self._n
-        return MapperState(SkinContacts.zeros(n), SkinDiagnostics.zeros(n),
-                           np.full(n, -1, np.int16))
+        contacts = SkinContacts.zeros(n)
+        for array in contacts.__dict__.values():
+            array.setflags(write=False)  # like every state's contacts (see MapperState)
+        return MapperState(contacts, SkinDiagnostics.zeros(n), np.full(n, -1, np.int16))
 
     def update(self, state: MapperState, frames, t: float) -> MapperState:
         """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed)."""
@@ -371,38 +377,70 @@ class SegmentMapper(LeafSystem):
             if np.array_equal(stale, old.stale):
                 return state  # nothing happened
         d = self.codec.decode_batch(frames)
-        new = old.copy()
+        new = _copy_contacts(old)
         counts = state.diagnostics.counts
         records: list[tuple[int, int, str]] = []  # first occurrences: (kind, position, detail)
         last_counter = state.last_counter
         readings = 0
         if len(d):
-            last_counter, readings, counts = self._ingest(d, old, new, t, state, records)
+            last_counter, readings, counts = (self._ingest_good(d, old, new, t, state)
+                                              or self._ingest(d, old, new, t, state, records))
         # 6. staleness.
-        new.stale = (t - new.stamp) > self.config.stale_timeout
-        went_stale = np.flatnonzero(new.stale & ~old.stale)
-        if len(went_stale):
-            counts = counts.copy() if counts is state.diagnostics.counts else counts
-            counts[_STALE, went_stale] += 1
-            # After a silence the counter says nothing about frames missed.
-            last_counter = last_counter.copy()
-            last_counter[went_stale] = -1
-            gone = int(went_stale[0])
-            records.append((_STALE, -1 - gone, f"no good frame for {t - old.stamp[gone]:.4g} s"))
-        if np.count_nonzero(new.stale):
-            stale = new.stale
+        new.stale = stale = (t - new.stamp) > self.config.stale_timeout
+        if np.count_nonzero(stale):
+            went_stale = np.flatnonzero(stale & ~old.stale)
+            if len(went_stale):
+                counts = counts.copy() if counts is state.diagnostics.counts else counts
+                counts[_STALE, went_stale] += 1
+                # After a silence the counter says nothing about frames missed.
+                last_counter = last_counter.copy()
+                last_counter[went_stale] = -1
+                gone = int(went_stale[0])
+                records.append((_STALE, -1 - gone,
+                                f"no good frame for {t - old.stamp[gone]:.4g} s"))
             new.active[stale] = False
             new.pressure[stale] = 0.0
             new.point[stale] = new.normal[stale] = new.force[stale] = new.lam_alpha[stale] = 0.0
         first = state.diagnostics.first
-        records = [r for r in records if FaultKind(r[0]) not in first]
+        if records:
+            records = [r for r in records if FaultKind(r[0]) not in first]
         if records:  # kinds seen for the first time (each at most once per tick)
             first = dict(first)
             for k, pos, detail in records:
                 first[FaultKind(k)] = self._record(FaultKind(k), pos, frames, d, t, detail)
         diagnostics = SkinDiagnostics(counts, first, state.diagnostics.frames + len(d),
                                       state.diagnostics.readings + readings)
+        for array in new.__dict__.values():
+            array.setflags(write=False)
         return MapperState(new, diagnostics, last_counter)
+
+    def _ingest_good(self, d, old: SkinContacts, new: SkinContacts, t: float,
+                     state: MapperState) -> tuple[np.ndarray, int, np.ndarray] | None:
+        """Steps 1–5 for a batch of good frames (the common case), as :meth:`_ingest`
+        would do them; None (nothing written) if any frame needs the general path:
+        a fault, a status bit, a counter gap or repeat, two frames of one segment,
+        or a reading outside its quad."""
+        seg = d.index
+        nf = len(seg)
+        if np.count_nonzero(d.error) or np.count_nonzero(d.flags) or nf > self._n:
+            return None
+        if np.bincount(seg, minlength=self._n).max() > 1:
+            return None
+        prev = state.last_counter[seg]
+        if np.count_nonzero((prev >= 0) & (d.counter != ((prev + 1) & 15))):
+            return None  # a gap or a duplicate
+        u = np.empty((nf, 2))
+        u[:, 0] = d.ux
+        u[:, 1] = d.uy
+        lam, alpha, status = self._inverse.locate(u, index=seg, tol=self.config.outside_tol)
+        if status.max() >= _R_OUTSIDE:
+            return None
+        last_counter = state.last_counter.copy()
+        last_counter[seg] = d.counter
+        new.fault[seg] = False
+        new.stamp[seg] = t
+        self._press(old, new, seg, d.up, lam, alpha)
+        return last_counter, nf, state.diagnostics.counts
 
     def _ingest(self, d, old: SkinContacts, new: SkinContacts, t: float, state: MapperState,
                 records: list) -> tuple[np.ndarray, int, np.ndarray]:
@@ -475,13 +513,12 @@ class SegmentMapper(LeafSystem):
         """Step 5 for the segments ``rs`` with a pressed reading: writes ``new``."""
         p = pressure_from_voltage(up, self._k_press[rs], self._tare[rs])
         act = hysteresis(old.active[rs], p, self.config.on_threshold, self.config.off_threshold)
-        bulge = None if self._bulge is None else self._bulge[rs]
-        c, n_hat = contact_points(self._corners[rs], self._normals[rs], lam, alpha, bulge)
+        c, n_hat = self._geometry(lam, alpha, index=rs)
         la = np.empty((len(rs), 2))
         la[:, 0] = lam
         la[:, 1] = alpha
         force = contact_forces(n_hat, p)
-        if not act.all():
+        if np.count_nonzero(act) < len(act):
             p = np.where(act, p, 0.0)
             keep = act[:, None]
             c, n_hat, force, la = (np.where(keep, x, 0.0) for x in (c, n_hat, force, la))

@@ -102,6 +102,7 @@ from drake_skin.errors import CalibrationError
 __all__ = [
     "DEFAULT_OUTSIDE_TOL",
     "QUAD_RTOL",
+    "ContactGeometry",
     "QuadInverse",
     "ReadingStatus",
     "bilinear",
@@ -168,8 +169,15 @@ def bilinear_weights(lam, alpha) -> np.ndarray:
     alpha = np.asarray(alpha, dtype=float)
     lam1 = 1.0 - lam
     alpha1 = 1.0 - alpha
-    return np.stack(np.broadcast_arrays(lam1 * alpha1, lam1 * alpha, lam * alpha, lam * alpha1),
-                    axis=-1)
+    if lam.shape != alpha.shape:
+        return np.stack(np.broadcast_arrays(lam1 * alpha1, lam1 * alpha, lam * alpha,
+                                            lam * alpha1), axis=-1)
+    w = np.empty(lam.shape + (4,))  # the same products, written in place (no stack)
+    np.multiply(lam1, alpha1, out=w[..., 0])
+    np.multiply(lam1, alpha, out=w[..., 1])
+    np.multiply(lam, alpha, out=w[..., 2])
+    np.multiply(lam, alpha1, out=w[..., 3])
+    return w
 
 
 def _apply_weights(w: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -278,6 +286,11 @@ def check_quads(v: np.ndarray, *, where: str | None = None, ids=None,
 
 # --------------------------------------------------------------------------- inverse of eq. (1)
 
+# Row blocks of QuadInverse's packed constants.
+_V1, _CROSS_Y, _CROSS_X, _AB = slice(0, 2), slice(2, 5), slice(5, 8), slice(8, 10)
+_F4, _NEG_DEN, _S = 10, slice(11, 13), 13
+_A, _B, _E = slice(14, 16), slice(16, 18), slice(18, 20)
+_PLUS_MINUS = np.array([[1.0], [-1.0]])
 
 
 class QuadInverse:
@@ -308,9 +321,16 @@ class QuadInverse:
         A = _cross2(e[..., 0], e[..., 1], b[..., 0], b[..., 1])
         F = _cross2(e[..., 0], e[..., 1], a[..., 0], a[..., 1])
         s = np.where(ab + 0.5 * (A - F) >= 0.0, 1.0, -1.0)
-        # Packed as rows (leading axis first) so that one fancy index selects segments.
-        self._p = np.stack([v1[..., 0], v1[..., 1], a[..., 0], a[..., 1], b[..., 0], b[..., 1],
-                            e[..., 0], e[..., 1], ab, 2.0 * A, 2.0 * F, F, s])
+        # Packed as rows (leading axis first) so that one fancy index selects segments;
+        # grouped so that the per-point code works on 2- and 3-row blocks at once.
+        self._p = np.stack([
+            v1[..., 0], v1[..., 1],  # _V1
+            b[..., 1], a[..., 1], e[..., 1], b[..., 0], a[..., 0], e[..., 0],  # _CROSS_Y, _X
+            -ab, ab,  # _AB: [D, C] = d×e + [−a×b, a×b]
+            4.0 * F,  # _F4
+            -2.0 * F, -2.0 * A,  # _NEG_DEN: minus the denominators of λ and α
+            s,  # _S
+            a[..., 0], a[..., 1], b[..., 0], b[..., 1], e[..., 0], e[..., 1]])  # _A, _B, _E
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -318,40 +338,54 @@ class QuadInverse:
         return self._p.shape[1:]
 
     def _solve(self, u, index, polish: bool):
+        """``(λα, no_preimage)``: λ and α stacked as ``(2, ...)``.  Call inside
+        ``np.errstate(divide="ignore", invalid="ignore")``.
+
+        The arithmetic is the module docstring's, operation for operation; the λ
+        and α halves (and the three cross products) run as 2- and 3-row blocks
+        to halve the number of numpy calls (this runs every control tick).
+        """
         p = self._p if index is None else self._p[:, index]
         u = np.asarray(u, dtype=float)
-        v1x, v1y, ax, ay, bx, by, ex, ey, ab, A2, F2, F, s = p
-        dx = u[..., 0] - v1x
-        dy = u[..., 1] - v1y
-        G = _cross2(dx, dy, bx, by)
-        B = _cross2(dx, dy, ax, ay)
-        de = _cross2(dx, dy, ex, ey)
-        D = de - ab
-        C = de + ab
-        FG4 = 4.0 * F * G
+        u = u.T if u.ndim == 2 else np.moveaxis(u, -1, 0)  # (2, ...): u_x, u_y
+        if u.ndim != p.ndim:  # align the leading shapes for broadcasting
+            nd = max(u.ndim, p.ndim)
+            u = u.reshape(u.shape[:1] + (1,) * (nd - u.ndim) + u.shape[1:])
+            p = p.reshape(p.shape[:1] + (1,) * (nd - p.ndim) + p.shape[1:])
+        d = u - p[_V1]  # dx, dy
+        dx, dy = d[0], d[1]
+        cross = dx * p[_CROSS_Y] - dy * p[_CROSS_X]  # d×b = G, d×a = B, d×e
+        DC = cross[2] + p[_AB]  # [D, C]
+        D = DC[0]
+        FG4 = p[_F4] * cross[0]
         DD = D * D
         delta = DD - FG4
         no_preimage = delta < -DELTA_RTOL * (DD + np.abs(FG4))
-        r = s * np.sqrt(np.maximum(delta, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t, t2 = -D - r, r - D
-            first = np.abs(t) >= np.abs(t2)
-            lam = np.where(first, t, 2.0 * G) / np.where(first, F2, t2)
-            t, t2 = r - C, -C - r
-            first = np.abs(t) >= np.abs(t2)
-            alpha = np.where(first, t, 2.0 * B) / np.where(first, A2, t2)
-            if polish:
-                # One Newton step on d = λa + αb + λαe (2×2, Cramer's rule); none at
-                # the fold (no preimage, J = 0), where it would diverge.
-                j1x, j1y = ax + alpha * ex, ay + alpha * ey
-                j2x, j2y = bx + lam * ex, by + lam * ey
-                rx = lam * ax + alpha * j2x - dx
-                ry = lam * ay + alpha * j2y - dy
-                det = _cross2(j1x, j1y, j2x, j2y)
-                det = np.where(no_preimage | (det == 0.0), np.inf, det)
-                lam = lam - _cross2(rx, ry, j2x, j2y) / det
-                alpha = alpha - _cross2(j1x, j1y, rx, ry) / det
-        return lam, alpha, no_preimage
+        r = p[_S] * np.sqrt(np.maximum(delta, 0.0))
+        # λ: t = −D − r, t' = r − D;  α: t = r − C, t' = −C − r: the exact negations
+        # of DC ± [r, −r].  The cancellation-free root t/den or 2G/t' (2B/t') is
+        # computed as (−t)/(−den) or (−2G)/(−t'): the same numbers.
+        R = r * (_PLUS_MINUS if r.ndim == 1 else _PLUS_MINUS.reshape((2,) + (1,) * r.ndim))
+        t, t2 = DC + R, DC - R
+        first = np.abs(t) >= np.abs(t2)
+        la = np.where(first, t, -2.0 * cross[:2]) / np.where(first, p[_NEG_DEN], t2)
+        if polish:
+            # One Newton step on d = λa + αb + λαe (2×2, Cramer's rule); none at
+            # the fold (no preimage, J = 0), where it would diverge.
+            lam, alpha = la[0], la[1]
+            j1 = p[_A] + alpha * p[_E]
+            j2 = p[_B] + lam * p[_E]
+            res = lam * p[_A] + alpha * j2 - d
+            rx, ry = res[0], res[1]
+            det = j1[0] * j2[1] - j1[1] * j2[0]
+            det = np.where(no_preimage | (det == 0.0), np.inf, det)
+            step = np.multiply(rx, j2[1], out=np.empty_like(la))
+            step[0] -= ry * j2[0]  # r × j2
+            np.multiply(j1[0], ry, out=step[1, ...])
+            step[1] -= j1[1] * rx  # j1 × r
+            step /= det
+            la -= step
+        return la, no_preimage
 
     def __call__(self, u, *, index=None, polish: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(λ, α) of readings ``u (..., 2)`` (broadcast against the quads).
@@ -361,8 +395,9 @@ class QuadInverse:
         into the first leading axis) selects quads first, e.g. the segments
         that reported, and ``u`` then broadcasts against the selection.
         """
-        lam, alpha, _ = self._solve(u, index, polish)
-        return lam, alpha
+        with np.errstate(divide="ignore", invalid="ignore"):
+            la, _ = self._solve(u, index, polish)
+        return la[0], la[1]
 
     def locate(self, u, *, index=None, tol: float = DEFAULT_OUTSIDE_TOL,
                polish: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -371,19 +406,20 @@ class QuadInverse:
         λ and α are clamped to [0, 1]² (the patch centre for a non-finite
         reading); ``status`` is an int8 array of :class:`ReadingStatus`.
         """
-        lam, alpha, no_preimage = self._solve(u, index, polish)
-        lam_c = np.clip(lam, 0.0, 1.0)
-        alpha_c = np.clip(alpha, 0.0, 1.0)
-        with np.errstate(invalid="ignore"):
-            excess = np.maximum(np.abs(lam - lam_c), np.abs(alpha - alpha_c))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            la, no_preimage = self._solve(u, index, polish)
+            la_c = np.minimum(np.maximum(la, 0.0), 1.0)  # np.clip, without its overhead
+            dev = np.abs(la - la_c)
+            excess = np.maximum(dev[0], dev[1])
             status = np.array(excess > INSIDE_EPS, dtype=np.int8)  # INSIDE 0 or CLAMPED 1
             status += excess > tol  # OUTSIDE 2
         nan = np.isnan(excess)  # a non-finite reading: the patch centre
-        status[no_preimage | nan] = ReadingStatus.NO_PREIMAGE
-        if nan.any():
-            lam_c = np.where(nan, 0.5, lam_c)
-            alpha_c = np.where(nan, 0.5, alpha_c)
-        return lam_c, alpha_c, status
+        rejected = no_preimage | nan
+        if np.count_nonzero(rejected):
+            status[rejected] = ReadingStatus.NO_PREIMAGE
+            if np.count_nonzero(nan):
+                la_c = np.where(nan, 0.5, la_c)
+        return la_c[0], la_c[1], status
 
 
 def inverse_bilinear(v: np.ndarray, u, *, polish: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -491,6 +527,74 @@ def _sagitta(edges: np.ndarray, e3: np.ndarray, bulge, lam, alpha) -> np.ndarray
 def contact_forces(n_hat: np.ndarray, pressure) -> np.ndarray:
     """Eq. (9): the force of the touch on the link, ``−p·n̂`` (p ≥ 0, n̂ outward)."""
     return -np.asarray(pressure, dtype=float)[..., None] * np.asarray(n_hat, dtype=float)
+
+
+class ContactGeometry:
+    """:func:`contact_points` for fixed patches, precomputed once (like :class:`QuadInverse`).
+
+    ``ContactGeometry(corners, normals, bulge)`` with ``(N, 4, 3)``, ``(N, 4, 3)``
+    and ``(N, 2)`` (or None) stores the corners and normals packed side by side
+    and the edge vectors of the sagitta, so a call costs only the per-point
+    part::
+
+        geometry = ContactGeometry(layout.corners, layout.normals, layout.bulge)
+        c, n_hat = geometry(lam, alpha, index=k)   # the segments k, lam/alpha (len(k),)
+
+    gives the same numbers as ``contact_points(corners[k], normals[k], lam,
+    alpha, bulge[k])``, operation for operation (a flat patch of a partly curved
+    layout adds its sagitta 0, which can only turn a -0.0 into 0.0).
+    """
+
+    def __init__(self, corners: np.ndarray, normals: np.ndarray, bulge: np.ndarray | None):
+        s = np.asarray(corners, dtype=float)
+        if s.ndim != 3 or s.shape[1:] != (4, 3):
+            raise ValueError(f"corners must have shape (N, 4, 3), got {s.shape}")
+        packed = np.concatenate([s, np.broadcast_to(np.asarray(normals, float), s.shape)],
+                                axis=-1).reshape(len(s), 24)  # [corners | normals] per corner
+        self._curved = bulge is not None and bool(np.count_nonzero(bulge))
+        if self._curved:
+            h = np.broadcast_to(np.asarray(bulge, dtype=float), (len(s), 2))
+            edges = np.stack([s[:, 3, :], s[:, 1, :]], axis=-2) - s[:, 0:1, :]  # (N, 2, 3)
+            e3 = s[:, 2, :] - s[:, 3, :] - s[:, 1, :] + s[:, 0, :]
+            h2 = h * h
+            # The sagitta's constants: edges, e3, and h², 4h², 2h of the arc profile.
+            packed = np.concatenate([packed, edges.reshape(-1, 6), e3, h2, 4.0 * h2, 2.0 * h],
+                                    axis=1)
+        self._table = packed  # one row per segment: one fancy index selects everything
+
+    def __call__(self, lam: np.ndarray, alpha: np.ndarray, *, index=None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """``(c, n_hat)`` ``(n, 3)`` of the segments ``index`` (all if None) at
+        ``lam``, ``alpha`` ``(n,)``."""
+        lam = np.asarray(lam, dtype=float)
+        alpha = np.asarray(alpha, dtype=float)
+        table = self._table if index is None else self._table[index]
+        n = len(table)
+        cm = np.einsum("nk,nkd->nd", bilinear_weights(lam, alpha), table[:, :24].reshape(n, 4, 6))
+        c, m = cm[:, :3], cm[:, 3:]
+        norm = np.sqrt(_dot(m, m))
+        n_hat = m / np.where(norm > 0.0, norm, 1.0)[:, None]
+        if not self._curved:
+            return c, n_hat
+        delta = self._sagitta(table[:, 24:30].reshape(n, 2, 3), table[:, 30:33],
+                              (table[:, 33:35], table[:, 35:37], table[:, 37:39]), lam, alpha)
+        return c + delta[:, None] * n_hat, n_hat
+
+    @staticmethod
+    def _sagitta(edges, e3, profile, lam, alpha) -> np.ndarray:
+        """:func:`_sagitta` with the profile's constants precomputed (same arithmetic)."""
+        la = np.empty(lam.shape + (2,))
+        la[..., 0] = lam
+        la[..., 1] = alpha
+        P_d = edges + la[..., ::-1, None] * e3[..., None, :]
+        W = 0.25 * _dot(P_d, P_d)
+        t = 2.0 * la - 1.0
+        h2, four_h2, two_h = profile
+        Q = np.sqrt((W - h2) ** 2 + four_h2 * t * t * W)
+        den = W + h2 + Q
+        den = np.where(den > 0.0, den, 1.0)  # only for h = w = 0, where δ = 0
+        delta = two_h * W * (1.0 - t * t) / den
+        return delta[..., 0] + delta[..., 1]
 
 
 # --------------------------------------------------------------------------- 3-D inverse

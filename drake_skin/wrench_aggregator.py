@@ -164,10 +164,17 @@ def pull_latch_step(phase: np.ndarray, touching_prev: np.ndarray, touching: np.n
     return _ENGAGED * engaged + _ARMED * (armed & ~in_contact)
 
 
+def _all_finite(x: np.ndarray) -> bool:
+    return np.count_nonzero(np.isfinite(x)) == x.size
+
+
 def usable_segments(contacts: SkinContacts) -> np.ndarray:
     """(N,) bool: active, not stale, not faulted, and finite point/normal/pressure."""
-    return (contacts.active & ~contacts.stale & ~contacts.fault
-            & np.isfinite(contacts.pressure)
+    usable = contacts.active & ~contacts.stale & ~contacts.fault
+    if _all_finite(contacts.point) and _all_finite(contacts.normal) and _all_finite(
+            contacts.pressure):
+        return usable  # the common case: no per-row check needed
+    return (usable & np.isfinite(contacts.pressure)
             & np.isfinite(contacts.point).all(axis=1)
             & np.isfinite(contacts.normal).all(axis=1))
 
@@ -183,8 +190,10 @@ def motion_forces(pressure: np.ndarray, normal: np.ndarray, modes: np.ndarray,
     push = touching & (modes == _PUSH)
     pull = touching & (modes == _PULL) & pull_engaged
     scale = np.where(push, -laws.g_push * pressure, 0.0)
-    scale = np.where(pull, laws.g_pull * (laws.p_ref - pressure), scale)
-    return scale[:, None] * normal, push | pull
+    if np.count_nonzero(pull):
+        scale = np.where(pull, laws.g_pull * (laws.p_ref - pressure), scale)
+        push = push | pull
+    return scale[:, None] * normal, push
 
 
 def link_incidence(segment_links: tuple[str, ...], link_names: tuple[str, ...]) -> np.ndarray:
@@ -204,9 +213,13 @@ def aggregate_link_wrenches(incidence: np.ndarray, points: np.ndarray, forces: n
     about ``p`` and the ``active`` mask (L,).  Uses ``sum (c - p) x F = sum c x F
     - p x sum F``, so the segment sums are one matrix product.
     """
-    c = np.where(mask[:, None], points, 0.0)
-    f = np.where(mask[:, None], forces, 0.0)
-    sums = incidence @ np.hstack([mask[:, None], c, cross3(c, f), f])  # (L, 10)
+    columns = np.zeros((len(mask), 10))  # [mask, c, c x F, F] of the contributing segments
+    columns[:, 0] = mask
+    rows = mask[:, None]
+    np.copyto(columns[:, 1:4], points, where=rows)
+    np.copyto(columns[:, 7:10], forces, where=rows)
+    columns[:, 4:7] = cross3(columns[:, 1:4], columns[:, 7:10])
+    sums = incidence @ columns  # (L, 10)
     counts = sums[:, 0]
     p = sums[:, 1:4] / np.maximum(counts, 1.0)[:, None]
     wrench = sums[:, 4:]
@@ -214,15 +227,17 @@ def aggregate_link_wrenches(incidence: np.ndarray, points: np.ndarray, forces: n
     return p, wrench, counts > 0.0
 
 
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
-_LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = -1.0
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of (..., 3) arrays; several times faster than ``np.cross`` for
-    the small arrays of a control tick."""
-    return np.einsum("ijk,...j,...k->...i", _LEVI_CIVITA, a, b)
+    the small arrays of a control tick (``a_{i+1} b_{i+2} - a_{i+2} b_{i+1}`` as
+    four takes and three array operations)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return (a.take(_NEXT, axis=-1) * b.take(_PREV, axis=-1)
+            - a.take(_PREV, axis=-1) * b.take(_NEXT, axis=-1))
 
 
 def shift_wrench(wrench: np.ndarray, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
@@ -282,6 +297,8 @@ class LinkWrenchAggregator(LeafSystem):
         self.link_names = layout.link_names
         self.num_segments = n = layout.num_segments
         self._incidence = link_incidence(layout.links, self.link_names)
+        self._silent = np.zeros(n, np.int64)  # every Pull latch silent
+        self._silent.setflags(write=False)
 
         self.contacts_input = self.DeclareAbstractInputPort(
             PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
@@ -306,16 +323,22 @@ class LinkWrenchAggregator(LeafSystem):
         n = self.num_segments
         contacts: SkinContacts = self.contacts_input.Eval(context)
         modes = np.asarray(self.modes_input.Eval(context))
-        modes = np.where(np.isfinite(modes), np.rint(modes), _OFF)
+        modes = (np.rint(modes) if _all_finite(modes)
+                 else np.where(np.isfinite(modes), np.rint(modes), _OFF))
         latch = context.get_discrete_state(self._latch_index).value()
         touching = usable_segments(contacts)
-        in_contact = touching & (contacts.pressure > self.laws.p_min)
-        phase = pull_latch_step(latch[:n], latch[n:] > 0.5, touching, in_contact,
-                                modes == _PULL)
+        is_pull = modes == _PULL
+        if np.count_nonzero(is_pull) or np.count_nonzero(latch[:n]):
+            in_contact = touching & (contacts.pressure > self.laws.p_min)
+            phase = pull_latch_step(latch[:n], latch[n:] > 0.5, touching, in_contact, is_pull)
+        else:  # no Pull segment and every latch silent: the step keeps them silent
+            phase = self._silent
         forces, mask = motion_forces(contacts.pressure, contacts.normal, modes, touching,
                                      phase == _ENGAGED, self.laws)
-        value.set_value(_TickValues(np.concatenate([phase, touching]).astype(float), forces,
-                                    mask))
+        next_latch = np.empty(2 * n)
+        next_latch[:n] = phase
+        next_latch[n:] = touching
+        value.set_value(_TickValues(next_latch, forces, mask))
 
     def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
         tick: _TickValues = self._tick_cache.Eval(context)
@@ -323,10 +346,15 @@ class LinkWrenchAggregator(LeafSystem):
 
     def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
         tick: _TickValues = self._tick_cache.Eval(context)
+        value: LinkWrenches = output.get_mutable_value()
+        if not np.count_nonzero(tick.mask):  # nothing contributes: all zero
+            value.point.fill(0.0)
+            value.wrench.fill(0.0)
+            value.active.fill(False)
+            return
         contacts: SkinContacts = self.contacts_input.Eval(context)
         p, wrench, active = aggregate_link_wrenches(self._incidence, contacts.point,
                                                     tick.forces, tick.mask)
-        value: LinkWrenches = output.get_mutable_value()
         value.point[:] = p
         value.wrench[:] = wrench
         value.active[:] = active

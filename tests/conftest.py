@@ -2,6 +2,12 @@
 
 import can
 import pytest
+from hypothesis import settings
+
+# Deterministic property tests: the same examples on every run and machine, no
+# example database carried between runs.
+settings.register_profile("drake_skin", derandomize=True, database=None, deadline=None)
+settings.load_profile("drake_skin")
 
 
 @pytest.fixture(autouse=True)

@@ -352,11 +352,13 @@ def test_property_presses_longer_than_a_pulse_never_make_symbols(raw):
     assert symbols == []
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(st.integers(0, len(LINKS) - 1), st.floats(0.0, 2.0),
                           st.floats(0.0, 0.25)), max_size=8))
 def test_property_short_presses_never_reach_the_motion_mask(raw):
-    recognizer = TapRecognizer(AlphabetConfig(), LINKS)
+    # Without the guiding rule (a press soon after a sustained press on the same link
+    # is motion at once, tested on its own below) no tap-length press ever moves.
+    recognizer = TapRecognizer(AlphabetConfig(motion_resume=0.0), LINKS)
     presses = [(seg, round(a, 3), round(a, 3) + round(d, 3)) for seg, a, d in raw]
     for k in range(1600):
         t = k * 2e-3
@@ -420,3 +422,51 @@ def test_a_new_press_soon_after_guiding_the_same_link_is_motion_at_once():
     run(0.71, 2.0, [0, 0, 0])  # long after: a press on arm_link3 is held back again
     run(2.0, 2.01, [1, 0, 0])
     assert not recognizer.motion_mask[0]
+
+
+# --------------------------------------------------------------------------- the steady fast path
+
+
+def _observe(recognizer, t, active, bad):
+    symbols = recognizer.update(t, active, bad)
+    return ([(s.pattern, s.taps) for s in symbols],
+            [(r.reason, r.taps) for r in recognizer.last_rejections],
+            recognizer.pressed.tolist(), recognizer.motion_mask.tolist(), recognizer.sequence)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 2500), st.integers(1, 900)),
+                max_size=8),
+       st.lists(st.tuples(st.integers(0, 5), st.integers(0, 2500), st.integers(1, 300)),
+                max_size=2))
+def test_the_steady_fast_path_changes_nothing(presses, dropouts):
+    """A recognizer with the fast path and one without agree at every tick (presses in
+    ms, with short dropouts and stale spells), and the caller may reuse its arrays."""
+    fast = TapRecognizer(AlphabetConfig(), LINKS)
+    full = TapRecognizer(AlphabetConfig(), LINKS)
+    full._is_steady = lambda young: False  # never take the fast path
+    active = np.zeros(len(LINKS), bool)  # one array, changed in place every tick
+    bad = np.zeros(len(LINKS), bool)
+    for k in range(3500):
+        active[:] = False
+        bad[:] = False
+        for seg, a, d in presses:
+            active[seg] |= a <= k < a + d
+        for seg, a, d in dropouts:
+            if k % 7 == 0:
+                active[seg] &= not (a <= k < a + d)  # a flickering contact
+            bad[seg] |= a + 2 * d <= k < a + 2 * d + 20  # and a short stale spell
+        assert _observe(fast, k * DT, active, bad) == _observe(full, k * DT, active, bad), k
+    assert full._steady_on is None
+
+
+def test_a_sustained_press_takes_the_steady_fast_path():
+    recognizer = TapRecognizer(AlphabetConfig(), LINKS)
+    active = np.zeros(len(LINKS), bool)
+    active[2] = True
+    steady = []
+    for k in range(600):
+        recognizer.update(k * DT, active)
+        steady.append(recognizer._steady_on is not None)
+    assert not any(steady[:251]) and all(steady[252:])  # sustained after the 0.25 s pulse
+    assert recognizer.motion_mask.tolist() == [False, False, True, False, False, False]

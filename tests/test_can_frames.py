@@ -268,3 +268,65 @@ def test_frame_list_copies_are_shallow():
     for dup in (copy.copy(frames), copy.deepcopy(frames)):
         assert isinstance(dup, FrameList) and dup == frames and dup is not frames
         assert dup[0] is msg
+
+
+# --------------------------------------------------------------------------- the fast path
+
+
+def _assert_same_decoding(a, b):
+    for name in ("can_id", "index", "ux", "uy", "up", "counter", "flags", "timestamp", "error"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x, y), name
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.tuples(st.sampled_from(DEFAULT_CAN_IDS), st.integers(0, 4095),
+                          st.integers(0, 4095), st.integers(0, 4095), st.integers(0, 127),
+                          st.one_of(st.integers(0, 0), st.integers(1, 255)),
+                          st.floats(-1e9, 1e9, allow_nan=False)), min_size=1, max_size=50))
+def test_the_good_batch_path_equals_the_general_path(rows):
+    """decode_batch's path for batches of good frames gives what the per-frame checks give."""
+    frames = []
+    for can_id, ux, uy, up, status, reserved, ts in rows:
+        data = (ux | uy << 16 | up << 32 | status << 48 | reserved << 56).to_bytes(8, "little")
+        frames.append(_frame(can_id, data, timestamp=ts))
+    fast = CODEC.decode_batch(frames)
+    assert not fast.error.any()
+    _assert_same_decoding(fast, CODEC._decode_any(frames, len(frames)))
+
+
+def test_the_good_batch_path_hands_anything_unusual_to_the_general_path():
+    good = [CODEC.encode(0x101 + k, 1.0, 2.0, 3.0, counter=k) for k in range(4)]
+    huge = _frame(0x101, timestamp=1e308)  # finite, but the batch's sum overflows
+    for odd in (huge, _frame(0x102, data=(4095).to_bytes(2, "little") + bytes(6)),
+                _frame(0x103, is_fd=True), _frame(0x104, data=bytes(7)), _frame(0x7FF),
+                can.Message(arbitration_id=-1, is_extended_id=False, data=bytes(8))):
+        frames = [*good, odd, odd] if odd is huge else [*good, odd]
+        _assert_same_decoding(CODEC.decode_batch(frames), CODEC._decode_any(frames, len(frames)))
+    d = CODEC.decode_batch([*good, huge, huge])
+    assert not d.error.any()  # 1e308 is a finite timestamp
+
+
+def test_the_good_batch_path_with_signals_of_different_scales(tmp_path):
+    path = tmp_path / "scaled.dbc"
+    path.write_text(skin_dbc_text().replace(
+        f' SG_ u_p : 32|16@1+ ({VOLTS_PER_LSB!r},0) [0|5] "V"',
+        ' SG_ u_p : 32|16@1+ (0.002,-1) [-1|20] "V"'))
+    codec = SkinFrameCodec(path)
+    rng = np.random.default_rng(2)
+    frames = [_frame(int(i), (int(x) | int(y) << 16 | int(p) << 32 | int(c) << 48).to_bytes(
+        8, "little")) for i, x, y, p, c in zip(rng.choice(DEFAULT_CAN_IDS, 30),
+                                                rng.integers(0, 4096, 30),
+                                                rng.integers(0, 4096, 30),
+                                                rng.integers(0, 10501, 30),
+                                                rng.integers(0, 128, 30), strict=True)]
+    fast = codec.decode_batch(frames)
+    assert not fast.error.any() and fast.up.max() > 5.0
+    _assert_same_decoding(fast, codec._decode_any(frames, len(frames)))
+    ref = cantools.database.load_file(str(path)).decode_message(
+        frames[0].arbitration_id, frames[0].data, decode_choices=False)
+    assert (fast.ux[0], fast.up[0]) == (ref["u_x"], ref["u_p"])
+    frames.append(_frame(0x101, (10501 << 32).to_bytes(8, "little")))  # u_p > 20 V
+    d = codec.decode_batch(frames)
+    assert d.error[-1] == FaultKind.OUT_OF_RANGE and not d.error[:-1].any()

@@ -419,3 +419,16 @@ def test_limits_from_the_real_robot():
     np.testing.assert_array_equal(system.limits.v_max,
                                   np.minimum(plant.GetVelocityUpperLimits()[ARM_SLICE], 0.8))
     assert np.all(system.limits.a_max <= 100.0)
+
+
+def test_huge_but_finite_inputs_are_no_fault():
+    """Finite values whose sum overflows are still finite: saturated, not faulted."""
+    h = Harness(uniform_limits(q=2.0))
+    tau = np.full(NUM_ROBOT_DOFS, 1e308)
+    out = h.tick(tau)
+    assert out["status"][Status.FAULT] == 0.0 and out["status"][Status.FAULT_BITS] == 0.0
+    np.testing.assert_allclose(out["v_d"], 4.0 * 1e-3)  # the acceleration limit's first step
+    assert out["status"][Status.ARM_VELOCITY_SATURATED] == 1.0
+    tau[3] = -np.inf
+    out = h.tick(tau)
+    assert out["status"][Status.FAULT_BITS] == FaultBit.TORQUE

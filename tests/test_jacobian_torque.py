@@ -289,3 +289,25 @@ def test_push_evades_and_pull_follows_through_aggregator_and_jt(chain, q, point,
         assert v_normal <= 1e-12  # away from the finger
     else:
         assert v_normal >= -1e-12  # toward the finger
+
+
+def test_kept_jacobians_never_go_stale(chain):
+    """One system, one context, q and the touched links changing or repeating in any
+    order: each torque equals a fresh system's (nothing is cached there)."""
+    plant, robot = chain
+    system = JacobianTransposeTorque(plant, robot, CHAIN_LINKS)
+    context = system.CreateDefaultContext()
+    rng = np.random.default_rng(4)
+    qs = [rng.uniform(-1.0, 1.0, 3) for _ in range(3)]
+    for _ in range(40):
+        q = qs[rng.integers(0, 3)]
+        active = rng.random(3) < 0.6
+        value = LinkWrenches(CHAIN_LINKS, rng.normal(0, 0.1, (3, 3)), rng.normal(size=(3, 6)),
+                             active)
+        system.state_input.FixValue(context, state(q))
+        system.wrench_inputs[0].FixValue(context, value)
+        got = system.joint_torques_output.Eval(context).copy()
+        want = evaluate(JacobianTransposeTorque(plant, robot, CHAIN_LINKS), state(q), value)
+        np.testing.assert_array_equal(got, want)
+        if not active.any():
+            np.testing.assert_array_equal(got, 0.0)

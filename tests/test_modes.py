@@ -437,3 +437,48 @@ def test_bundled_45_segment_layout_double_tap_and_grasp():
     assert modes[platform] == Mode.PULL
     assert sum(m == Mode.PUSH for m in modes.values()) == layout.num_segments - 3
     assert [c.name for c in state.behaviours] == ["gripper_close"]
+
+
+# --------------------------------------------------------------------------- sharing, copies
+
+
+def test_mode_state_is_shared_by_drake_copies_and_contexts_stay_independent():
+    import copy
+
+    diagram, manager, simulator = build(taps([12, 12], gap=0.6))  # long break: PULL
+    root = simulator.get_context()
+    state = manager.mode_state(manager.GetMyContextFromRoot(root))
+    assert copy.deepcopy(state) is state and copy.copy(state) is state
+    simulator.AdvanceTo(0.3)  # the first tap is in the open sequence
+    clone = root.Clone()
+    before = manager.mode_state(manager.GetMyContextFromRoot(clone))
+    assert len(before.recognizer.sequence) == 1
+    simulator.AdvanceTo(2.0)  # the original context goes on: the symbol is decided
+    kinds = [e["kind"] for e in manager.events_as_dicts(root)]
+    assert kinds == ["symbol", "mode"]
+    # The clone's state is untouched (copy-on-write), and it goes on from there alike.
+    assert manager.mode_state(manager.GetMyContextFromRoot(clone)) is before
+    assert len(before.recognizer.sequence) == 1 and not before.events
+    Simulator(diagram, clone).AdvanceTo(2.0)
+    assert [e["kind"] for e in manager.events_as_dicts(clone)] == kinds
+    assert manager.events_as_dicts(clone) == manager.events_as_dicts(root)
+
+
+def test_motion_contacts_share_read_only_inputs_and_copy_writable_ones():
+    layout = make_layout()
+    machine = ModeMachine(layout, ModeManagerConfig(immediate_modes=["PUSH", "OFF"]))
+    state = machine.initial_state()
+    contacts = contacts_at(0.5, [(seg, 0.0, 1.0) for seg in IDS], layout)
+    machine.advance(state, 0.5, contacts)
+    assert state.motion is not contacts  # a caller's writable contacts are copied
+    assert state.motion.active.all() and not state.motion.active.flags.writeable
+    for array in contacts.__dict__.values():
+        array.setflags(write=False)  # like the mapper's outputs
+    machine.advance(state, 0.501, contacts)
+    assert state.motion is contacts  # nothing held back: shared, not copied
+    contacts = contacts_at(0.502, [(10, 0.0, 1.0)], layout)
+    for array in contacts.__dict__.values():
+        array.setflags(write=False)
+    machine.advance(state, 0.502, contacts)
+    assert state.motion is not contacts and state.motion.active.tolist() == [
+        True, False, False, False, False, False]

@@ -395,3 +395,54 @@ def test_configuration_errors():
     bowtie[1] = [(0.5, 0.5), (4.5, 4.5), (0.5, 4.5), (4.5, 0.5)]
     with pytest.raises(CalibrationError, match="synthetic.yaml: segment 2: voltages"):
         SegmentMapper(replace(LAYOUT, voltages=bowtie))
+
+
+# --------------------------------------------------------------------------- the per-tick fast path
+
+
+def _general_only(m: SegmentMapper) -> SegmentMapper:
+    """The same mapper with the batch-of-good-frames path switched off."""
+    m._ingest_good = lambda *args: None
+    return m
+
+
+def _assert_same_states(a, b):
+    for x, y in zip(a, b, strict=True):
+        for f in fields(SkinContacts):
+            assert np.array_equal(getattr(x.contacts, f.name), getattr(y.contacts, f.name)), f.name
+        assert np.array_equal(x.diagnostics.counts, y.diagnostics.counts)
+        assert np.array_equal(x.last_counter, y.last_counter)
+        assert (x.diagnostics.frames, x.diagnostics.readings) == (y.diagnostics.frames,
+                                                                   y.diagnostics.readings)
+        assert set(x.diagnostics.first) == set(y.diagnostics.first)
+
+
+def test_the_good_batch_path_equals_the_general_path(mapper):
+    rng = np.random.default_rng(11)
+    ticks = {}
+    for k in range(0, 120, 3):  # shuffled segments, moving readings, a release
+        order = rng.permutation(4)[:rng.integers(1, 5)]
+        ticks[k] = [frame(mapper, int(i), *rng.uniform(1.0, 4.0, 2),
+                          rng.uniform(0.1, 3.0) if k != 60 else 0.2, k // 3 + 1)
+                    for i in order]
+    ticks[30] = ticks[27]  # duplicates, ...
+    ticks[45] = ticks[45][:1] + ticks[45]  # ... two frames of one segment, ...
+    ticks[90] = [frame(mapper, 0, 4.9, 2.5, 1.0, 31)]  # ... a reading outside its quad
+    fast = run(mapper, ticks, 400)
+    general = run(_general_only(SegmentMapper(LAYOUT, CONFIG)), ticks, 400)
+    _assert_same_states(fast, general)
+    assert fast[100].contacts.active.any() and fast[-1].contacts.stale.all()
+
+
+def test_contacts_are_shared_read_only_with_the_output(mapper):
+    s = mapper.update(mapper.initial_state(), [frame(mapper, 0, 2.5, 2.5, 1.0, 0)], 0.001)
+    for f in fields(SkinContacts):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(s.contacts, f.name)[...] = 0
+    context = mapper.CreateDefaultContext()
+    context.get_mutable_abstract_state(0).set_value(s)
+    assert mapper.contacts_output.Eval(context) is s.contacts
+    # The next update starts from writable copies and leaves the old state as it was.
+    t = mapper.update(s, [frame(mapper, 0, 3.0, 2.5, 1.0, 1)], 0.002)
+    assert s.contacts.lam_alpha[0][0] == pytest.approx(0.5, abs=1e-3)
+    assert t.contacts.lam_alpha[0][0] > s.contacts.lam_alpha[0][0]

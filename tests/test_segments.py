@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from drake_skin.errors import CalibrationError
 from drake_skin.segments import (
     DEFAULT_OUTSIDE_TOL,
+    ContactGeometry,
     QuadInverse,
     ReadingStatus,
     bilinear,
@@ -406,3 +407,88 @@ def test_contact_forces_push_inward():
     np.testing.assert_array_equal(force, -pressure[:, None] * n_hat)
     np.testing.assert_allclose(np.sum(force * n_hat, axis=-1), -pressure, rtol=1e-15)
     assert contact_forces(n_hat[0], 2.0).tolist() == (-2.0 * n_hat[0]).tolist()
+
+
+# ------------------------------------------------------------------------ the per-tick fast forms
+
+
+def _reference_locate(v, u, tol=DEFAULT_OUTSIDE_TOL, polish=True):
+    """QuadInverse.locate as first written (one quad parameter per line), the reference
+    for the blocked per-tick implementation: the numbers must be the same, bit for bit."""
+    v = np.asarray(v, float)
+    u = np.asarray(u, float)
+    v1 = v[..., 0, :]
+    a, b = v[..., 3, :] - v1, v[..., 1, :] - v1
+    e = v[..., 2, :] - v[..., 1, :] - a
+    ax, ay, bx, by, ex, ey = a[..., 0], a[..., 1], b[..., 0], b[..., 1], e[..., 0], e[..., 1]
+    ab, A, F = ax * by - ay * bx, ex * by - ey * bx, ex * ay - ey * ax
+    s = np.where(ab + 0.5 * (A - F) >= 0.0, 1.0, -1.0)
+    dx, dy = u[..., 0] - v1[..., 0], u[..., 1] - v1[..., 1]
+    G, B, de = dx * by - dy * bx, dx * ay - dy * ax, dx * ey - dy * ex
+    D, C = de - ab, de + ab
+    FG4 = 4.0 * F * G
+    DD = D * D
+    delta = DD - FG4
+    no_preimage = delta < -1e-12 * (DD + np.abs(FG4))
+    r = s * np.sqrt(np.maximum(delta, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t, t2 = -D - r, r - D
+        first = np.abs(t) >= np.abs(t2)
+        lam = np.where(first, t, 2.0 * G) / np.where(first, 2.0 * F, t2)
+        t, t2 = r - C, -C - r
+        first = np.abs(t) >= np.abs(t2)
+        alpha = np.where(first, t, 2.0 * B) / np.where(first, 2.0 * A, t2)
+        if polish:
+            j1x, j1y = ax + alpha * ex, ay + alpha * ey
+            j2x, j2y = bx + lam * ex, by + lam * ey
+            rx, ry = lam * ax + alpha * j2x - dx, lam * ay + alpha * j2y - dy
+            det = j1x * j2y - j1y * j2x
+            det = np.where(no_preimage | (det == 0.0), np.inf, det)
+            lam = lam - (rx * j2y - ry * j2x) / det
+            alpha = alpha - (j1x * ry - j1y * rx) / det
+        lam_c, alpha_c = np.clip(lam, 0.0, 1.0), np.clip(alpha, 0.0, 1.0)
+        excess = np.maximum(np.abs(lam - lam_c), np.abs(alpha - alpha_c))
+        status = np.array(excess > 1e-10, dtype=np.int8) + (excess > tol)
+    nan = np.isnan(excess)
+    status[no_preimage | nan] = ReadingStatus.NO_PREIMAGE
+    return np.where(nan, 0.5, lam_c), np.where(nan, 0.5, alpha_c), status
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(v=quads(), seed=st.integers(0, 2**32 - 1), polish=st.booleans())
+def test_quad_inverse_is_the_reference_bit_for_bit(v, seed, polish):
+    rng = np.random.default_rng(seed)
+    quads_ = np.stack([v, _mirror(v), HAND_MADE["trapezoid_F0"], GENERIC])
+    u = bilinear(quads_, *rng.uniform(-0.4, 1.4, (2, 4))) + rng.normal(0, 0.05, (4, 2))
+    u[3] = [np.nan, 0.5] if seed % 3 == 0 else u[3]
+    for got, want in zip(locate(quads_, u, polish=polish), _reference_locate(quads_, u,
+                                                                             polish=polish),
+                         strict=True):
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    index = rng.integers(0, 4, 7)  # repeated, unordered selections; one quad, many points
+    got = QuadInverse(quads_).locate(u[index], index=index)
+    for g, w in zip(got, _reference_locate(quads_[index], u[index]), strict=True):
+        np.testing.assert_array_equal(g, w)
+    for g, w in zip(locate(v, u), _reference_locate(v, u), strict=True):
+        np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("bulged", [False, True])
+def test_contact_geometry_is_contact_points_bit_for_bit(bulged):
+    rng = np.random.default_rng(7)
+    n = 12
+    corners = rng.normal(0, 0.05, (n, 4, 3))
+    normals = rng.normal(0, 1, (n, 4, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    bulge = rng.uniform(-0.004, 0.004, (n, 2)) * (np.arange(n) % 3 != 0)[:, None]
+    geometry = ContactGeometry(corners, normals, bulge if bulged else None)
+    for index in (None, np.array([3, 0, 11, 3]), np.arange(n)[::-1]):
+        k = n if index is None else len(index)
+        lam, alpha = rng.uniform(0, 1, (2, k))
+        lam[0], alpha[-1] = 0.0, 1.0
+        sel = slice(None) if index is None else index
+        want = contact_points(corners[sel], normals[sel], lam, alpha,
+                              bulge[sel] if bulged else None)
+        for got, ref in zip(geometry(lam, alpha, index=index), want, strict=True):
+            np.testing.assert_array_equal(got, ref)

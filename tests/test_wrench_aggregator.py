@@ -18,10 +18,13 @@ from drake_skin.wrench_aggregator import (
     LinkWrenchAggregator,
     PullPhase,
     aggregate_link_wrenches,
+    cross3,
     link_incidence,
+    motion_forces,
     pull_latch_step,
     resolve_force_laws,
     shift_wrench,
+    usable_segments,
 )
 
 LINKS = ("arm_link1", "arm_link1", "arm_link2", "arm_link3", "arm_link2")
@@ -319,3 +322,56 @@ def test_system_matches_a_per_segment_reference(modes, pressure, active, stale, 
         moment = np.sum([np.cross(c - p, f) for c, f in items], axis=0)
         np.testing.assert_allclose(out.point[row], p, atol=1e-12)
         np.testing.assert_allclose(out.wrench[row], np.hstack([moment, force]), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- per-tick shortcuts
+
+
+def test_cross3_is_the_cross_product():
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(2, 7, 4, 3))
+    np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
+    np.testing.assert_array_equal(cross3(a[0, 0], b[0, 0]), np.cross(a[0, 0], b[0, 0]))
+    np.testing.assert_array_equal(cross3([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0])
+
+
+def test_usable_segments_checks_every_value_even_when_sums_overflow():
+    contacts = make_contacts(5, {i: ([0.1, 0.0, 0.0], [0, 0, 1], 1.0) for i in range(5)})
+    contacts.point[1] = [1e308, 1e308, 1e308]  # finite: usable, though the sum is inf
+    contacts.normal[2] = [0.0, np.inf, 0.0]
+    contacts.pressure[3] = np.nan
+    assert usable_segments(contacts).tolist() == [True, True, False, False, True]
+
+
+def test_the_system_matches_the_pure_functions_tick_by_tick():
+    """Random touches and mode switches (Push, Pull, Off): the output and the latch equal
+    the pure functions applied step by step (whatever shortcut the system takes)."""
+    rng = np.random.default_rng(8)
+    h = Harness(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.0, p_min=0.5))
+    laws = h.system.laws
+    n = h.n
+    phase, touching_prev = np.zeros(n, int), np.zeros(n, bool)
+    modes = np.full(n, float(Mode.PUSH))
+    for k in range(300):
+        if k % 40 == 0:
+            modes = rng.choice([float(Mode.PUSH), float(Mode.PULL), float(Mode.OFF)], n,
+                               p=[0.5, 0.3, 0.2]) if k else modes
+        touches = {i: (rng.normal(0, 0.1, 3), rng.normal(size=3), rng.uniform(0.0, 4.0))
+                   for i in range(n) if rng.random() < 0.6}
+        h.set(touches, modes)
+        contacts = make_contacts(n, touches)
+        touching = usable_segments(contacts)
+        in_contact = touching & (contacts.pressure > laws.p_min)
+        phase = pull_latch_step(phase, touching_prev, touching, in_contact,
+                                modes == Mode.PULL)
+        forces, mask = motion_forces(contacts.pressure, contacts.normal, modes, touching,
+                                     phase == PullPhase.ENGAGED, laws)
+        p, wrench, active = aggregate_link_wrenches(h.system._incidence, contacts.point,
+                                                    forces, mask)
+        touching_prev = touching
+        out = h.tick()
+        np.testing.assert_allclose(out.wrench, wrench, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(out.point, p, rtol=0, atol=1e-15)
+        assert out.active.tolist() == active.tolist()
+        np.testing.assert_array_equal(h.context.get_discrete_state(0).value(),
+                                      np.concatenate([phase, touching]))
