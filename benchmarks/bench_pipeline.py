@@ -132,28 +132,7 @@ def _tick_us(diagram, source) -> tuple[float, float]:
 
 
 def bench_tick() -> list[Row]:
-    scenario = load_scenario()
-    diagram, source = _tick_diagram(scenario)
-    simulator = Simulator(diagram)
-    simulator.Initialize()
-    simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
-    dt = scenario.controller.period
-    samples = []
-    t = simulator.get_context().get_time()
-    for _ in range(7):
-        t0 = time.perf_counter()
-        for _ in range(200):
-            t += dt
-            simulator.AdvanceTo(t)
-        samples.append((time.perf_counter() - t0) / 200)
-    median_us = float(np.median(samples) * 1e6)
-    # The frame source's own cost, to subtract: encoding 45 frames per tick.
-    t0 = time.perf_counter()
-    ctx = source.CreateDefaultContext()
-    for _ in range(200):
-        source._poll(ctx, None)
-    source_us = (time.perf_counter() - t0) / 200 * 1e6
-    controller_us = median_us - source_us
+    controller_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
         Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
             controller_us <= TICK_GOAL_US,
@@ -216,47 +195,9 @@ def bench_closed_loop() -> list[Row]:
     ]
 
 
-def _latency(mode: str) -> float:
-    scenario = load_scenario("push", overrides=f"{{modes: {{initial: {{default: {mode}}}}}}}")
-    built = build_diagram(scenario)
-    simulator = Simulator(built.diagram)
-    context = simulator.get_mutable_context()
-    simulator.Initialize()
-    d = built.diagram
-    first_contact = first_command = None
-    t, dt = 0.0, scenario.controller.period
-    while t < 2.0 and first_command is None:
-        t += dt
-        simulator.AdvanceTo(t)
-        if first_contact is None and d.GetOutputPort("skin.contacts").Eval(context).active.any():
-            first_contact = t
-        if first_contact is not None:
-            v = d.GetOutputPort("arm.desired_state").Eval(context)[8:]
-            if np.any(np.abs(v) > 0):
-                first_command = t
-    if first_contact is None or first_command is None:
-        return float("nan")
-    return first_command - first_contact
-
-
-def bench_latency() -> list[Row]:
-    scenario = load_scenario("push")
-    frame = scenario.sim_skin.min_interval
-    goal = scenario.controller.period + frame
-    immediate = _latency_immediate()
-    push = _latency("PUSH")
-    return [
-        Row("latency/touch_to_command_immediate", immediate * 1e3, "ms",
-            f"<= {goal * 1e3:g} ms", bool(immediate <= goal + 1e-9),
-            "mapper reports contact -> first non-zero arm velocity command (no hold-back)"),
-        Row("latency/touch_to_command_push", push * 1e3, "ms", "", None,
-            "Push holds a new press back for the alphabet's pulse (250 ms) by design"),
-    ]
-
-
-def _latency_immediate() -> float:
-    # Push law, but PUSH made an immediate mode: the pipeline's own latency.
-    scenario = load_scenario("push", overrides="{modes: {immediate_modes: [PUSH]}}")
+def _latency(overrides: str) -> float:
+    """Sim time from the mapper's first reported contact to the first arm command."""
+    scenario = load_scenario("push", overrides=overrides)
     built = build_diagram(scenario)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
@@ -274,6 +215,22 @@ def _latency_immediate() -> float:
             if np.any(np.abs(v) > 0):
                 return t - first_contact
     return float("nan")
+
+
+def bench_latency() -> list[Row]:
+    scenario = load_scenario("push")
+    frame = scenario.sim_skin.min_interval
+    goal = scenario.controller.period + frame
+    # Push made an immediate mode: the pipeline's own latency, without the hold-back.
+    immediate = _latency("{modes: {immediate_modes: [PUSH]}}")
+    push = _latency("{}")
+    return [
+        Row("latency/touch_to_command_immediate", immediate * 1e3, "ms",
+            f"<= {goal * 1e3:g} ms", bool(immediate <= goal + 1e-9),
+            "mapper reports contact -> first non-zero arm velocity command (no hold-back)"),
+        Row("latency/touch_to_command_push", push * 1e3, "ms", "", None,
+            "Push holds a new press back for the alphabet's pulse (250 ms) by design"),
+    ]
 
 
 def _rss_mb() -> float:

@@ -147,9 +147,10 @@ class AlphabetConfig:
     # A sustained (motion) press survives contact dropouts up to this long [s]
     # (a finger chasing an evading link bounces); must be below short_break min.
     release_debounce: float = 0.05
-    # A press that starts this soon [s] after a sustained press on the same link
-    # ended is motion at once, with no hold-back: the user is guiding the robot
-    # (a finger following an evading link touches it again and again).
+    # A press that starts while a sustained press on the same link is held, or this
+    # soon [s] after one ended, is motion at once, with no hold-back: the user is
+    # guiding the robot (a finger following an evading link touches it again and
+    # again; a second contact on a guided link pushes at once).  0 turns it off.
     motion_resume: float = 0.5
     # Named sets of links ("roles"), usable as tap selectors and action targets.
     groups: dict[str, list[str]] = field(default_factory=_default_groups)
@@ -602,8 +603,13 @@ class TapRecognizer:
         falling &= ~(dropout & (t - self._gap <= self._debounce + EPS))
         starting = active & ~pressed
         self._press[starting] = t
-        # Guiding: a new press on a link that was just moved by touch is motion at once.
+        # Guiding: a new press on a link that is being moved by touch, or was less than
+        # motion_resume ago, is motion at once (no hold-back).
         resumed = starting & (t - self._motion_end[self._link_of] <= self._resume + EPS)
+        if np.count_nonzero(starting) and self._resume > 0:
+            guided = np.zeros(len(self._motion_end), bool)
+            guided[self._link_of[self._sustained & pressed]] = True
+            resumed |= starting & guided[self._link_of]
         if resumed.any():
             self._sustained[resumed] = True
             for i in np.flatnonzero(resumed):

@@ -264,6 +264,11 @@ def rate_limit(x_des: float, x_prev: float, x_max: float, rate_max: float,
     return x, x1 != x_des, x != x1
 
 
+#: [m] A sideways push whose yaw moment has at least this lever about the wheel axis
+#: turns the base the way of the moment (see base_twist_from_torque).
+LATERAL_LEVER_MIN = 0.05
+
+
 def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega: float,
                            k_lateral: float) -> tuple[float, float]:
     """Unicycle twist ``(v, omega)`` from the base's generalized forces.
@@ -274,26 +279,29 @@ def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega
     one ``s = -tau_x sin(yaw) + tau_y cos(yaw)`` (toward the base's left):
 
     - ``v = k_v * f``: the base drives along the push;
-    - ``omega = k_omega * tau_yaw + k_lateral * s * d`` with ``d = -1`` when the
-      push points clearly backward (``f < -|s| / 2``, more than about 27° behind
-      the sideways axis) and ``d = +1`` otherwise.
+    - ``omega = k_omega * tau_yaw + k_lateral * |s| * d``.
 
-    The sideways force is the part a differential drive cannot follow.  A user
-    pushing on a side of the platform expects it to give way, so the base turns
-    the end nearer the push direction toward it -- the front if the push has a
-    forward (or no) component, the rear if it points backward -- and then
-    drives off along the push, front first or reversing, like a cart steered
-    from its side.  Both headings aligned with the push are stable; a nearly
-    sideways push (an unstable balance, where a small forward or backward part
-    would flip the choice tick by tick) turns the front.  The yaw moment of an
-    off-centre push (already in ``tau_yaw``) adds to this.
+    The sideways force is the part a differential drive cannot follow: a point
+    of the base can only move sideways by turning about the wheel axis, and it
+    moves away from the push when the base turns the way the push's yaw moment
+    says, so ``d = sign(tau_yaw)`` whenever the push is clearly off the wheel
+    axis (``|tau_yaw| > LATERAL_LEVER_MIN * |s|``: the front half of a side turns
+    the front away, the rear half the rear).  Near the wheel axis no turn moves
+    the pushed point away; there the base turns the end nearer the push
+    direction toward it -- ``d = -1`` when the push points clearly backward
+    (``f < -|s| / 2``), else ``d = +1``, signed like ``s`` -- and then drives off
+    along the push once the turn gives it a forward part.  A nearly sideways
+    push does not flip this choice tick by tick.
     """
     tau_x, tau_y, tau_yaw = (float(t) for t in tau_base[:3])  # Python floats: fast scalars
     c, s_yaw = math.cos(yaw), math.sin(yaw)
     forward = tau_x * c + tau_y * s_yaw
     sideways = -tau_x * s_yaw + tau_y * c
-    direction = -1.0 if forward < -0.5 * abs(sideways) else 1.0
-    return float(k_v * forward), float(k_omega * tau_yaw + k_lateral * sideways * direction)
+    if abs(tau_yaw) > LATERAL_LEVER_MIN * abs(sideways):
+        turn = math.copysign(abs(sideways), tau_yaw)
+    else:
+        turn = -sideways if forward < -0.5 * abs(sideways) else sideways
+    return float(k_v * forward), float(k_omega * tau_yaw + k_lateral * turn)
 
 
 # --------------------------------------------------------------------------- system

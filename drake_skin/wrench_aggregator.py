@@ -65,7 +65,8 @@ class ForceLawConfig:
     """
 
     g_push: float = 1.0  # [-] Push: motion force per newton of pressure
-    g_pull: float = 1.0  # [-] Pull: motion force per newton of pressure error
+    g_pull: float = 0.5  # [-] Pull: motion force per newton of pressure error (1.0 oscillates
+    # in closed loop on the upper arm: its surface moves ~6 cm/s per newton)
     p_ref: float = 2.0  # [N] Pull: the pressure at which the surface rests
     p_min: float = 0.5  # [N] Pull: below this pressure the contact counts as lost
     per_link: dict[str, ForceLawOverride] = field(default_factory=dict)

@@ -470,3 +470,18 @@ def test_a_sustained_press_takes_the_steady_fast_path():
         steady.append(recognizer._steady_on is not None)
     assert not any(steady[:251]) and all(steady[252:])  # sustained after the 0.25 s pulse
     assert recognizer.motion_mask.tolist() == [False, False, True, False, False, False]
+
+
+def test_a_second_press_on_a_link_being_guided_is_motion_at_once():
+    links = ["platform", "platform", "arm_link5"]
+    recognizer = TapRecognizer(AlphabetConfig(), links)
+
+    def run(t0, t1, mask):
+        for k in range(round((t1 - t0) / 1e-3)):
+            recognizer.update(t0 + k * 1e-3, np.array(mask, bool))
+
+    run(0.0, 0.4, [1, 0, 0])  # guiding the platform through segment 0
+    run(0.4, 0.41, [1, 1, 0])  # a second contact on the platform while it is guided
+    assert recognizer.motion_mask.tolist() == [True, True, False]
+    run(0.41, 0.42, [1, 1, 1])  # a press on another link is held back as usual
+    assert not recognizer.motion_mask[2]

@@ -157,6 +157,12 @@ def test_base_sideways_push_turns_the_nearer_end_toward_it():
     # Clearly backward-left: reverse, and the rear swings left (omega < 0).
     v, w = base_twist_from_torque(np.array([-2.0, 2.0, 0.0]), 0.0, **k)
     assert v < 0 and w == pytest.approx(-1.0)
+    # Off the wheel axis the yaw moment decides: the pushed end turns away from the
+    # finger, front half or rear half of a side alike.
+    v, w = base_twist_from_torque(np.array([0.0, -2.0, -0.5]), 0.0, **k)  # front, pushed -y
+    assert w < 0
+    v, w = base_twist_from_torque(np.array([0.0, -2.0, 0.5]), 0.0, **k)  # rear, pushed -y
+    assert w > 0
     # Nearly sideways with a small backward part: still the front turns (no flip-flop).
     v, w = base_twist_from_torque(np.array([-0.5, 2.0, 0.0]), 0.0, **k)
     assert v < 0 and w == pytest.approx(1.0)

@@ -232,7 +232,7 @@ per_segment: {104: {g_push: 5.0}}
     laws = resolve_force_laws(config, layout)
     np.testing.assert_array_equal(laws.g_push, [2.0, 2.0, 3.0, 2.0, 5.0])
     np.testing.assert_array_equal(laws.p_ref, [2.0, 2.0, 4.0, 2.0, 4.0])
-    np.testing.assert_array_equal(laws.g_pull, 1.0)
+    np.testing.assert_array_equal(laws.g_pull, ForceLawConfig().g_pull)  # the default
 
 
 @pytest.mark.parametrize("config, message", [

@@ -29,9 +29,10 @@ long_break: [0.40, 0.90]
 # A sustained (motion) press survives contact dropouts up to this long [s]
 # (a finger chasing an evading link bounces); must be below short_break min.
 release_debounce: 0.05
-# A press that starts this soon [s] after a sustained press on the same link
-# ended is motion at once, with no hold-back: the user is guiding the robot
-# (a finger following an evading link touches it again and again).
+# A press that starts while a sustained press on the same link is held, or this
+# soon [s] after one ended, is motion at once, with no hold-back: the user is
+# guiding the robot (a finger following an evading link touches it again and
+# again; a second contact on a guided link pushes at once).  0 turns it off.
 motion_resume: 0.5
 
 # Roles: named sets of links, used as tap selectors and action targets, so that
