@@ -2,15 +2,19 @@
 
 ``build_controller(scenario)`` wires the paper's pipeline into one Diagram::
 
-    skin.frames ──► SegmentMapper ──► ModeManager ──► LinkWrenchAggregator
-                                          │                   │
-                                          ▼                   ▼
-                              GripperBehaviour      JacobianTransposeTorque ◄── robot.state_measured
-                                          │                   │
-                                          └──────────► ReactiveController ──► arm / base / gripper
+    skin.frames ─► SegmentMapper ─► ModeManager ─► LinkWrenchAggregator ─► skin wrenches ─┐
+                                      │    │                                              ▼
+                   AutonomousMotion ◄─┘    └─► GripperBehaviour       SelfCollisionWrenches ─► JᵀTorque
+                   (phase motions, obstacle,        │ (+ HandoverBehaviour)                    │
+                    exploration, env. model)        ▼                                          ▼
+                          └── autonomy.velocity ─► ReactiveController (limits) ─► SelfCollisionGuard
+                                                                                 ─► arm / base / gripper
 
-``build_diagram(scenario)`` connects it to the station (simulated, or the
-hardware one) and returns a :class:`BuiltDiagram` with handles to the parts.
+(every stage that needs kinematics reads ``robot.state_measured``).
+``build_diagram(scenario)`` connects it to the simulated station and returns a
+:class:`BuiltDiagram` with handles to the parts; the hardware station is
+connected the same way by :func:`drake_skin.hardware.build_hardware_diagram`
+(both through :func:`connect_closed_loop`).
 """
 
 from __future__ import annotations
@@ -54,6 +58,21 @@ CONTROLLER_OUTPUTS = ("skin.contacts", "skin.motion_contacts", "skin.modes",
                       PORT_SKIN_DIAGNOSTICS, PORT_LINK_WRENCHES, PORT_JOINT_TORQUES,
                       PORT_CONTROLLER_STATUS, PORT_MODES_EVENTS, PORT_MODES_PHASE,
                       PORT_BEHAVIOUR_COMMAND)
+
+
+def connect_closed_loop(builder: DiagramBuilder, station, controller, *, frames=None) -> None:
+    """Commands from the controller to the station; measured state and skin frames back.
+
+    ``frames``: the output port that feeds the controller's ``skin.frames``
+    (default: the station's, i.e. the simulated skin or the live skin bus).
+    The same wiring for the simulated and the hardware station.
+    """
+    for port in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
+        builder.Connect(controller.GetOutputPort(port), station.GetInputPort(port))
+    builder.Connect(station.GetOutputPort(PORT_ROBOT_STATE),
+                    controller.GetInputPort(PORT_ROBOT_STATE))
+    builder.Connect(frames if frames is not None else station.GetOutputPort(PORT_SKIN_FRAMES),
+                    controller.GetInputPort(PORT_SKIN_FRAMES))
 
 
 def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
@@ -278,24 +297,20 @@ def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
     station = builder.AddNamedSystem("station", build_station(scenario, meshcat=meshcat))
     controller = builder.AddNamedSystem("controller", build_controller(scenario, layout=layout))
     resources = []
-    # 1. The closed loop: commands to the station, skin and state back.
-    for port in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
-        builder.Connect(controller.GetOutputPort(port), station.GetInputPort(port))
-    builder.Connect(station.GetOutputPort(PORT_ROBOT_STATE),
-                    controller.GetInputPort(PORT_ROBOT_STATE))
-    # 2. The skin frames: the simulated skin, or a recorded log (replay).
+    # 1. The closed loop: commands to the station, state and skin frames back (the
+    #    simulated skin's, or a recorded log's in a replay).
     frames = station.GetOutputPort(PORT_SKIN_FRAMES)
     if skin_log is not None:
         source = builder.AddNamedSystem("skin_log", LogFrameSource(
             skin_log, period=scenario.mapper.period))
         frames = source.frames_output
-    builder.Connect(frames, controller.GetInputPort(PORT_SKIN_FRAMES))
+    connect_closed_loop(builder, station, controller, frames=frames)
     if record_can is not None:
         recorder = builder.AddNamedSystem("can_recorder", FrameRecorder(
             record_can, period=scenario.mapper.period))
         builder.Connect(frames, recorder.frames_input)
         resources.append(recorder)
-    # 3. Mode commands: Meshcat buttons, a given source (keyboard), or exported.
+    # 2. Mode commands: Meshcat buttons, a given source (keyboard), or exported.
     command_input = controller.GetInputPort(PORT_MODES_COMMAND)
     if meshcat is not None and mode_buttons:
         from drake_skin.visualization import add_mode_controls
@@ -306,13 +321,13 @@ def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
         builder.Connect(mode_commands.get_output_port(0), command_input)
     else:
         builder.ExportInput(command_input, PORT_MODES_COMMAND)
-    # 4. Exported outputs: the station's (incl. sim.*) and the controller's.
+    # 3. Exported outputs: the station's (incl. sim.*) and the controller's.
     for system in (station, controller):
         for i in range(system.num_output_ports()):
             port = system.get_output_port(i)
             if system is station or port.get_name() != PORT_SKIN_FRAMES:
                 builder.ExportOutput(port, port.get_name())
-    # 5. Outcome monitors (summary.json metrics) and time series.
+    # 4. Outcome monitors (summary.json metrics) and time series.
     plant = station_plant(station)
     added = (add_monitors(builder, station=station, controller=controller, plant=plant,
                           layout=layout, scenario=scenario) if monitors else {})
@@ -327,7 +342,7 @@ def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
             robot_state=station.GetOutputPort(PORT_ROBOT_STATE),
             commands={p: controller.GetOutputPort(p) for p in (PORT_ARM_DESIRED_STATE,
                                                                PORT_BASE_TWIST)})
-    # 6. The skin on Meshcat (the station already draws the robot).
+    # 5. The skin on Meshcat (the station already draws the robot).
     visualizer = None
     if meshcat is not None:
         from drake_skin.visualization import add_visualization

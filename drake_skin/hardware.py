@@ -606,7 +606,7 @@ def build_hardware_diagram(scenario: "Scenario", **station_kwargs) -> HardwareDi
     inputs, and every station and controller output (the station's ``skin.frames``
     once).
     """
-    from drake_skin.builder import build_controller
+    from drake_skin.builder import build_controller, connect_closed_loop
     from drake_skin.modes import PORT_MODES_COMMAND
     from drake_skin.station import load_layout
 
@@ -617,10 +617,7 @@ def build_hardware_diagram(scenario: "Scenario", **station_kwargs) -> HardwareDi
         builder = DiagramBuilder()
         builder.AddNamedSystem("station", station)
         controller = builder.AddNamedSystem("controller", controller_system)
-        for port in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
-            builder.Connect(controller.GetOutputPort(port), station.GetInputPort(port))
-        for port in (PORT_SKIN_FRAMES, PORT_ROBOT_STATE):
-            builder.Connect(station.GetOutputPort(port), controller.GetInputPort(port))
+        connect_closed_loop(builder, station, controller)
         builder.ExportInput(controller.GetInputPort(PORT_MODES_COMMAND), PORT_MODES_COMMAND)
         for port in (PORT_HARDWARE_ENABLE, PORT_HARDWARE_ESTOP):
             builder.ExportInput(station.GetInputPort(port), port)
