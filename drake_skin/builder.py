@@ -2,13 +2,14 @@
 
 ``build_controller(scenario)`` wires the paper's pipeline into one Diagram::
 
-    skin.frames ─► SegmentMapper ─► ModeManager ─► LinkWrenchAggregator ─► skin wrenches ─┐
-                                      │    │                                              ▼
-                   AutonomousMotion ◄─┘    └─► GripperBehaviour       SelfCollisionWrenches ─► JᵀTorque
-                   (phase motions, obstacle,        │ (+ HandoverBehaviour)                    │
-                    exploration, env. model)        ▼                                          ▼
-                          └── autonomy.velocity ─► ReactiveController (limits) ─► SelfCollisionGuard
-                                                                                 ─► arm / base / gripper
+    skin.frames ─► SegmentMapper ─► ModeManager ─► LinkWrenchAggregator ─┐ skin
+                                     │    │                              ▼
+                  AutonomousMotion ◄─┘    └─► GripperBehaviour       JᵀTorque ◄─ SelfCollision-
+                  (phase motions, obstacle,   (+ HandoverBehaviour)     │        Wrenches
+                   exploration, env. model)          │                  ▼
+                        └── autonomy.velocity ──► ReactiveController (limits)
+                                                     │
+                                   SelfCollisionGuard ─► arm / base / gripper commands
 
 (every stage that needs kinematics reads ``robot.state_measured``).
 ``build_diagram(scenario)`` connects it to the simulated station and returns a
