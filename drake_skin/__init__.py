@@ -2,10 +2,12 @@
 
 The public API::
 
-    from drake_skin import load_scenario, build_station, build_diagram, run_scenario
+    from drake_skin import (build_controller, build_diagram, build_station,
+                            load_scenario, run_scenario)
 
     scenario = load_scenario("push")              # a bundled name, a file, or None
     built = build_diagram(scenario)               # station + controller + hand + ...
+    controller = build_controller(scenario)       # or the two halves, to wire yourself
     summary = run_scenario(scenario, "out/push")  # simulate, write summary.json
 """
 
@@ -18,6 +20,7 @@ __all__ = [
     "ConfigError",
     "DrakeSkinError",
     "Scenario",
+    "build_controller",
     "build_diagram",
     "build_station",
     "load_scenario",
@@ -32,6 +35,10 @@ def __getattr__(name):  # the Drake-heavy parts load on first use
         from drake_skin.station import build_station
 
         return build_station
+    if name == "build_controller":
+        from drake_skin.builder import build_controller
+
+        return build_controller
     if name == "build_diagram":
         from drake_skin.builder import build_diagram
 
