@@ -93,20 +93,20 @@ from drake_skin.signals import (
     ARM_SLICE,
     NUM_ARM_JOINTS,
     NUM_ROBOT_DOFS,
+    PORT_AUTONOMY_VELOCITY,
+    PORT_MODES_MOTION,
+    PORT_MODES_PHASE,
+    PORT_RECORDED_CONTACTS,
     PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
     Mode,
     SkinContacts,
 )
 from drake_skin.skin_layout import SkinLayout
 
-PORT_AUTONOMY_VELOCITY = "autonomy.velocity"  # [q̇_arm (8); v; ω]
 PORT_AUTONOMY_EVENTS = "autonomy.events"
 PORT_AUTONOMY_STATUS = "autonomy.status"
-PORT_RECORDED_CONTACTS = "autonomy.recorded_contacts"
-PORT_MODES_MOTION = "modes.motion"
-PORT_MODES_PHASE = "modes.phase"
-PORT_SKIN_CONTACTS = "skin.contacts"
-PORT_SKIN_MODES = "skin.modes"
 NUM_AUTONOMY_VELOCITY = NUM_ARM_JOINTS + 2
 
 # Supervisor states (autonomy.status[0]).

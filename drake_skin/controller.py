@@ -60,15 +60,15 @@ from drake_skin.signals import (
     NUM_ARM_JOINTS,
     NUM_ROBOT_DOFS,
     PORT_ARM_DESIRED_STATE,
+    PORT_AUTONOMY_VELOCITY,
     PORT_BASE_TWIST,
+    PORT_CONTROLLER_STATUS,
     PORT_GRIPPER_COMMAND,
     PORT_ROBOT_STATE,
 )
 
 PORT_GRIPPER_REQUEST = "gripper.request"
 PORT_CONTROLLER_ENABLE = "controller.enable"
-PORT_CONTROLLER_STATUS = "controller.status"
-PORT_AUTONOMY_VELOCITY = "autonomy.velocity"  # [q̇_arm (8); v; ω]: autonomous motion
 
 
 class Status(IntEnum):

@@ -48,8 +48,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem, State
 
-PORT_RECORDED_CONTACTS = "autonomy.recorded_contacts"
-PORT_ENVIRONMENT_MODEL = "environment.model"
+from drake_skin.signals import PORT_ENVIRONMENT_MODEL, PORT_RECORDED_CONTACTS
 
 
 @dataclass

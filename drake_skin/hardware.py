@@ -102,6 +102,7 @@ from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
+    PORT_HARDWARE_SKIN_OK,
     PORT_ROBOT_STATE,
     PORT_SKIN_FRAMES,
 )
@@ -128,7 +129,6 @@ __all__ = [
     "run_hardware",
 ]
 
-PORT_HARDWARE_SKIN_OK = "hardware.skin_ok"
 PORT_HARDWARE_SKIN_STATUS = "hardware.skin_status"
 
 _INF = math.inf

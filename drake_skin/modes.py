@@ -54,17 +54,20 @@ from drake_skin.alphabet import (
     parse_mode,
 )
 from drake_skin.errors import ConfigError
-from drake_skin.signals import Mode, SkinContacts
+from drake_skin.signals import (
+    PORT_MODES_MOTION,
+    PORT_MODES_PHASE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    Mode,
+    SkinContacts,
+)
 from drake_skin.skin_layout import SkinLayout
 
-PORT_SKIN_CONTACTS = "skin.contacts"
 PORT_MODES_COMMAND = "modes.command"
-PORT_SKIN_MODES = "skin.modes"
 PORT_MOTION_CONTACTS = "skin.motion_contacts"
 PORT_BEHAVIOUR_COMMAND = "behaviour.command"
 PORT_MODES_EVENTS = "modes.events"
-PORT_MODES_PHASE = "modes.phase"
-PORT_MODES_MOTION = "modes.motion"
 
 # Kinds of ModeEvent.
 EVENT_SYMBOL = "symbol"  # a recognised pattern (detail: its name)

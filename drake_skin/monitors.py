@@ -59,13 +59,18 @@ from drake_skin.can_frames import FaultKind
 from drake_skin.controller import NUM_STATUS, Status
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SkinDiagnostics
 from drake_skin.segments import contact_points
-from drake_skin.signals import NUM_ROBOT_DOFS, PORT_ROBOT_STATE, ROBOT_JOINTS, SkinContacts
+from drake_skin.signals import (
+    NUM_ROBOT_DOFS,
+    PORT_CONTROLLER_STATUS,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    ROBOT_JOINTS,
+    SkinContacts,
+)
 from drake_skin.sim_skin import SkinTruth
 from drake_skin.skin_layout import SkinLayout
 
 PORT_SKIN_TRUTH = "sim.skin_truth"
-PORT_SKIN_CONTACTS = "skin.contacts"
-PORT_CONTROLLER_STATUS = "controller.status"
 PORT_BODY_POSES = "sim.body_poses"
 
 #: Default tolerance [rad or m] beyond a position limit that counts as a violation.

@@ -56,7 +56,7 @@ from drake_skin.segments import (
     check_quads,
     contact_forces,
 )
-from drake_skin.signals import PORT_SKIN_FRAMES, SkinContacts
+from drake_skin.signals import PORT_SKIN_CONTACTS, PORT_SKIN_FRAMES, SkinContacts
 from drake_skin.skin_layout import SkinLayout
 
 __all__ = [
@@ -75,7 +75,6 @@ __all__ = [
 
 _logger = logging.getLogger(__name__)
 
-PORT_SKIN_CONTACTS = "skin.contacts"
 PORT_SKIN_DIAGNOSTICS = "skin.diagnostics"
 
 NUM_KINDS = len(FaultKind)

@@ -41,6 +41,18 @@ PORT_ROBOT_STATE = "robot.state_measured"  # [q (13); v (13)]
 PORT_SKIN_FRAMES = "skin.frames"  # list[can.Message] of this tick
 SIM_PREFIX = "sim."
 
+# Ports between the stages, named once here and imported by every module using them.
+PORT_SKIN_CONTACTS = "skin.contacts"  # abstract SkinContacts: the mapper's per-segment contacts
+PORT_SKIN_MODES = "skin.modes"  # (N,) Mode values as floats
+PORT_LINK_WRENCHES = "skin.link_wrenches"  # abstract LinkWrenches of the skin
+PORT_CONTROLLER_STATUS = "controller.status"  # the P-controller's status vector
+PORT_AUTONOMY_VELOCITY = "autonomy.velocity"  # [q̇_arm (8); v; ω]: the phase's motion
+PORT_MODES_MOTION = "modes.motion"  # the current phase's motion name
+PORT_MODES_PHASE = "modes.phase"  # (1,) the current phase index
+PORT_RECORDED_CONTACTS = "autonomy.recorded_contacts"  # world-frame contacts found
+PORT_ENVIRONMENT_MODEL = "environment.model"  # abstract EnvironmentModel
+PORT_HARDWARE_SKIN_OK = "hardware.skin_ok"  # (1,) the skin watchdog's verdict
+
 
 class Mode(IntEnum):
     """The interaction mode of one skin segment (paper section 4)."""

@@ -93,7 +93,15 @@ from drake_skin.modes import (
     SetMode,
 )
 from drake_skin.segments import contact_points
-from drake_skin.signals import PORT_ROBOT_STATE, ROBOT_INSTANCE, SIM_PREFIX, Mode, SkinContacts
+from drake_skin.signals import (
+    PORT_ENVIRONMENT_MODEL,
+    PORT_LINK_WRENCHES,
+    PORT_ROBOT_STATE,
+    ROBOT_INSTANCE,
+    SIM_PREFIX,
+    Mode,
+    SkinContacts,
+)
 from drake_skin.skin_layout import SkinLayout
 
 __all__ = [
@@ -125,8 +133,6 @@ _logger = logging.getLogger(__name__)
 
 PORT_BODY_POSES = "body_poses"
 PORT_ENVIRONMENT_MESH = "environment.mesh"
-PORT_LINK_WRENCHES = "skin.link_wrenches"
-PORT_ENVIRONMENT_MODEL = "environment.model"  # the controller's (drake_skin.environment_model)
 
 #: Patch colour at zero pressure (RGB in [0, 1]).
 NEUTRAL_COLOR = (0.62, 0.68, 0.78)

@@ -35,13 +35,15 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, ValueProducer
 
 from drake_skin.errors import ConfigError
-from drake_skin.signals import LinkWrenches, Mode, SkinContacts
+from drake_skin.signals import (
+    PORT_LINK_WRENCHES,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    LinkWrenches,
+    Mode,
+    SkinContacts,
+)
 from drake_skin.skin_layout import SkinLayout
-
-PORT_SKIN_CONTACTS = "skin.contacts"
-PORT_SKIN_MODES = "skin.modes"
-PORT_LINK_WRENCHES = "skin.link_wrenches"
-
 
 # --------------------------------------------------------------------------- config
 

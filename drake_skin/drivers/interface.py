@@ -53,6 +53,7 @@ from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
+    PORT_HARDWARE_SKIN_OK,
     PORT_ROBOT_STATE,
     ROBOT_JOINTS,
 )
@@ -61,7 +62,6 @@ log = logging.getLogger(__name__)
 
 PORT_HARDWARE_ENABLE = "hardware.enable"
 PORT_HARDWARE_ESTOP = "hardware.estop"
-PORT_HARDWARE_SKIN_OK = "hardware.skin_ok"
 PORT_HARDWARE_STATUS = "hardware.status"
 
 _INF = math.inf
