@@ -7,6 +7,9 @@
 - mapper: ``SegmentMapper.update`` with all 45 segments pressed (one frame each,
   the bundled layout), with no frames, and one tick of the LeafSystem in a
   Simulator (source + mapper: Drake's event and copy overhead included);
+- mapper tick work: the LeafSystem's own per-tick work (its ``_on_tick`` and the
+  ``skin.contacts`` output calc, in a Drake context) with all 45 segments pressed
+  and every reading moving every tick, minus the harness that feeds it;
 - bus load with all 45 segments pressed at the default rate, 1 Mbit/s.
 """
 
@@ -18,7 +21,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from benchmarks.runner import Row, median_time
-from drake_skin.can_frames import DEFAULT_CAN_IDS, FaultKind, SkinFrameCodec
+from drake_skin.can_frames import DEFAULT_CAN_IDS, FaultKind, FrameList, SkinFrameCodec
 from drake_skin.can_sources import FrameSource
 from drake_skin.segment_mapper import SegmentMapper
 from drake_skin.skin_protocol import TransmitConfig, worst_case_bus_load
@@ -141,6 +144,63 @@ def bench_mapper() -> list[Row]:
         Row("mapper/diagram_tick_45_active", t_sim * 1e6, "us", f"< {goal_us:.0f} us",
             t_sim * 1e6 < goal_us, "Simulator: scripted source + SegmentMapper, 45 frames/tick"),
     ]
+
+
+def _moving_frames(layout, codec) -> list[FrameList]:
+    """16 ticks of frames, all 45 segments pressed, every reading at a new place."""
+    ids = np.asarray(layout.can_ids)
+    rng = np.random.default_rng(2)
+    v = layout.voltages
+    up = np.minimum(layout.tare + 2.0 / layout.k_press + 0.5, 5.0)
+    ticks = []
+    for c in range(16):
+        lam, alpha = rng.uniform(0.1, 0.9, (2, len(ids)))
+        w = np.stack([(1 - lam) * (1 - alpha), (1 - lam) * alpha, lam * alpha,
+                      lam * (1 - alpha)], 1)
+        u = np.einsum("nk,nkd->nd", w, v)
+        ticks.append(FrameList(codec.encode_batch(ids, u[:, 0], u[:, 1], up, c, 0, 0.0)))
+    return ticks
+
+
+def bench_mapper_tick_work() -> list[Row]:
+    """The mapper's own per-tick work in a Drake context: ``_on_tick`` + contacts output."""
+    layout = _layout()
+    mapper = SegmentMapper(layout)
+    ticks = _moving_frames(layout, mapper.codec)
+    context = mapper.CreateDefaultContext()
+    fixed = mapper.frames_input.FixValue(context, ticks[0])
+    scratch = context.Clone().get_mutable_state()
+    state_value = scratch.get_mutable_abstract_state(0)
+    context_value = context.get_mutable_abstract_state(0)
+    output = mapper.contacts_output.Allocate()
+    clock = [0]
+
+    def feed():
+        k = clock[0] = clock[0] + 1
+        context.SetTime(k * 1e-3)
+        fixed.GetMutableData().set_value(ticks[k % 16])
+        return k
+
+    def tick():
+        feed()
+        mapper._on_tick(context, scratch)
+        context_value.set_value(state_value.get_value())
+        mapper._calc_contacts(context, output)
+
+    def harness():
+        feed()
+        context_value.set_value(state_value.get_value())
+
+    for _ in range(20):
+        tick()
+    assert output.get_value().active.all(), "benchmark readings must press every segment"
+    t_tick = median_time(tick, repeats=15, number=200)
+    t_harness = median_time(harness, repeats=15, number=200)
+    work_us = (t_tick - t_harness) * 1e6
+    goal_us = 15.0
+    return [Row("mapper/tick_work_45_moving", work_us, "us", f"<= {goal_us:g} us",
+                work_us <= goal_us, f"_on_tick + skin.contacts calc, readings moving; minus "
+                f"the harness's {t_harness * 1e6:.1f} us (set time, input, state)")]
 
 
 def bench_bus_load() -> list[Row]:

@@ -3,6 +3,8 @@
 1. ``tick``: one tick of the whole controller diagram (frames → mapper → modes →
    aggregator → Jᵀ → controller) with all 45 segments pressed, each sending a
    frame every tick (worst case), stepped by a Simulator.  Goal ≤ 100 µs median.
+   ``tick_moving``: the same with every reading moving and the arm's joints all
+   moving at the velocity limit.
 2. ``closed_loop``: wall time of the Push scenario (the full diagram) against
    the plant alone (same model, same hand and contacts, the robot held by
    constant set-points, no skin, no controller) in the same run.  Goal: ratio ≤ 1.5.
@@ -69,20 +71,29 @@ class _AllPressedMoving(_AllPressed):
         return super()._poll(context, state)
 
 
-class _AlternatingState(LeafSystem):
-    """The measured state, alternating each tick between q0 and q0 + 0.01 on the arm."""
+class _MovingState(LeafSystem):
+    """The measured state with every arm joint swinging at the velocity limit.
 
-    def __init__(self, q0, period: float = 1e-3):
+    q_i(t) = q0_i + A sin(w t + phi_i) with A w = 1 rad/s (``arm_v_max``), so q
+    changes every tick as fast as the controller lets the arm move, smoothly
+    (a real robot's state cannot jump), and no two ticks repeat.
+    """
+
+    def __init__(self, q0, *, speed: float = 1.0, amplitude: float = 0.05):
         super().__init__()
-        a = np.concatenate([q0, np.zeros(13)])
-        b = a.copy()
-        b[ARM_SLICE] += 0.01
-        self._states, self._period = (a, b), period
+        self._q0 = np.asarray(q0, float)
+        self._w = speed / amplitude
+        self._amplitude = amplitude
+        self._phase = np.linspace(0.0, np.pi, ARM_SLICE.stop - ARM_SLICE.start)
         self.DeclareVectorOutputPort("x", 26, self._calc, prerequisites_of_calc={
             self.time_ticket()})
 
     def _calc(self, context, output):
-        output.SetFromVector(self._states[int(round(context.get_time() / self._period)) % 2])
+        x = np.concatenate([self._q0, np.zeros(13)])
+        angle = self._w * context.get_time() + self._phase
+        x[ARM_SLICE] += self._amplitude * np.sin(angle)
+        x[13 + ARM_SLICE.start:13 + ARM_SLICE.stop] = self._amplitude * self._w * np.cos(angle)
+        output.SetFromVector(x)
 
 
 def _tick_diagram(scenario, *, moving: bool = False):
@@ -92,21 +103,20 @@ def _tick_diagram(scenario, *, moving: bool = False):
     source = builder.AddSystem(_AllPressedMoving(layout) if moving else _AllPressed(layout))
     builder.Connect(source.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
     q0 = initial_robot_positions(scenario)
-    state = builder.AddSystem(_AlternatingState(q0) if moving else ConstantVectorSource(
+    state = builder.AddSystem(_MovingState(q0) if moving else ConstantVectorSource(
         np.concatenate([q0, np.zeros(13)])))
     builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
     return builder.Build(), source
 
 
 def bench_tick_moving() -> list[Row]:
-    """The tick with nothing repeating: every reading moves and q changes every tick.
-
-    (``bench_tick`` holds q and the readings still, so kept kinematics apply there.)
-    """
+    """The tick with nothing repeating: every reading moves every tick and every arm
+    joint moves at the velocity limit (``bench_tick`` holds q and the readings still)."""
     controller_us, source_us = _tick_us(*_tick_diagram(load_scenario(), moving=True))
     return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
                 f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
-                f"readings and q change every tick (minus the source's {source_us:.0f} us)")]
+                f"readings move, arm at 1 rad/s on every joint (minus the source's "
+                f"{source_us:.0f} us)")]
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
@@ -133,11 +143,15 @@ def _tick_us(diagram, source) -> tuple[float, float]:
 
 def bench_tick() -> list[Row]:
     controller_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
+    stages_us, _ = _tick_us(*_tick_diagram(load_scenario(
+        overrides="{controller: {fused: false}}")))
     return [
+        Row("pipeline/tick_45_pressed_stage_diagram", stages_us, "us", "", None,
+            "the same tick with one LeafSystem per stage (controller.fused: false)"),
         Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
             controller_us <= TICK_GOAL_US,
-            f"controller diagram per 1 ms tick (Simulator step minus the test source's "
-            f"{source_us:.0f} us encoding 45 frames)"),
+            f"fused controller (the default) per 1 ms tick (Simulator step minus the test "
+            f"source's {source_us:.0f} us encoding 45 frames)"),
         Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%", "<= 10 %",
             controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
     ]

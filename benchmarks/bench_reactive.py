@@ -1,4 +1,5 @@
-"""Reactive back half: aggregator + J^T + P-controller, cost per 1 kHz control tick.
+"""Reactive back half: aggregator + J^T + P-controller + gripper behaviour, cost per
+1 kHz control tick.
 
 The real robot (``models/sdf/robot.sdf``) with the bundled 45-segment layout
 (``models/skin/layout.yaml``; a synthetic 45-segment layout over the robot's
@@ -7,7 +8,8 @@ centre, alternately in Push and Pull, so every skin link carries a wrench.  The
 measured q alternates between two configurations so the J^T system recomputes
 its kinematics every tick.  Each stage is timed on its own (inputs marked
 changed so nothing comes from the cache), then the three systems as one diagram
-stepped by a Simulator one tick at a time.
+stepped by a Simulator one tick at a time.  The gripper behaviour holds a few
+commands it has already acted on (the usual tick).
 """
 
 from __future__ import annotations
@@ -18,14 +20,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from benchmarks.runner import Row, median_time
+from drake_skin.behaviours import GripperBehaviour
 from drake_skin.controller import ReactiveController
 from drake_skin.jacobian_torque import JacobianTransposeTorque
+from drake_skin.modes import BehaviourCommand, BehaviourCommands
 from drake_skin.signals import NUM_ROBOT_DOFS, Mode, SkinContacts
 from drake_skin.skin_layout import SkinLayout
 from drake_skin.wrench_aggregator import ForceLawConfig, LinkWrenchAggregator
 
 NUMBER = 200  # ticks per sample
 TICK_GOAL_US = 300.0  # the whole back half in under 30 % of the 1 ms control period
+STAGES_GOAL_US = 30.0  # the four stages' own cost (the speed goal's share)
 
 
 def _robot() -> tuple[MultibodyPlant, object]:
@@ -120,7 +125,7 @@ def bench_reactive() -> list[Row]:
     t_jt = median_time(jacobian_tick, number=NUMBER)
     tau = jt.joint_torques_output.Eval(j_ctx).copy()
     rows.append(Row("reactive/jacobian_transpose", t_jt * 1e6, "us",
-                    note=f"{len(layout.link_names)} links active, SetPositions each tick"))
+                    note=f"{len(layout.link_names)} links active, new q each tick"))
 
     # Stage 3: the controller's periodic update (outputs are state reads).
     controller = ReactiveController(plant)
@@ -137,9 +142,29 @@ def bench_reactive() -> list[Row]:
 
     t_ctrl = median_time(controller_tick, number=NUMBER)
     rows.append(Row("reactive/controller", t_ctrl * 1e6, "us", note="update + output"))
-    total = t_agg + t_jt + t_ctrl
-    rows.append(Row("reactive/sum_of_stages", total * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
-                    total * 1e6 <= TICK_GOAL_US, note="the three rows above"))
+
+    # Stage 4: the gripper behaviour's periodic update (no new command) and output.
+    gripper = GripperBehaviour(open_gap=0.06)
+    g_ctx = gripper.CreateDefaultContext()
+    g_cmd = gripper.command_input.FixValue(g_ctx, BehaviourCommands(tuple(
+        BehaviourCommand(i, name, 0.0, "command")
+        for i, name in enumerate(["gripper_close", "gripper_open", "gripper_close"], 1))))
+    update = gripper.EvalUniquePeriodicDiscreteUpdate(g_ctx)  # act on them once
+    g_ctx.get_mutable_discrete_state().SetFrom(update)
+
+    def gripper_tick():
+        g_cmd.GetMutableData()
+        update = gripper.EvalUniquePeriodicDiscreteUpdate(g_ctx)
+        g_ctx.get_mutable_discrete_state().SetFrom(update)
+        gripper.request_output.Eval(g_ctx)
+
+    t_grip = median_time(gripper_tick, number=NUMBER)
+    assert gripper.request_output.Eval(g_ctx)[0] == 0.0
+    rows.append(Row("reactive/gripper_behaviour", t_grip * 1e6, "us",
+                    note="update + output, nothing new"))
+    total = t_agg + t_jt + t_ctrl + t_grip
+    rows.append(Row("reactive/sum_of_stages", total * 1e6, "us", f"<= {STAGES_GOAL_US:g} us",
+                    total * 1e6 <= STAGES_GOAL_US, note="the four rows above"))
 
     # The three wired as one diagram, stepped one 1 ms tick at a time.
     builder = DiagramBuilder()

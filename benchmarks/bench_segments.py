@@ -11,14 +11,17 @@ import numpy as np
 
 from benchmarks.runner import Row, median_time
 from drake_skin.segments import (
+    ContactGeometry,
     QuadInverse,
     ReadingStatus,
     bilinear,
     closed_form_reference,
     contact_points,
+    contact_rows,
     inverse_bilinear,
     locate,
     locate_on_patch,
+    locate_rows,
     quad_is_valid,
 )
 
@@ -175,6 +178,23 @@ def bench_tick() -> list[Row]:
                     note="bulge=None"))
     t = median_time(lambda: inv.locate(u), repeats=21, number=20)
     rows.append(Row("tick/45_segments/locate", t * 1e6, "us"))
+    # The compiled kernels (the segment mapper's per-tick path): the same numbers.
+    geometry = ContactGeometry(corners, normals, bulge)
+    q, g, index = inv.table, geometry.table, np.arange(N_SEGMENTS)
+    ux, uy = u[:, 0].copy(), u[:, 1].copy()
+    lam, alpha, status = np.empty(N_SEGMENTS), np.empty(N_SEGMENTS), np.empty(N_SEGMENTS, np.int64)
+    c, n_hat = np.empty((N_SEGMENTS, 3)), np.empty((N_SEGMENTS, 3))
+
+    def compiled():
+        locate_rows(q, index, ux, uy, 0.05, True, lam, alpha, status)
+        contact_rows(g, index, lam, alpha, True, c, n_hat)
+
+    compiled()
+    ref = tick()
+    err = max(float(np.max(np.abs(c - ref[0]))), float(np.max(np.abs(n_hat - ref[1]))))
+    t = median_time(compiled, repeats=21, number=200)
+    rows.append(Row("tick/45_segments/compiled_locate+contact", t * 1e6, "us",
+                    note=f"locate_rows + contact_rows, curved; max |diff| to numpy {err:.1g}"))
     return rows
 
 

@@ -9,7 +9,11 @@ comparison the detailed geometry (57: link cores + skin patches).  Poses:
 - ``near``: ``arm_joint2`` = 1.75 (upper arm over the platform's front edge): three
   link pairs within 4 cm, the closest at 2.0 cm.
 
-The measured q alternates by 1e-6 rad each call so no cached pose is reused.
+The measured q alternates by 1e-6 rad each call so no cached pose is reused
+(the Lipschitz bound of ``PairDistanceCache`` still skips the query when
+nothing can be in range: that is the point).  ``tick_*`` add the repulsion's
+periodic update (scaled to one 1 ms tick: it runs every ``query_period``) and
+the guard's.
 The guard is timed by its periodic discrete update (``EvalUniquePeriodicDiscreteUpdate``):
 a safe command far from everything (one query), and a command into the
 platform that it must scale (bisection, about 2 (steps + 2) queries).
@@ -31,7 +35,7 @@ from drake_skin.signals import NUM_ARM_JOINTS, NUM_ROBOT_DOFS
 NUMBER = 100  # calls per sample
 FAR_ARM = [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0]
 NEAR_ARM = [0.0, 1.75, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0]
-TICK_GOAL_US = 300.0  # repulsion + guard in under 30 % of the 1 ms control period (far)
+TICK_GOAL_US = 10.0  # repulsion + guard per 1 ms control tick, nothing near
 
 
 def _q(arm, finger: float = 0.03) -> np.ndarray:
@@ -84,6 +88,24 @@ def bench_self_collision() -> list[Row]:
         rows.append(Row(f"self_collision/wrenches_{name}", t * 1e6, "us",
                         note=f"{n} link pairs within range, closest {d:.4f} m"))
 
+    # The repulsion's periodic update as the Simulator runs it (every query_period):
+    # with nothing in range and the bound proving it, it does nothing at all.
+    for name, arm in (("far", FAR_ARM), ("near", NEAR_ARM)):
+        ctx = repel.CreateDefaultContext()
+        states = [np.concatenate([x, np.zeros(NUM_ROBOT_DOFS)]) for x in _alternating(_q(arm))]
+        fixed = repel.state_input.FixValue(ctx, states[0])
+        repel.ExecuteInitializationEvents(ctx)
+
+        def repel_update(fixed=fixed, states=states, ctx=ctx):
+            flip[0] ^= 1
+            fixed.GetMutableData().get_mutable_value().SetFromVector(states[flip[0]])
+            return repel.EvalUniquePeriodicDiscreteUpdate(ctx)
+
+        t = median_time(repel_update, number=NUMBER)
+        times[f"update_{name}"] = t * 1e-3 / config.query_period  # per 1 ms control tick
+        rows.append(Row(f"self_collision/repulsion_update_{name}", t * 1e6, "us",
+                        note=f"periodic update (every {config.query_period * 1e3:g} ms)"))
+
     # The guard's periodic update.
     guard = SelfCollisionGuard(model, config, period=1e-3)
     for name, arm, v in (("pass_far", FAR_ARM, 0.2), ("scale_near", NEAR_ARM, 0.5)):
@@ -109,11 +131,12 @@ def bench_self_collision() -> list[Row]:
         rows.append(Row(f"self_collision/guard_{name}", t * 1e6, "us",
                         note=f"s = {update[1]:.3f}, {guard.queries - before} queries per tick, "
                              f"predicted d = {update[0]:.4f} m"))
-    far_tick = times["far"] + times["pass_far"]
+    far_tick = times["update_far"] + times["pass_far"]
     rows.append(Row("self_collision/tick_far", far_tick * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
                     far_tick * 1e6 <= TICK_GOAL_US,
-                    note="repulsion + guard, nothing near (the common case)"))
-    near_tick = times["near"] + times["scale_near"]
+                    note="repulsion update per tick + guard update, nothing near "
+                         "(the common case)"))
+    near_tick = times["update_near"] + times["scale_near"]
     rows.append(Row("self_collision/tick_scaling", near_tick * 1e6, "us",
                     note="repulsion + guard while the guard scales a command"))
     return rows

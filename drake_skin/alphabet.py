@@ -56,6 +56,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_skin.errors import ConfigError
+from drake_skin.jit import kernel
 from drake_skin.signals import Mode
 
 BUNDLED_ALPHABET = Path(__file__).resolve().parent.parent / "models" / "skin" / "alphabet.yaml"
@@ -435,6 +436,19 @@ def _compile_action(cfg: ActionConfig, names: _Names, fail) -> Action:
 # --------------------------------------------------------------------------- recognizer
 
 
+@kernel
+def usable_equals(active: np.ndarray, stale: np.ndarray, fault: np.ndarray,
+                  mask: np.ndarray) -> bool:
+    """``np.array_equal(active & ~stale & ~fault, mask)`` for (N,) bool arrays."""
+    n = active.shape[0]
+    if stale.shape[0] != n or fault.shape[0] != n or mask.shape[0] != n:
+        return False
+    for i in range(n):  # noqa: SIM110 (a compiled loop)
+        if (active[i] and not stale[i] and not fault[i]) != mask[i]:
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class Tap:
     """One short press: layout index of the segment, press and release times [s]."""
@@ -629,6 +643,15 @@ class TapRecognizer:
             self._steady_on = active.copy()  # (the unusable ones removed above)
         return self._symbols
 
+    def steady_with(self, active: np.ndarray, stale: np.ndarray, fault: np.ndarray) -> bool:
+        """Would :meth:`update` with these (N,) bool masks only advance the time?
+
+        True when the recognizer is steady (see :meth:`_is_steady`) and the usable
+        contacts ``active & ~stale & ~fault`` are those it became steady with.
+        """
+        steady_on = self._steady_on
+        return steady_on is not None and usable_equals(active, stale, fault, steady_on)
+
     def _is_steady(self, young: np.ndarray) -> bool:
         """Nothing in the recognizer can change while the usable contacts stay as they are.
 
@@ -692,5 +715,5 @@ class TapRecognizer:
 __all__ = [
     "BEHAVIOUR_COMMANDS", "BUNDLED_ALPHABET", "Action", "ActionConfig", "Alphabet",
     "AlphabetConfig", "CompiledPattern", "ModeName", "PatternConfig", "Rejection", "Symbol", "Tap",
-    "TapRecognizer", "Window", "compile_alphabet", "load_alphabet", "parse_mode",
+    "TapRecognizer", "Window", "compile_alphabet", "load_alphabet", "parse_mode", "usable_equals",
 ]

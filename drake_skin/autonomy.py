@@ -78,7 +78,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import Context, EventStatus, LeafSystem, State
 
 from drake_skin.environment_model import (
     PORT_ENVIRONMENT_MODEL,
@@ -448,7 +448,9 @@ class AutonomyState:
         return other
 
     def __deepcopy__(self, memo) -> "AutonomyState":
-        return self.copy()
+        # Shared: AutonomousMotion never modifies a state stored in a context (it
+        # copies first), so Drake's copies of the abstract state share it.
+        return self
 
 
 class Tick:
@@ -902,8 +904,7 @@ class AutonomyMachine:
                 contacts: SkinContacts, modes: np.ndarray) -> None:
         """Update ``state`` in place for the control tick at time ``t``."""
         changed = phase != state.phase or motion != state.motion
-        if not changed and (state.mode in (IDLE, DONE) or (
-                state.mode == PAUSED and self.config.obstacle.resume_after is None)):
+        if not changed and self._at_rest(state):
             return  # nothing moves: skip the kinematics (velocity is already zero)
         tick = Tick(self, state, t, np.asarray(x, float), contacts,
                     np.asarray(modes).astype(int))
@@ -925,6 +926,15 @@ class AutonomyMachine:
                 self._run(tick)
         else:
             state.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
+
+    def idle(self, state: AutonomyState, motion: str, phase: int) -> bool:
+        """Would :meth:`advance` leave ``state`` as it is (no new phase, nothing moving)?"""
+        return phase == state.phase and motion == state.motion and self._at_rest(state)
+
+    def _at_rest(self, state: AutonomyState) -> bool:
+        mode = state.mode
+        return mode in (IDLE, DONE) or (
+            mode == PAUSED and self.config.obstacle.resume_after is None)
 
     def _set_mode(self, state: AutonomyState, t: float, mode: int) -> None:
         state.mode, state.since = mode, t
@@ -1028,6 +1038,10 @@ class AutonomyMachine:
 # --------------------------------------------------------------------------- system
 
 
+_DID_NOTHING = EventStatus.DidNothing()
+_SUCCEEDED = EventStatus.Succeeded()
+
+
 class AutonomousMotion(LeafSystem):
     """The task phase's autonomous motion with Obstacle Detection and Exploration.
 
@@ -1048,8 +1062,10 @@ class AutonomousMotion(LeafSystem):
     - ``skin.modes`` (N): the per-segment modes (OBSTACLE / EXPLORE matter here).
 
     State: one abstract :class:`AutonomyState`, periodic unrestricted update
-    every ``config.period``; all outputs from the state only, so they lag the
-    inputs by one tick and form no algebraic loop.
+    every ``config.period`` (velocity and status mirrored in discrete state for
+    their outputs; a tick with nothing moving and no new phase does nothing);
+    all outputs from the state only, so they lag the inputs by one tick and
+    form no algebraic loop.
     """
 
     def __init__(self, plant: MultibodyPlant, layout: SkinLayout,
@@ -1068,45 +1084,66 @@ class AutonomousMotion(LeafSystem):
         self.contacts_input = self.DeclareAbstractInputPort(
             PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
         self.modes_input = self.DeclareVectorInputPort(PORT_SKIN_MODES, n)
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(self.machine.initial_state()))
+        initial = self.machine.initial_state()
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        # The velocity and the status also as discrete state (kept equal to the
+        # AutonomyState's), so that their outputs are plain state outputs.
+        self._velocity_index = self.DeclareDiscreteState(initial.velocity)
+        self._status_index = self.DeclareDiscreteState(_status(initial))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.machine.period, 0.0, self._on_tick)
         state_only = {self.abstract_state_ticket(self._state_index)}
-        self.velocity_output = self.DeclareVectorOutputPort(
-            PORT_AUTONOMY_VELOCITY, NUM_AUTONOMY_VELOCITY, self._calc_velocity,
-            prerequisites_of_calc=state_only)
+        self.velocity_output = self.DeclareStateOutputPort(PORT_AUTONOMY_VELOCITY,
+                                                           self._velocity_index)
         self.events_output = self.DeclareAbstractOutputPort(
             PORT_AUTONOMY_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
             prerequisites_of_calc=state_only)
-        self.status_output = self.DeclareVectorOutputPort(
-            PORT_AUTONOMY_STATUS, 4, self._calc_status, prerequisites_of_calc=state_only)
+        self.status_output = self.DeclareStateOutputPort(PORT_AUTONOMY_STATUS,
+                                                         self._status_index)
         self.recorded_contacts_output = self.DeclareAbstractOutputPort(
             PORT_RECORDED_CONTACTS, lambda: AbstractValue.Make(()), self._calc_records,
             prerequisites_of_calc=state_only)
 
-    def _on_tick(self, context: Context, state: State) -> None:
-        value = state.get_mutable_abstract_state(self._state_index)
-        autonomy = value.get_value()
-        if autonomy is self.autonomy_state(context):
-            autonomy = autonomy.copy()
-            value.set_value(autonomy)
+    def _on_tick(self, context: Context, state: State):
         motion = self.motion_input.Eval(context) if self.motion_input.HasValue(context) else ""
         phase = (int(round(self.phase_input.Eval(context)[0]))
                  if self.phase_input.HasValue(context) else -1)
-        self.machine.advance(autonomy, context.get_time(), motion, phase,
-                             self.state_input.Eval(context), self.contacts_input.Eval(context),
-                             self.modes_input.Eval(context))
+        old = self.autonomy_state(context)
+        autonomy = self.step(old, context.get_time(), motion, phase, self.state_input,
+                             self.contacts_input, self.modes_input, context)
+        if autonomy is None:
+            return _DID_NOTHING  # nothing moves, no new phase
+        state.get_mutable_abstract_state(self._state_index).set_value(autonomy)
+        if autonomy.velocity is not old.velocity and not np.array_equal(autonomy.velocity,
+                                                                        old.velocity):
+            state.get_mutable_discrete_state(self._velocity_index).SetFromVector(
+                autonomy.velocity)
+        status = _status(autonomy)
+        if status != _status(old):
+            state.get_mutable_discrete_state(self._status_index).SetFromVector(status)
+        return _SUCCEEDED
 
-    def _calc_velocity(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.autonomy_state(context).velocity)
+    def step(self, old: AutonomyState, t: float, motion: str, phase: int, x, contacts, modes,
+             context: Context | None = None) -> AutonomyState | None:
+        """The state after one tick at time t; None when nothing moves and no phase
+        starts (``old`` is not changed).  ``x``, ``contacts``, ``modes``: the
+        values, or input ports evaluated on ``context`` only when needed."""
+        if self.machine.idle(old, motion, phase):
+            return None
+        if context is not None:
+            x, contacts, modes = (port.Eval(context) for port in (x, contacts, modes))
+        # The simulator's copy of the state shares the context's AutonomyState (its
+        # deepcopy is itself): update a copy.
+        autonomy = old.copy()
+        self.machine.advance(autonomy, t, motion, phase, x, contacts, modes)
+        return autonomy
+
+    @staticmethod
+    def status_of(state: AutonomyState) -> list[float]:
+        """The ``autonomy.status`` values of a state."""
+        return _status(state)
 
     def _calc_events(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.autonomy_state(context).events)
-
-    def _calc_status(self, context: Context, output: BasicVector) -> None:
-        s = self.autonomy_state(context)
-        output.SetFromVector([float(s.mode), float(s.phase), float(len(s.events)),
-                              float(len(s.records))])
 
     def _calc_records(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.autonomy_state(context).records)
@@ -1114,6 +1151,11 @@ class AutonomousMotion(LeafSystem):
     def autonomy_state(self, context: Context) -> AutonomyState:
         """The :class:`AutonomyState` in this system's context (do not modify it)."""
         return context.get_abstract_state(self._state_index).get_value()
+
+
+def _status(s: AutonomyState) -> list[float]:
+    """The ``autonomy.status`` value: ``[state, phase, events, records]``."""
+    return [float(s.mode), float(s.phase), float(len(s.events)), float(len(s.records))]
 
 
 def autonomy_events_to_dicts(events) -> list[dict]:

@@ -14,27 +14,44 @@ the tracking error small).
 
                       ┌──────────────────────┐
     base.twist_command│ UnicycleBaseDriver   ├─► base.desired_state [x y θ ẋ ẏ θ̇]
-       [v, ω] ───────►│ (discrete [x y θ v ω])├─► base.pose_reference [x y θ]
+       [v, ω] ───────►│                      ├─► base.pose_reference [x y θ]
                       └──────────────────────┘
+
+Both outputs are discrete state groups (the update writes the desired state
+``[x, y, θ, v cos θ, v sin θ, ω]`` and the pose), so Drake serves them without
+calling back into Python.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 
-def unicycle_step(pose: np.ndarray, v: float, omega: float, dt: float) -> np.ndarray:
-    """Exact integration of the unicycle over ``dt`` for constant (v, ω)."""
-    x, y, th = pose
+def _unicycle_step(x: float, y: float, th: float, v: float, omega: float,
+                   dt: float) -> tuple[float, float, float]:
+    """:func:`unicycle_step` on floats (the same arithmetic)."""
     dth = omega * dt
     if abs(dth) < 1e-9:
         # Straight line (second-order accurate in dth).
         mid = th + 0.5 * dth
-        return np.array([x + v * dt * np.cos(mid), y + v * dt * np.sin(mid), th + dth])
+        return x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth
     r = v / omega
-    return np.array([x + r * (np.sin(th + dth) - np.sin(th)),
-                     y - r * (np.cos(th + dth) - np.cos(th)), th + dth])
+    return (x + r * (math.sin(th + dth) - math.sin(th)),
+            y - r * (math.cos(th + dth) - math.cos(th)), th + dth)
+
+
+def unicycle_step(pose: np.ndarray, v: float, omega: float, dt: float) -> np.ndarray:
+    """Exact integration of the unicycle over ``dt`` for constant (v, ω)."""
+    x, y, th = (float(a) for a in pose)
+    return np.array(_unicycle_step(x, y, th, float(v), float(omega), float(dt)))
+
+
+def desired_state(x: float, y: float, th: float, v: float, omega: float) -> list[float]:
+    """The platform's desired state ``[x, y, θ, ẋ, ẏ, θ̇]`` for pose and twist."""
+    return [x, y, th, v * math.cos(th), v * math.sin(th), omega]
 
 
 class UnicycleBaseDriver(LeafSystem):
@@ -43,27 +60,20 @@ class UnicycleBaseDriver(LeafSystem):
     def __init__(self, initial_pose: np.ndarray, period: float):
         super().__init__()
         self._period = float(period)
-        initial = np.concatenate([np.asarray(initial_pose, float), [0.0, 0.0]])
-        self._state_index = self.DeclareDiscreteState(initial)
+        x, y, th = (float(a) for a in initial_pose)
+        self._desired_index = self.DeclareDiscreteState(desired_state(x, y, th, 0.0, 0.0))
+        self._pose_index = self.DeclareDiscreteState([x, y, th])
         self.twist_input = self.DeclareVectorInputPort("base.twist_command", 2)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._on_update)
-        self.desired_state_output = self.DeclareVectorOutputPort(
-            "base.desired_state", 6, self._calc_desired_state,
-            prerequisites_of_calc={self.xd_ticket()})
-        self.pose_output = self.DeclareVectorOutputPort(
-            "base.pose_reference", 3, self._calc_pose, prerequisites_of_calc={self.xd_ticket()})
+        self.desired_state_output = self.DeclareStateOutputPort(
+            "base.desired_state", self._desired_index)
+        self.pose_output = self.DeclareStateOutputPort("base.pose_reference", self._pose_index)
 
     def _on_update(self, context, discrete_state):
-        s = context.get_discrete_state(self._state_index).get_value()
-        v, omega = self.twist_input.Eval(context)
-        if not (np.isfinite(v) and np.isfinite(omega)):
+        x, y, th = context.get_discrete_state(self._pose_index).get_value().tolist()
+        v, omega = self.twist_input.Eval(context).tolist()
+        if not (math.isfinite(v) and math.isfinite(omega)):
             v, omega = 0.0, 0.0
-        pose = unicycle_step(s[:3], v, omega, self._period)
-        discrete_state.set_value(self._state_index, np.concatenate([pose, [v, omega]]))
-
-    def _calc_desired_state(self, context, output: BasicVector):
-        x, y, th, v, omega = context.get_discrete_state(self._state_index).get_value()
-        output.SetFromVector([x, y, th, v * np.cos(th), v * np.sin(th), omega])
-
-    def _calc_pose(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[:3])
+        x, y, th = _unicycle_step(x, y, th, v, omega, self._period)
+        discrete_state.set_value(self._desired_index, desired_state(x, y, th, v, omega))
+        discrete_state.set_value(self._pose_index, [x, y, th])

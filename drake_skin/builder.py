@@ -85,14 +85,20 @@ def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
 
 
 def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
-                     plant: MultibodyPlant | None = None) -> Diagram:
+                     plant: MultibodyPlant | None = None, fused: bool | None = None) -> Diagram:
     """The controller: skin frames and measured state in, robot commands out.
 
     Inputs ``skin.frames``, ``robot.state_measured`` and ``modes.command``
     (optional: Python API / keyboard commands); outputs the three command
-    ports of the station plus :data:`CONTROLLER_OUTPUTS` and, with
-    ``scenario.self_collision.enabled``, ``self_collision.link_wrenches``,
-    ``self_collision.distance`` (repulsion) and ``self_collision.status`` (guard).
+    ports of the station plus :data:`CONTROLLER_OUTPUTS`, the autonomy's (see
+    :func:`add_autonomy`) and, with ``scenario.self_collision.enabled``,
+    ``self_collision.link_wrenches``, ``self_collision.distance`` (repulsion)
+    and ``self_collision.status`` (guard).
+
+    ``fused`` (default ``scenario.controller.fused``, true): the stages run in
+    one :class:`~drake_skin.fused_controller.FusedController` (same ports, same
+    numbers, less overhead); false: one LeafSystem per stage, wired as drawn
+    in the module docstring.
     """
     from drake_skin.self_collision import (
         SelfCollisionGuard,
@@ -106,6 +112,10 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     avoid = scenario.self_collision
     repulsion = avoid.enabled and avoid.repulsion
     guarded = avoid.enabled and avoid.guard
+    if fused if fused is not None else scenario.controller.fused:
+        check_phase_motions(scenario)
+        return _fused_controller(scenario, layout, plant, make_self_collision_model(
+            resolve_model_path(scenario.robot.model), avoid) if repulsion or guarded else None)
     builder = DiagramBuilder()
     # 1. Frames -> per-segment contacts.
     mapper = builder.AddNamedSystem("segment_mapper", SegmentMapper(layout, scenario.mapper))
@@ -178,6 +188,35 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     return diagram
 
 
+def check_phase_motions(scenario: Scenario) -> None:
+    """Every task phase's ``motion`` must be one of ``autonomy.motions`` (ConfigError)."""
+    from drake_skin.errors import ConfigError
+
+    motions = scenario.autonomy.motions
+    for k, phase in enumerate(scenario.modes.phases):
+        if phase.motion and phase.motion not in motions:
+            raise ConfigError(f"names motion {phase.motion!r}, which autonomy.motions does not "
+                              f"define ({', '.join(motions) or 'none defined'})",
+                              item=f"modes.phases[{k}] ({phase.name})", field="motion")
+
+
+def _fused_controller(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
+                      collision_model) -> Diagram:
+    """The controller diagram around one FusedController, with the same exported ports."""
+    from drake_skin.fused_controller import FusedController
+
+    builder = DiagramBuilder()
+    fused = builder.AddNamedSystem("fused_controller", FusedController(
+        scenario, layout=layout, plant=plant, collision_model=collision_model))
+    for i in range(fused.num_input_ports()):
+        builder.ExportInput(fused.get_input_port(i), fused.get_input_port(i).get_name())
+    for i in range(fused.num_output_ports()):
+        builder.ExportOutput(fused.get_output_port(i), fused.get_output_port(i).get_name())
+    diagram = builder.Build()
+    diagram.set_name("controller")
+    return diagram
+
+
 def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLayout,
                  plant: MultibodyPlant, mapper, modes, controller, gripper) -> dict:
     """Adds the autonomy (paper 4.2-4.3) to a controller diagram being built.
@@ -195,15 +234,10 @@ def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLay
 
     from drake_skin.autonomy import NUM_AUTONOMY_VELOCITY, AutonomousMotion
     from drake_skin.environment_model import EnvironmentModelSystem
-    from drake_skin.errors import ConfigError
     from drake_skin.handover import HandoverBehaviour
 
     config = scenario.autonomy
-    for k, phase in enumerate(scenario.modes.phases):
-        if phase.motion and phase.motion not in config.motions:
-            raise ConfigError(f"names motion {phase.motion!r}, which autonomy.motions does not "
-                              f"define ({', '.join(config.motions) or 'none defined'})",
-                              item=f"modes.phases[{k}] ({phase.name})", field="motion")
+    check_phase_motions(scenario)
     added = {}
     auto = added["autonomous_motion"] = builder.AddNamedSystem(
         "autonomous_motion", AutonomousMotion(plant, layout, config,
@@ -264,7 +298,10 @@ class BuiltDiagram:
 
     def mode_events(self, context: Context) -> list[dict]:
         """The mode manager's event log (symbols, mode changes, phases) as dicts."""
-        return self.controller.GetSubsystemByName("mode_manager").events_as_dicts(context)
+        from drake_skin.modes import events_to_dicts
+
+        return events_to_dicts(self.controller.GetOutputPort(PORT_MODES_EVENTS).Eval(
+            self.controller.GetMyContextFromRoot(context)))
 
     def subsystem_context(self, system, root: Context) -> Context:
         return system.GetMyContextFromRoot(root)

@@ -16,7 +16,9 @@ same bus.  There is one DBC message per segment CAN id (``SKIN_101`` ..
 
 :class:`SkinFrameCodec` encodes with cantools (:meth:`~SkinFrameCodec.encode`;
 :meth:`~SkinFrameCodec.encode_batch` is a numpy fast path, bit-identical) and
-decodes many frames at once with numpy (:meth:`~SkinFrameCodec.decode_batch`).
+decodes many frames at once (:meth:`~SkinFrameCodec.decode_batch`: numpy, and for
+a batch of plain good frames one Python pass, :meth:`~SkinFrameCodec.frame_data`,
+and the compiled :func:`decode_words`).
 The decoder reads bit positions, scales and ranges from the DBC itself and gives
 results bit-identical to ``cantools`` ``decode_message``; it validates every
 frame and returns one :class:`FaultKind` per frame instead of raising.
@@ -29,10 +31,10 @@ never raise (they get a fault code).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from operator import attrgetter
 from pathlib import Path
 
 import can
@@ -40,6 +42,7 @@ import cantools
 import numpy as np
 
 from drake_skin.errors import ConfigError
+from drake_skin.jit import kernel
 
 __all__ = [
     "ADC_MAX",
@@ -53,6 +56,10 @@ __all__ = [
     "FrameList",
     "SkinFrameCodec",
     "Status",
+    "decode_word",
+    "decode_words",
+    "frame_index",
+    "frame_word",
     "skin_dbc_text",
 ]
 
@@ -119,15 +126,6 @@ _CHECK_ORDER = [int(k) for k in (
     FaultKind.MALFORMED, FaultKind.ERROR_FRAME, FaultKind.REMOTE_FRAME, FaultKind.FD_FRAME,
     FaultKind.EXTENDED_ID, FaultKind.UNKNOWN_ID, FaultKind.WRONG_LENGTH, FaultKind.NON_FINITE,
     FaultKind.OUT_OF_RANGE)]
-
-
-# Attribute getters of the decoder's fast path (map() over them runs in C).
-_GET_ID = attrgetter("arbitration_id")
-_GET_DATA = attrgetter("data")
-_GET_TIMESTAMP = attrgetter("timestamp")
-
-# Largest status-bit span [bits] decoded through a lookup table.
-_STATUS_LUT_BITS = 12
 
 
 class FrameList(list):
@@ -329,55 +327,64 @@ class SkinFrameCodec:
 
     def _init_fast_path(self, volt: list[_SignalField], stat: list[_SignalField],
                         can_ids: tuple[int, ...]) -> None:
-        """Tables of :meth:`_decode_good`, the decoder's path for a batch of good frames.
+        """Tables of the compiled decoder (:func:`decode_word`, :func:`decode_words`).
 
         They give exactly the results of :meth:`_decode_arrays` (the same integer
-        and float operations, evaluated once here over all codes).
+        and float operations, one frame at a time).
         """
-        # The id lookup shifted by one, so that take(ids + 1, mode="clip") maps any
-        # negative id to slot 0 and any id >= 0x800 to the last slot, both -1.
+        # The id lookup shifted by one, so that a clipped ids + 1 maps any negative id
+        # to slot 0 and any id >= 0x800 to the last slot, both -1.
         self._lut_shifted = np.full(0x802, -1, np.int64)
         self._lut_shifted[np.asarray(can_ids, np.int64) + 1] = np.arange(len(can_ids))
-        # Largest raw code of each voltage whose scaled value is in its DBC range, when
-        # the in-range codes are exactly 0..that (checked over every code).
-        self._v_raw_max = None
-        if all(f.mask <= 0xFFFF for f in volt):
-            highest = []
-            for f, lo, hi in zip(volt, self._v_min, self._v_max, strict=True):
-                codes = np.arange(f.mask + 1, dtype=np.uint64)
-                value = codes * f.scale + f.offset
-                ok = ~((value > hi) | (value < lo))
-                top = int(np.count_nonzero(ok)) - 1
-                if top < 0 or not ok[:top + 1].all():
-                    highest = None
-                    break
-                highest.append(top)
-            if highest is not None:
-                self._v_raw_max = np.array(highest, np.uint64)
-                # Every in-range code's value, computed as _decode_arrays does.
-                size = max(highest) + 1
-                codes = np.arange(size, dtype=np.uint64)
-                self._v_rows = None
-                if len({(f.scale, f.offset) for f in volt}) == 1 and len(set(highest)) == 1:
-                    self._v_raw_max = highest[0]  # one threshold: one reduction
-                    self._v_table = codes * self._v_scale[0] + self._v_offset[0]
-                else:  # one table per signal, end to end
-                    self._v_table = (codes[None, :] * self._v_scale[:, None]
-                                     + self._v_offset[:, None]).ravel()
-                    self._v_rows = np.arange(len(volt), dtype=np.uint64) * np.uint64(size)
-        # The status bits (counter, fault, saturated, idle) as one small field, decoded
-        # by table: counter and flags of every value of that field.
-        lo_bit = min(f.start for f in stat)
-        span = max(f.start + f.mask.bit_length() for f in stat) - lo_bit
-        self._status_lut = None
-        if span <= _STATUS_LUT_BITS:
-            field = np.arange(1 << span, dtype=np.uint64)
-            words = field << np.uint64(lo_bit)
-            parts = [((words >> np.uint64(f.start)) & np.uint64(f.mask)).astype(np.uint8)
-                     for f in stat]
-            self._status_shift = np.uint64(lo_bit)
-            self._status_mask = np.uint64((1 << span) - 1)
-            self._status_lut = (parts[0], parts[1] | parts[2] << 1 | parts[3] << 2)
+        self._lut_shifted.setflags(write=False)
+        # [start bit, mask] of u_x, u_y, u_p, counter, fault, saturated, idle.
+        self._word_fields = np.array([[f.start, f.mask] for f in (*volt, *stat)], np.int64)
+        self._word_fields.setflags(write=False)
+        # Rows scale, offset, minimum, maximum of u_x, u_y, u_p.
+        self._word_scaling = np.array([self._v_scale, self._v_offset, self._v_min,
+                                       self._v_max])
+        self._word_scaling.setflags(write=False)
+        self._id_packers: dict[int, struct.Struct] = {}  # by batch size (frame_data)
+
+    @property
+    def kernel_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(index_table, fields, scaling)``, read-only: the constants of the
+        compiled :func:`decode_word` and :func:`frame_index` for this DBC and id order."""
+        return self._lut_shifted, self._word_fields, self._word_scaling
+
+    def frame_data(self, messages: Sequence[can.Message]) -> tuple[bytes, bytes, list] | None:
+        """``(ids, data, timestamps)`` of a batch of plain frames, or None.
+
+        ``ids`` the arbitration ids as int64 little-endian (``bytes``, 8n long),
+        ``data`` the frames' 8 data bytes one after the other (``bytes``, 8n long),
+        both read by :func:`frame_word` (frame k); ``timestamps`` the frames'
+        timestamps as a list.  None unless every frame is a classic 8-byte data
+        frame with an 11-bit-id flag, an integer id and a finite timestamp (and a
+        usable object): such batches need the per-frame checks of the general
+        path.  Python-level work only, the least a batch of ``can.Message``
+        objects costs: one comprehension per attribute group.
+        """
+        n = len(messages)
+        try:
+            # A frame of any other kind contributes b"" and fails the length check.
+            payload = [b"" if (m.is_extended_id or m.is_remote_frame or m.is_error_frame
+                               or m.is_fd or m.dlc != FRAME_LENGTH) else m.data
+                       for m in messages]
+            if list(map(len, payload)).count(FRAME_LENGTH) != n:
+                return None
+            timestamps = [m.timestamp for m in messages]
+            if not math.isfinite(sum(timestamps)):  # non-finite (or the sum overflows)
+                return None
+            packer = self._id_packers.get(n)
+            if packer is None:
+                packer = struct.Struct(f"<{n}q")
+                if len(self._id_packers) < 64:  # bounded: batch sizes seen so far
+                    self._id_packers[n] = packer
+            ids = packer.pack(*[m.arbitration_id for m in messages])
+            data = b"".join(payload)
+        except Exception:  # something unusual in the batch: the general path sorts it out
+            return None
+        return ids, data, timestamps
 
     # ------------------------------------------------------------------ encoding
 
@@ -478,38 +485,24 @@ class SkinFrameCodec:
     def _decode_good(self, messages: Sequence[can.Message], n: int) -> DecodedFrames | None:
         """The batch decoded, if every frame is good (the common case); else None.
 
-        Cheap whole-batch checks (C-level ``map`` over the frames, one reduction per
-        check) instead of per-frame arrays; identical results to the general path.
+        :meth:`frame_data` and the compiled :func:`decode_words` instead of per-frame
+        arrays of every check; identical results to the general path.
         """
-        if self._v_raw_max is None or self._status_lut is None:
+        plain = self.frame_data(messages)
+        if plain is None:
             return None
-        if any([m.is_extended_id | m.is_remote_frame | m.is_error_frame | m.is_fd
-                for m in messages]):
+        id_bytes, data, timestamps = plain
+        ids = np.frombuffer(id_bytes, np.int64).copy()
+        index = np.empty(n, np.int64)
+        volts = np.empty((3, n))
+        counter = np.empty(n, np.uint8)
+        flags = np.empty(n, np.uint8)
+        if not decode_words(id_bytes, data, self._lut_shifted, self._word_fields,
+                            self._word_scaling, index, volts, counter, flags):
             return None
-        if [m.dlc for m in messages].count(FRAME_LENGTH) != n:
-            return None
-        payload = list(map(_GET_DATA, messages))
-        if list(map(len, payload)).count(FRAME_LENGTH) != n:
-            return None
-        ts = np.fromiter(map(_GET_TIMESTAMP, messages), np.float64, n)
-        if np.count_nonzero(np.isfinite(ts)) != n:
-            return None
-        ids = np.fromiter(map(_GET_ID, messages), np.int64, n)
-        index = self._lut_shifted.take(ids + 1, mode="clip")
-        if index.min() < 0:
-            return None
-        words = np.frombuffer(b"".join(payload), "<u8")
-        raw = (words[:, None] >> self._v_shift) & self._v_mask  # (n, 3) voltage codes
-        if isinstance(self._v_raw_max, int):  # some voltage outside its DBC range?
-            if raw.max() > self._v_raw_max:
-                return None
-        elif np.count_nonzero(raw.max(axis=0) > self._v_raw_max):
-            return None
-        volts = self._v_table.take(raw if self._v_rows is None else raw + self._v_rows)
-        field = (words >> self._status_shift) & self._status_mask
-        counter, flags = (lut.take(field) for lut in self._status_lut)
-        return DecodedFrames(can_id=ids, index=index, ux=volts[:, 0], uy=volts[:, 1],
-                             up=volts[:, 2], counter=counter, flags=flags, timestamp=ts,
+        return DecodedFrames(can_id=ids, index=index, ux=volts[0], uy=volts[1], up=volts[2],
+                             counter=counter, flags=flags,
+                             timestamp=np.fromiter(timestamps, np.float64, n),
                              error=np.zeros(n, np.uint8))
 
     @staticmethod
@@ -576,3 +569,67 @@ class SkinFrameCodec:
         return DecodedFrames(can_id=ids, index=index, ux=volts[:, 0], uy=volts[:, 1],
                              up=volts[:, 2], counter=counter, flags=flags, timestamp=ts,
                              error=error)
+
+
+# --------------------------------------------------------------------------- compiled decoding
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def frame_index(can_id, index_table):
+    """Layout index of an arbitration id by :attr:`SkinFrameCodec.kernel_tables`
+    (-1: not a segment's id, including ids outside 0..0x7FF)."""
+    slot = can_id + 1
+    if slot < 0:
+        slot = 0
+    elif slot >= len(index_table):
+        slot = len(index_table) - 1
+    return index_table[slot]
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def decode_word(word, fields, scaling):
+    """``(in_range, u_x, u_y, u_p, counter, flags)`` of one frame's 8 data bytes
+    ``word`` (int64, little-endian), by :attr:`SkinFrameCodec.kernel_tables`.
+
+    The operations of ``SkinFrameCodec._decode_arrays``: ``raw * scale + offset``
+    (exactly cantools' scaling); ``in_range`` is False if a voltage is above its
+    DBC maximum or below its minimum; ``flags`` are the :class:`Status` bits.
+    """
+    u0 = ((word >> fields[0, 0]) & fields[0, 1]) * scaling[0, 0] + scaling[1, 0]
+    u1 = ((word >> fields[1, 0]) & fields[1, 1]) * scaling[0, 1] + scaling[1, 1]
+    u2 = ((word >> fields[2, 0]) & fields[2, 1]) * scaling[0, 2] + scaling[1, 2]
+    in_range = not (u0 > scaling[3, 0] or u0 < scaling[2, 0] or u1 > scaling[3, 1]
+                    or u1 < scaling[2, 1] or u2 > scaling[3, 2] or u2 < scaling[2, 2])
+    counter = (word >> fields[3, 0]) & fields[3, 1]
+    flags = (((word >> fields[4, 0]) & fields[4, 1]) | ((word >> fields[5, 0]) & fields[5, 1]) << 1
+             | ((word >> fields[6, 0]) & fields[6, 1]) << 2)
+    return in_range, u0, u1, u2, counter, flags
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def frame_word(data, k):
+    """Word ``k`` of ``data`` (:meth:`SkinFrameCodec.frame_data`): its 8 bytes from
+    ``8k`` as one little-endian int64 (the bits of ``np.frombuffer(data, "<i8")[k]``)."""
+    j = 8 * k
+    word = np.int64(0)
+    for b in range(8):
+        word |= np.int64(data[j + b]) << (8 * b)
+    return word
+
+
+@kernel
+def decode_words(ids, data, index_table, fields, scaling, index, volts, counter, flags):
+    """Decode a batch of plain frames (``ids``, ``data``: :meth:`SkinFrameCodec.frame_data`)
+    into ``index (n,)``, ``volts (3, n)``, ``counter (n,)``, ``flags (n,)``; True if
+    every frame is good (a segment's id, voltages in range), else False (the
+    outputs are then incomplete)."""
+    for k in range(len(index)):
+        i = frame_index(frame_word(ids, k), index_table)
+        ok, volts[0, k], volts[1, k], volts[2, k], c, f = decode_word(frame_word(data, k),
+                                                                     fields, scaling)
+        if i < 0 or not ok:
+            return False
+        index[k] = i
+        counter[k] = c
+        flags[k] = f
+    return True

@@ -50,9 +50,10 @@ from enum import IntEnum
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, resolve_model_instance
+from drake_skin.jit import kernel
 from drake_skin.signals import (
     ARM_JOINTS,
     ARM_SLICE,
@@ -137,6 +138,10 @@ class ControllerConfig:
     gripper_gap_max: float = 0.1  # [m] (the model's fingers travel 0..5 cm each)
     gripper_speed_max: float = 0.1  # [m/s]
     gripper_initial_gap: float = 0.06  # [m] commanded until a request arrives
+    # Run the controller's stages in one LeafSystem (drake_skin.fused_controller:
+    # the same numbers, a fraction of the per-tick overhead); false: the diagram
+    # of one LeafSystem per stage (to inspect or replace a stage).
+    fused: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,6 +309,181 @@ def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega
     return float(k_v * forward), float(k_omega * tau_yaw + k_lateral * turn)
 
 
+# --------------------------------------------------------------------------- kernels
+# The per-tick form of the math above, compiled and allocation-free.  The functions
+# above stay the reference (tests compare the two); the helpers reproduce numpy's
+# (NaN-propagating) and Python's (first-argument) min / max exactly.
+
+
+@kernel
+def _np_max(a, b):
+    return a if (a >= b or a != a) else b
+
+
+@kernel
+def _np_min(a, b):
+    return a if (a <= b or a != a) else b
+
+
+@kernel
+def _py_max(a, b):
+    return b if b > a else a
+
+
+@kernel
+def _py_min(a, b):
+    return b if b < a else a
+
+
+@kernel
+def _np_clip(x, lo, hi):
+    return _np_min(_np_max(x, lo), hi)
+
+
+#: Bits of the flags :func:`arm_velocity_step_kernel` returns.
+ARM_VELOCITY_BIT, ARM_POSITION_BIT, ARM_ACCELERATION_BIT = 1, 2, 4
+
+
+@kernel
+def arm_velocity_step_kernel(v_des, v_prev, q_d, q_min, q_max, v_max, a_max, margin, dt,
+                             v_out, q_out):
+    """:func:`arm_velocity_step` into ``v_out`` / ``q_out`` (which may alias ``v_prev``
+    / ``q_d``); returns the saturation flags as bits (velocity 1, position 2,
+    acceleration 4)."""
+    flags = 0
+    for i in range(v_des.shape[0]):
+        a = a_max[i]
+        ad = a * dt
+        q = q_d[i]
+        v_p = v_prev[i]
+        up = np.sqrt(ad * ad + 2.0 * a * _np_max((q_max[i] - margin) - q, 0.0)) - ad
+        down = np.sqrt(ad * ad + 2.0 * a * _np_max(q - (q_min[i] + margin), 0.0)) - ad
+        v1 = _np_clip(v_des[i], -v_max[i], v_max[i])
+        v2 = _np_clip(v1, -down, up)
+        step = a * dt
+        v = _np_clip(v2, v_p - step, v_p + step)
+        q_free = q + v * dt
+        q_next = _np_clip(q_free, q_min[i], q_max[i])
+        if v1 != v_des[i]:
+            flags |= 1
+        if v2 != v1 or q_next != q_free:
+            flags |= 2
+        if v != v2:
+            flags |= 4
+        v_out[i] = v
+        q_out[i] = q_next
+    return flags
+
+
+@kernel
+def _rate_limit(x_des, x_prev, x_max, rate_max, dt):
+    x1 = _py_min(_py_max(x_des, -x_max), x_max)
+    step = rate_max * dt
+    x = _py_min(_py_max(x1, x_prev - step), x_prev + step)
+    return x, x1 != x_des, x != x1
+
+
+# Entries of the parameter vector of controller_tick_kernel.
+_P_DT, _P_MARGIN, _P_BOUND, _P_K_V, _P_K_OMEGA, _P_K_LATERAL, _P_V_MAX, _P_OMEGA_MAX, \
+    _P_A_MAX, _P_ALPHA_MAX, _P_GAP_MIN, _P_GAP_MAX, _P_GAP_SPEED, _P_LEVER = range(14)
+# Rows of the per-joint array of controller_tick_kernel.
+_J_GAIN, _J_Q_MIN, _J_Q_MAX, _J_V_MAX, _J_A_MAX = range(5)
+
+
+@kernel
+def controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, has_request,
+                           enable, auto, joints, params):
+    """One periodic update of :class:`ReactiveController`, in place on its state
+    groups ``arm = [q_d; v_d]``, ``status``, ``twist = [v; omega]``, ``gap`` (1,)
+    and ``anchored`` (1,), from this tick's inputs.
+
+    ``request`` is the gripper request (ignored unless ``has_request``), ``enable``
+    the enable value (1.0 when unconnected), ``auto`` the autonomy velocity (zeros
+    when unconnected); ``joints`` (5, 8) the rows ``[gain, q_min, q_max, v_max,
+    a_max]``, ``params`` the scalars in the ``_P_*`` order.
+    """
+    na = joints.shape[1]
+    gap_now = gap[0]
+    if not has_request:
+        request = gap_now
+    # Faults: any non-finite input.
+    bits = 0
+    for i in range(tau.shape[0]):
+        if not np.isfinite(tau[i]):
+            bits |= 1
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            bits |= 2
+    if not np.isfinite(request):
+        bits |= 4
+    if not np.isfinite(enable):
+        bits |= 8
+    for i in range(auto.shape[0]):
+        if not np.isfinite(auto[i]):
+            bits |= 1
+    status[1] = float(bits)
+    status[0] = 1.0 if bits != 0 else 0.0
+    if bits != 0:  # zero command at once: q_d frozen, velocities and twist zero, gap held
+        arm[na:] = 0.0
+        twist[:] = 0.0
+        status[3] += 1.0
+        return
+    dt = params[_P_DT]
+    held = enable < 0.5
+    status[2] = 1.0 if held else 0.0
+    q_d = arm[:na]
+    v_d = arm[na:]
+    q_min, q_max = joints[_J_Q_MIN], joints[_J_Q_MAX]
+    if anchored[0] < 0.5:  # not anchored yet (no initialization event)
+        for i in range(na):
+            q_d[i] = _np_clip(x[3 + i], q_min[i], q_max[i])
+            v_d[i] = 0.0
+        anchored[0] = 1.0
+    # Arm: reanchor, then the limited velocity step.
+    bound = params[_P_BOUND]
+    tracking = False
+    v_des = np.empty(na)
+    for i in range(na):
+        q_meas = x[3 + i]
+        q_new = _np_clip(q_meas + _np_clip(q_d[i] - q_meas, -bound, bound), q_min[i], q_max[i])
+        if q_new != q_d[i]:
+            tracking = True
+        q_d[i] = q_new
+        v_des[i] = 0.0 if held else joints[_J_GAIN, i] * tau[3 + i] + auto[i]
+    flags = arm_velocity_step_kernel(v_des, v_d, q_d, q_min, q_max, joints[_J_V_MAX],
+                                     joints[_J_A_MAX], params[_P_MARGIN], dt, v_d, q_d)
+    status[4] += 1.0 if flags & 1 else 0.0
+    status[5] += 1.0 if flags & 2 else 0.0
+    status[6] += 1.0 if flags & 4 else 0.0
+    status[7] += 1.0 if tracking else 0.0
+    # Base (base_twist_from_torque).
+    v_des_b, w_des = 0.0, 0.0
+    if not held:
+        tau_x, tau_y, tau_yaw = tau[0], tau[1], tau[2]
+        yaw = x[2]
+        c, s_yaw = np.cos(yaw), np.sin(yaw)
+        forward = tau_x * c + tau_y * s_yaw
+        sideways = -tau_x * s_yaw + tau_y * c
+        if abs(tau_yaw) > params[_P_LEVER] * abs(sideways):
+            turn = np.copysign(abs(sideways), tau_yaw)
+        else:
+            turn = -sideways if forward < -0.5 * abs(sideways) else sideways
+        v_des_b = params[_P_K_V] * forward + auto[na]
+        w_des = (params[_P_K_OMEGA] * tau_yaw + params[_P_K_LATERAL] * turn) + auto[na + 1]
+    v_b, v_sat, v_acc = _rate_limit(v_des_b, twist[0], params[_P_V_MAX], params[_P_A_MAX], dt)
+    w_b, w_sat, w_acc = _rate_limit(w_des, twist[1], params[_P_OMEGA_MAX],
+                                    params[_P_ALPHA_MAX], dt)
+    twist[0], twist[1] = v_b, w_b
+    status[8] += 1.0 if (v_sat or w_sat) else 0.0
+    status[9] += 1.0 if (v_acc or w_acc) else 0.0
+    # Gripper: held at its current gap while the controller holds.
+    target = gap_now if held else request
+    clamped = _py_min(_py_max(target, params[_P_GAP_MIN]), params[_P_GAP_MAX])
+    step = params[_P_GAP_SPEED] * dt
+    gap[0] = _py_min(_py_max(clamped, gap_now - step), gap_now + step)
+    status[10] += 1.0 if (clamped != target or gap[0] != clamped) else 0.0
+
+
 # --------------------------------------------------------------------------- system
 
 # Layout of the command state (discrete group 0).
@@ -345,10 +525,12 @@ class ReactiveController(LeafSystem):
     - ``gripper.position_command`` (1): finger gap [m].
     - ``controller.status`` (:data:`NUM_STATUS`): see :class:`Status`.
 
-    State: discrete group 0 ``[q_d; v_d; v; omega; gap; anchored]`` and group 1
-    the status, updated by a periodic discrete update every ``config.period``
-    (a zero-order hold).  An initialization event anchors ``q_d`` to the measured
-    q; a context that skipped it is anchored on its first tick.
+    State: discrete groups 0 ``[q_d; v_d]``, 1 the status, 2 ``[v; omega]``, 3
+    ``[gap]`` and 4 ``[anchored]``, updated by a periodic discrete update every
+    ``config.period`` (a zero-order hold); the four outputs are these groups
+    (state output ports: no Python callback when they are evaluated).  An
+    initialization event anchors ``q_d`` to the measured q; a context that skipped
+    it is anchored on its first tick.
     """
 
     def __init__(self, limits: ArmLimits | MultibodyPlant,
@@ -377,9 +559,16 @@ class ReactiveController(LeafSystem):
         if not config.gripper_gap_min <= config.gripper_gap_max:
             raise ValueError("ControllerConfig: need gripper_gap_min <= gripper_gap_max")
 
-        initial = np.zeros(_NUM_COMMAND)
-        initial[_QD] = _clip(0.0, limits.q_min + self._margin, limits.q_max - self._margin)
-        initial[_GAP] = self._initial_gap()
+        # The kernel's parameters (see controller_tick_kernel).
+        self._joint_rows = np.ascontiguousarray(
+            [self._gain, limits.q_min, limits.q_max, limits.v_max, limits.a_max], float)
+        self._params = np.array(
+            [dt, self._margin, self._bound, config.base_k_v, config.base_k_omega,
+             config.base_k_lateral, config.base_v_max, config.base_omega_max,
+             config.base_a_max, config.base_alpha_max, config.gripper_gap_min,
+             config.gripper_gap_max, config.gripper_speed_max, LATERAL_LEVER_MIN], float)
+
+        initial = self.initial_value()
 
         self.joint_torques_input = self.DeclareVectorInputPort(PORT_JOINT_TORQUES,
                                                                NUM_ROBOT_DOFS)
@@ -388,48 +577,58 @@ class ReactiveController(LeafSystem):
         self.enable_input = self.DeclareVectorInputPort(PORT_CONTROLLER_ENABLE, 1)
         self.autonomy_input = self.DeclareVectorInputPort(PORT_AUTONOMY_VELOCITY,
                                                           NUM_ARM_JOINTS + 2)
-        self._command_index = self.DeclareDiscreteState(initial)
+        self._arm_index = self.DeclareDiscreteState(initial[_ARM])
         self._status_index = self.DeclareDiscreteState(NUM_STATUS)
-        command_ticket = {self.discrete_state_ticket(self._command_index)}
-        self.arm_desired_state_output = self.DeclareVectorOutputPort(
-            PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_arm_desired_state,
-            prerequisites_of_calc=command_ticket)
-        self.base_twist_output = self.DeclareVectorOutputPort(
-            PORT_BASE_TWIST, 2, self._calc_base_twist, prerequisites_of_calc=command_ticket)
-        self.gripper_command_output = self.DeclareVectorOutputPort(
-            PORT_GRIPPER_COMMAND, 1, self._calc_gripper_command,
-            prerequisites_of_calc=command_ticket)
+        self._twist_index = self.DeclareDiscreteState(initial[_TWIST])
+        self._gap_index = self.DeclareDiscreteState(initial[_GAP:_GAP + 1])
+        self._anchored_index = self.DeclareDiscreteState(initial[_ANCHORED:])
+        self._groups = (self._arm_index, self._twist_index, self._gap_index,
+                        self._anchored_index)  # the command, in _NUM_COMMAND order
+        self.arm_desired_state_output = self.DeclareStateOutputPort(PORT_ARM_DESIRED_STATE,
+                                                                    self._arm_index)
+        self.base_twist_output = self.DeclareStateOutputPort(PORT_BASE_TWIST,
+                                                             self._twist_index)
+        self.gripper_command_output = self.DeclareStateOutputPort(PORT_GRIPPER_COMMAND,
+                                                                  self._gap_index)
         self.status_output = self.DeclareStateOutputPort(PORT_CONTROLLER_STATUS,
                                                          self._status_index)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._on_tick)
 
+    def initial_value(self) -> np.ndarray:
+        """The command before the initialization event: joints mid-range of the margin."""
+        limits = self.limits
+        initial = np.zeros(_NUM_COMMAND)
+        initial[_QD] = _clip(0.0, limits.q_min + self._margin, limits.q_max - self._margin)
+        initial[_GAP] = self._initial_gap()
+        return initial
+
     def _initial_gap(self) -> float:
         c = self.config
         return float(_clip(c.gripper_initial_gap, c.gripper_gap_min, c.gripper_gap_max))
 
-    # -- outputs (from state only)
-
-    def _calc_arm_desired_state(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_ARM])
-
-    def _calc_base_twist(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_TWIST])
-
-    def _calc_gripper_command(self, context: Context, output: BasicVector) -> None:
-        output.SetAtIndex(0, context.get_discrete_state(self._command_index).value()[_GAP])
-
     # -- events
 
     def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        x = np.asarray(self.state_input.Eval(context))
-        command = discrete_state.get_mutable_vector(self._command_index)
-        if np.all(np.isfinite(x)):
-            values = np.zeros(_NUM_COMMAND)
-            values[_QD] = _clip(x[ARM_SLICE], self.limits.q_min, self.limits.q_max)
-            values[_GAP] = self._initial_gap()
-            values[_ANCHORED] = 1.0
-            command.SetFromVector(values)
+        values = self.initial_command(self.state_input.Eval(context))
+        if values is not None:
+            self._store_command(discrete_state, values)
+
+    def initial_command(self, x: np.ndarray) -> np.ndarray | None:
+        """The command anchored at the measured state x (None: x not finite)."""
+        x = np.asarray(x)
+        if not np.all(np.isfinite(x)):
+            return None
+        values = np.zeros(_NUM_COMMAND)
+        values[_QD] = _clip(x[ARM_SLICE], self.limits.q_min, self.limits.q_max)
+        values[_GAP] = self._initial_gap()
+        values[_ANCHORED] = 1.0
+        return values
+
+    def command_groups(self, command: np.ndarray) -> tuple[np.ndarray, ...]:
+        """A command vector split into the state groups ``(arm, twist, gap, anchored)``."""
+        return (command[_ARM], command[_TWIST], command[_GAP:_GAP + 1],
+                command[_ANCHORED:_ANCHORED + 1])
 
     def _read_optional(self, port, context: Context, default: float) -> float:
         return float(port.Eval(context)[0]) if port.HasValue(context) else default
@@ -447,8 +646,31 @@ class ReactiveController(LeafSystem):
                 | (FaultBit.TORQUE if not np.isfinite(auto).all() else 0))
 
     def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
+        request_port, enable_port, auto_port = (self.gripper_request_input,
+                                                self.enable_input, self.autonomy_input)
+        has_request = request_port.HasValue(context)
+        request = float(request_port.Eval(context)[0]) if has_request else 0.0
+        enable = float(enable_port.Eval(context)[0]) if enable_port.HasValue(context) else 1.0
+        auto = auto_port.Eval(context) if auto_port.HasValue(context) else _NO_AUTONOMY
+        # discrete_state starts as a copy of the current state: updated in place.
+        value = discrete_state.get_mutable_value
+        self.tick(value(self._arm_index), value(self._status_index), value(self._twist_index),
+                  value(self._gap_index), value(self._anchored_index),
+                  self.joint_torques_input.Eval(context), self.state_input.Eval(context),
+                  request, has_request, enable, auto)
+
+    def tick(self, arm: np.ndarray, status: np.ndarray, twist: np.ndarray, gap: np.ndarray,
+             anchored: np.ndarray, tau: np.ndarray, x: np.ndarray, request: float,
+             has_request: bool, enable: float, auto: np.ndarray) -> None:
+        """One controller tick on the state groups, in place (the kernel)."""
+        controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, has_request,
+                               enable, auto, self._joint_rows, self._params)
+
+    def _on_tick_reference(self, context: Context, discrete_state: DiscreteValues) -> None:
+        """The tick in numpy from the pure functions above (the kernel's reference)."""
         c, limits, dt = self.config, self.limits, self._dt
-        command = context.get_discrete_state(self._command_index).value().copy()
+        xd = context.get_discrete_state()
+        command = np.concatenate([xd.get_value(i) for i in self._groups])
         status = context.get_discrete_state(self._status_index).value().tolist()
         tau = np.asarray(self.joint_torques_input.Eval(context))
         x = np.asarray(self.state_input.Eval(context))
@@ -517,15 +739,21 @@ class ReactiveController(LeafSystem):
         new = min(max(clamped, gap - step), gap + step)
         return new, clamped != target, new != clamped
 
+    def _store_command(self, discrete_state: DiscreteValues, command: np.ndarray) -> None:
+        for index, part in zip(self._groups, (_ARM, _TWIST, slice(_GAP, _GAP + 1),
+                                              slice(_ANCHORED, _ANCHORED + 1)), strict=True):
+            discrete_state.set_value(index, command[part])
+
     def _store(self, discrete_state: DiscreteValues, command: np.ndarray,
                status: np.ndarray) -> None:
-        discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
+        self._store_command(discrete_state, command)
+        discrete_state.set_value(self._status_index, np.asarray(status, float))
 
 
 __all__ = [
     "NUM_STATUS", "PORT_CONTROLLER_ENABLE", "PORT_CONTROLLER_STATUS", "PORT_GRIPPER_REQUEST",
     "ArmLimits", "ControllerConfig", "FaultBit", "ReactiveController", "Status",
-    "arm_limits_from_plant", "arm_velocity_step", "base_twist_from_torque", "braking_speed",
-    "rate_limit", "reanchor",
+    "arm_limits_from_plant", "arm_velocity_step", "arm_velocity_step_kernel",
+    "base_twist_from_torque", "braking_speed", "controller_tick_kernel", "rate_limit",
+    "reanchor",
 ]

@@ -38,7 +38,6 @@ the simulation, from the state (:meth:`EnvironmentModelSystem.model`).
 # No `from __future__ import annotations` here: EnvironmentModelConfig is loaded
 # with yaml_load_typed, which reads the real field types.
 
-import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +45,7 @@ from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem, State
+from pydrake.systems.framework import Context, EventStatus, LeafSystem, State
 
 from drake_skin.signals import PORT_ENVIRONMENT_MODEL, PORT_RECORDED_CONTACTS
 
@@ -261,7 +260,24 @@ class EnvironmentModel:
         return self.vertices, all_faces, self.normals
 
     def copy(self) -> "EnvironmentModel":
-        return copy.deepcopy(self)
+        """An independent copy.
+
+        The vertex arrays and the triangulated faces are shared (the model only
+        ever appends or replaces them, never modifies one in place); the lists,
+        the patches and the bookkeeping are copied.
+        """
+        other = object.__new__(EnvironmentModel)
+        other.__dict__.update(self.__dict__)
+        other._points, other._normals = list(self._points), list(self._normals)
+        other._times, other._sources = list(self._times), list(self._sources)
+        other._patch_of = list(self._patch_of)
+        other.patches = [Patch(p.normal_sum, p.offset_sum, list(p.members))
+                         for p in self.patches]
+        other._faces, other._dirty = dict(self._faces), set(self._dirty)
+        return other
+
+    def __deepcopy__(self, memo) -> "EnvironmentModel":
+        return self.copy()
 
     # ---- export
 
@@ -359,14 +375,22 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- system
 
 
+_DID_NOTHING = EventStatus.DidNothing()
+_SUCCEEDED = EventStatus.Succeeded()
+
+
 class _ModelState:
-    """The system's abstract state: the model and how many records it has taken in."""
+    """The system's abstract state: the model and how many records it has taken in.
+
+    Copy-on-write: the system never modifies one stored in a context (it inserts
+    into a copy), so Drake's copies of the abstract state share it.
+    """
 
     def __init__(self, model: EnvironmentModel, consumed: int = 0):
         self.model, self.consumed = model, consumed
 
     def __deepcopy__(self, memo):
-        return _ModelState(self.model.copy(), self.consumed)
+        return self
 
 
 class EnvironmentModelSystem(LeafSystem):
@@ -395,26 +419,36 @@ class EnvironmentModelSystem(LeafSystem):
                              f"got {config.update_period}")
         self.contacts_input = self.DeclareAbstractInputPort(
             PORT_RECORDED_CONTACTS, AbstractValue.Make(()))
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(_ModelState(EnvironmentModel(config))))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(self.initial_state()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._on_update)
         self.model_output = self.DeclareAbstractOutputPort(
             PORT_ENVIRONMENT_MODEL, lambda: AbstractValue.Make(EnvironmentModel(config)),
             self._calc_model,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
 
-    def _on_update(self, context: Context, state: State) -> None:
-        records = self.contacts_input.Eval(context)
-        current = context.get_abstract_state(self._state_index).get_value()
+    def _on_update(self, context: Context, state: State):
+        new = self.step(context.get_abstract_state(self._state_index).get_value(),
+                        self.contacts_input.Eval(context))
+        if new is None:
+            return _DID_NOTHING
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+        return _SUCCEEDED
+
+    def initial_state(self) -> _ModelState:
+        """The state before any record: an empty model."""
+        return _ModelState(self.empty_model())
+
+    def empty_model(self) -> EnvironmentModel:
+        return EnvironmentModel(self.config)
+
+    def step(self, current: _ModelState, records) -> _ModelState | None:
+        """The state after taking in the new ``records`` (None: none is new)."""
         if len(records) <= current.consumed:
-            return
-        value = state.get_mutable_abstract_state(self._state_index)
-        new = value.get_value()
-        if new is current:
-            new = copy.deepcopy(current)
-            value.set_value(new)
+            return None
+        new = _ModelState(current.model.copy(), current.consumed)
         new.model.insert_contacts(records[new.consumed:])
         new.consumed = len(records)
+        return new
 
     def _calc_model(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.model(context))

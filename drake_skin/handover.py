@@ -37,14 +37,13 @@ LeafSystem around it.
 # No `from __future__ import annotations` here: the config dataclasses are loaded
 # with yaml_load_typed, which reads the real field types.
 
-import copy
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import Context, LeafSystem, State
 
 from drake_skin.errors import ConfigError
 from drake_skin.modes import BehaviourCommand, BehaviourCommands
@@ -149,8 +148,18 @@ class HandoverEvent(NamedTuple):
     detail: str
 
 
+_ZERO_VELOCITY = np.zeros(NUM_AUTONOMY_VELOCITY)
+_ZERO_VELOCITY.setflags(write=False)
+
+
 class HandoverState:
-    """The dialogue's state (copied per update; the event tuple is shared)."""
+    """The dialogue's state.
+
+    Copy-on-write: :class:`HandoverBehaviour` copies it (:meth:`copy`) once per
+    tick and never modifies one stored in a context, so Drake's copies of the
+    abstract state (``deepcopy``) share it.  Its members are only ever replaced
+    (the arrays and tuples are never modified in place), so a copy shares them.
+    """
 
     def __init__(self):
         self.stage = IDLE
@@ -158,24 +167,29 @@ class HandoverState:
         self.last_seq = 0  # last behaviour.command seq looked at
         self.next_seq = 1  # seq of the next command we issue
         self.commands: tuple[BehaviourCommand, ...] = ()
+        self.command_value = BehaviourCommands()  # BehaviourCommands(commands)
         self.events: tuple[HandoverEvent, ...] = ()
-        self.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
+        self.velocity = _ZERO_VELOCITY  # read-only (10,); the wriggle's is a new array
         self.held_since: float | None = None
         self.baseline_sum = 0.0
         self.baseline_n = 0
         self.baseline = 0.0
         self.load_times: tuple[float, ...] = ()
         self.last_sign = 0
-        self.filtered = np.zeros(3)  # low-passed [p_left, p_right, gap rate]
+        self.low_passed = (0.0, 0.0, 0.0)  # low-passed (p_left, p_right, gap rate)
+
+    @property
+    def filtered(self) -> np.ndarray:
+        """(3,) the low-passed ``[p_left, p_right, gap rate]``."""
+        return np.array(self.low_passed)
 
     def copy(self) -> "HandoverState":
-        other = copy.copy(self)
-        other.velocity = self.velocity.copy()
-        other.filtered = self.filtered.copy()
+        other = object.__new__(HandoverState)
+        other.__dict__.update(self.__dict__)
         return other
 
     def __deepcopy__(self, memo) -> "HandoverState":
-        return self.copy()
+        return self  # shared: never modified once stored in a context (see above)
 
 
 class HandoverMachine:
@@ -201,35 +215,51 @@ class HandoverMachine:
         if config.alternations < 2:
             raise ConfigError(f"must be >= 2, got {config.alternations}", item=item,
                               field="alternations")
+        # The fingers' joint rates in the measured state [q; v].
+        self._finger_rates = slice(NUM_ROBOT_DOFS + FINGER_SLICE.start,
+                                   NUM_ROBOT_DOFS + FINGER_SLICE.stop)
+        # The low-pass filter's gain per tick.
+        self._gain = (min(1.0, self.period / config.filter_time) if config.filter_time > 0
+                      else 1.0)
 
     def initial_state(self) -> HandoverState:
         return HandoverState()
 
     def pad_pressures(self, contacts: SkinContacts) -> tuple[float, float]:
         """``(p_left, p_right)`` [N]; 0 for a pad that is inactive, stale or faulted."""
-        ok = contacts.active & ~contacts.stale & ~contacts.fault
-        return (float(contacts.pressure[self.left]) if ok[self.left] else 0.0,
-                float(contacts.pressure[self.right]) if ok[self.right] else 0.0)
+        active, stale, fault = contacts.active, contacts.stale, contacts.fault
+        left, right = self.left, self.right
+        return (float(contacts.pressure[left])
+                if active[left] and not stale[left] and not fault[left] else 0.0,
+                float(contacts.pressure[right])
+                if active[right] and not stale[right] and not fault[right] else 0.0)
 
     def advance(self, state: HandoverState, t: float, contacts: SkinContacts,
                 behaviours: BehaviourCommands, x: np.ndarray) -> None:
         """Update ``state`` in place for the tick at time ``t``."""
         c = self.config
-        state.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
-        for command in behaviours.since(state.last_seq):
-            state.last_seq = command.seq
-            if command.name == "gripper_close":
-                if state.stage == IDLE:
-                    self._enter(state, t, CLOSING)
-            elif command.name == "gripper_open" and state.stage not in (IDLE, RELEASING):
-                self._log(state, t, "aborted", f"gripper_open #{command.seq} ({command.source})")
-                self._enter(state, t, IDLE)
+        state.velocity = _ZERO_VELOCITY
+        commands = behaviours.commands  # oldest first: only the last can be new if none is
+        if commands and commands[-1].seq > state.last_seq:
+            for command in behaviours.since(state.last_seq):
+                state.last_seq = command.seq
+                if command.name == "gripper_close":
+                    if state.stage == IDLE:
+                        self._enter(state, t, CLOSING)
+                elif command.name == "gripper_open" and state.stage not in (IDLE, RELEASING):
+                    self._log(state, t, "aborted",
+                              f"gripper_open #{command.seq} ({command.source})")
+                    self._enter(state, t, IDLE)
         # The fingers' opening rate (signed: the chatter averages out).
-        raw = (*self.pad_pressures(contacts), float(np.sum(x[NUM_ROBOT_DOFS:][FINGER_SLICE])))
-        gain = min(1.0, self.period / c.filter_time) if c.filter_time > 0 else 1.0
-        state.filtered = state.filtered + gain * (np.asarray(raw) - state.filtered)
-        p_left, p_right, finger_speed = (float(v) for v in state.filtered)
-        finger_speed = abs(finger_speed)
+        raw_left, raw_right = self.pad_pressures(contacts)
+        raw_rate = sum(x[self._finger_rates].tolist())  # as np.sum: in order
+        gain = self._gain
+        f_left, f_right, f_rate = state.low_passed
+        p_left = f_left + gain * (raw_left - f_left)
+        p_right = f_right + gain * (raw_right - f_right)
+        rate = f_rate + gain * (raw_rate - f_rate)
+        state.low_passed = (p_left, p_right, rate)
+        finger_speed = abs(rate)
         held = min(p_left, p_right) >= c.grip_pressure
         if state.stage == CLOSING:
             if held and finger_speed < c.finger_rest_speed:
@@ -258,6 +288,7 @@ class HandoverMachine:
                 state.baseline_sum, state.baseline_n = 0.0, 0
                 state.load_times, state.last_sign = (), 0
             else:
+                state.velocity = np.zeros(NUM_AUTONOMY_VELOCITY)
                 state.velocity[self.joint] = wriggle_profile(tau, w.amplitude, w.frequency,
                                                              w.duration)[1]
         elif state.stage == LISTENING:
@@ -296,6 +327,7 @@ class HandoverMachine:
             command = BehaviourCommand(state.next_seq, "gripper_open", t, "handover")
             state.next_seq += 1
             state.commands = (*state.commands, command)[-8:]
+            state.command_value = BehaviourCommands(state.commands)
             self._log(state, t, "gripper_open", f"#{command.seq}")
             self._enter(state, t, RELEASING)
 
@@ -324,7 +356,8 @@ class HandoverBehaviour(LeafSystem):
     - ``handover.command``: ``gripper_open`` with this system's own sequence
       numbers, for :class:`~drake_skin.behaviours.GripperBehaviour`.
 
-    State: one abstract :class:`HandoverState`, periodic unrestricted update.
+    State: one abstract :class:`HandoverState`, periodic unrestricted update
+    (velocity and status mirrored in discrete state for their outputs).
     """
 
     def __init__(self, config: HandoverConfig, layout: SkinLayout, *, period: float = 1e-3):
@@ -336,48 +369,64 @@ class HandoverBehaviour(LeafSystem):
         self.behaviour_input = self.DeclareAbstractInputPort(
             "behaviour.command", AbstractValue.Make(BehaviourCommands()))
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(self.machine.initial_state()))
+        initial = self.machine.initial_state()
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        # The velocity and the status also as discrete state (kept equal to the
+        # HandoverState's), so that their outputs are plain state outputs.
+        self._velocity_index = self.DeclareDiscreteState(initial.velocity)
+        self._status_index = self.DeclareDiscreteState(_status(initial))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._on_tick)
         state_only = {self.abstract_state_ticket(self._state_index)}
-        self.velocity_output = self.DeclareVectorOutputPort(
-            PORT_HANDOVER_VELOCITY, NUM_AUTONOMY_VELOCITY, self._calc_velocity,
-            prerequisites_of_calc=state_only)
+        self.velocity_output = self.DeclareStateOutputPort(PORT_HANDOVER_VELOCITY,
+                                                           self._velocity_index)
         self.command_output = self.DeclareAbstractOutputPort(
             PORT_HANDOVER_COMMAND, lambda: AbstractValue.Make(BehaviourCommands()),
             self._calc_command, prerequisites_of_calc=state_only)
         self.events_output = self.DeclareAbstractOutputPort(
             PORT_HANDOVER_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
             prerequisites_of_calc=state_only)
-        self.status_output = self.DeclareVectorOutputPort(
-            PORT_HANDOVER_STATUS, 2, self._calc_status, prerequisites_of_calc=state_only)
+        self.status_output = self.DeclareStateOutputPort(PORT_HANDOVER_STATUS,
+                                                         self._status_index)
 
     def _on_tick(self, context: Context, state: State) -> None:
-        value = state.get_mutable_abstract_state(self._state_index)
-        handover = value.get_value()
-        if handover is self.handover_state(context):
-            handover = handover.copy()
-            value.set_value(handover)
-        self.machine.advance(handover, context.get_time(), self.contacts_input.Eval(context),
-                             self.behaviour_input.Eval(context),
-                             np.asarray(self.state_input.Eval(context)))
+        # The simulator's copy of the state shares the context's HandoverState (its
+        # deepcopy is itself): update a copy.
+        old = self.handover_state(context)
+        handover = self.step(old, context.get_time(), self.contacts_input.Eval(context),
+                             self.behaviour_input.Eval(context), self.state_input.Eval(context))
+        state.get_mutable_abstract_state(self._state_index).set_value(handover)
+        if handover.velocity is not old.velocity:
+            state.get_mutable_discrete_state(self._velocity_index).SetFromVector(
+                handover.velocity)
+        if handover.stage != old.stage or len(handover.load_times) != len(old.load_times):
+            state.get_mutable_discrete_state(self._status_index).SetFromVector(
+                _status(handover))
 
-    def _calc_velocity(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.handover_state(context).velocity)
+    def step(self, old: HandoverState, t: float, contacts, behaviour, x) -> HandoverState:
+        """The state after one tick at time t (``old`` is not changed)."""
+        handover = old.copy()
+        self.machine.advance(handover, t, contacts, behaviour, x)
+        return handover
+
+    @staticmethod
+    def status_of(state: HandoverState) -> list[float]:
+        """The ``handover.status`` values of a state."""
+        return _status(state)
 
     def _calc_command(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(BehaviourCommands(self.handover_state(context).commands))
+        output.set_value(self.handover_state(context).command_value)
 
     def _calc_events(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.handover_state(context).events)
 
-    def _calc_status(self, context: Context, output: BasicVector) -> None:
-        s = self.handover_state(context)
-        output.SetFromVector([float(s.stage), float(len(s.load_times))])
-
     def handover_state(self, context: Context) -> HandoverState:
         """The :class:`HandoverState` in this system's context (do not modify it)."""
         return context.get_abstract_state(self._state_index).get_value()
+
+
+def _status(state: HandoverState) -> list[float]:
+    """The ``handover.status`` value: ``[stage, load events in the window]``."""
+    return [float(state.stage), float(len(state.load_times))]
 
 
 def handover_events_to_dicts(events) -> list[dict]:

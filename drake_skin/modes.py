@@ -42,7 +42,7 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
+from pydrake.systems.framework import Context, EventStatus, LeafSystem, State
 
 from drake_skin.alphabet import (
     BEHAVIOUR_COMMANDS,
@@ -216,17 +216,22 @@ class BehaviourCommands:
         return tuple(c for c in self.commands if c.seq > seq)
 
 
+_NO_BEHAVIOURS = BehaviourCommands()
+
+
 class ModeState:
     """The mode machine's abstract state.
 
     Copy-on-write: :class:`ModeManager` copies it (:meth:`copy`) once per tick
     and never mutates one stored in a context, so Drake's copies of the
     abstract state (``deepcopy``) share it.  :meth:`ModeMachine.advance` mutates
-    the state it is given; :meth:`ModeMachine.step` copies first.
+    the state it is given; :meth:`ModeMachine.step` copies first.  The machine
+    never modifies ``modes`` or ``passed`` in place (it replaces them).
     """
 
-    __slots__ = ("behaviours", "events", "last_commands", "modes", "motion", "next_phase",
-                 "next_seq", "phase", "recognizer")
+    __slots__ = ("all_passed", "behaviour_value", "behaviours", "events", "last_commands",
+                 "modes", "motion", "next_phase", "next_seq", "passed", "phase", "recognizer",
+                 "source")
 
     def __init__(self, modes: np.ndarray, recognizer: TapRecognizer, motion: SkinContacts):
         self.modes = modes  # (N,) int Mode values
@@ -238,15 +243,30 @@ class ModeState:
         self.next_phase = 0  # index of the next phase to start
         self.last_commands: tuple = ()  # the command port's value last tick
         self.behaviours: tuple[BehaviourCommand, ...] = ()
+        self.behaviour_value = _NO_BEHAVIOURS  # BehaviourCommands(behaviours)
         self.next_seq = 1
         self.events: tuple[ModeEvent, ...] = ()
+        # The last advance's pass mask of the hold-back (None before the first), whether
+        # it passes every segment, and the contacts it was given.
+        self.passed: np.ndarray | None = None
+        self.all_passed = False
+        self.source: SkinContacts | None = None
 
     def copy(self) -> "ModeState":
-        other = object.__new__(ModeState)
-        for name in self.__slots__:
-            setattr(other, name, getattr(self, name))
+        other = self._shallow()
         other.modes = self.modes.copy()
         other.recognizer = self.recognizer.copy()
+        return other
+
+    def _shallow(self) -> "ModeState":
+        """A copy sharing every member (the modes and the recognizer too)."""
+        other = object.__new__(ModeState)
+        other.all_passed, other.behaviour_value = self.all_passed, self.behaviour_value
+        other.behaviours, other.events = self.behaviours, self.events
+        other.last_commands, other.modes, other.motion = self.last_commands, self.modes, self.motion
+        other.next_phase, other.next_seq = self.next_phase, self.next_seq
+        other.passed, other.phase = self.passed, self.phase
+        other.recognizer, other.source = self.recognizer, self.source
         return other
 
     def __copy__(self) -> "ModeState":
@@ -351,6 +371,8 @@ class ModeMachine:
             self._compile_assignment(p.modes, f"phases[{k}] ({p.name})")
             for k, p in enumerate(config.phases)]
         self.phase_starts, self.phase_end = resolve_phase_starts(config.phases, where=where)
+        self._phase_starts = self.phase_starts.tolist()
+        self._num_phases = len(config.phases)
         immediate = np.zeros(len(Mode), bool)
         for name in config.immediate_modes:
             try:
@@ -427,6 +449,9 @@ class ModeMachine:
     def advance(self, state: ModeState, t: float, contacts: SkinContacts,
                 commands=None) -> None:
         """Like :meth:`step`, but updates ``state`` in place."""
+        if self.quiet(state, t, contacts, commands):
+            self.pass_on(state, contacts)
+            return
         self._advance_phases(state, t)
         self._apply_commands(state, t, commands)
         recognizer = state.recognizer
@@ -437,10 +462,43 @@ class ModeMachine:
             self._log(state, ModeEvent(t, EVENT_REJECTED, self._ids(rejection.segments),
                                        rejection.reason))
         passed = usable & (recognizer.motion_mask | self._immediate[state.modes])
-        if np.count_nonzero(passed) == len(passed) and not contacts.active.flags.writeable:
+        state.passed = passed
+        state.all_passed = bool(np.count_nonzero(passed) == len(passed))
+        self.pass_on(state, contacts)
+
+    def quiet(self, state: ModeState, t: float, contacts: SkinContacts, commands=None) -> bool:
+        """Can nothing but the motion contacts change in the tick at time ``t``?
+
+        True when no phase starts or ends, the commands equal the last tick's,
+        and the recognizer is steady with these contacts (no open sequence, no
+        young press, no dropout, the same usable contacts): then modes, events,
+        behaviours and the hold-back's pass mask stay as they are, and
+        :meth:`pass_on` gives the new motion contacts.  (The recognizer is then
+        not advanced at all: it would only have taken the time.)
+        """
+        if state.passed is None:
+            return False
+        k = state.next_phase
+        if k < self._num_phases and t >= self._phase_starts[k] - EPS:
+            return False
+        if (state.phase >= 0 and state.phase == self._num_phases - 1
+                and t >= self.phase_end - EPS):
+            return False
+        if commands is not None or state.last_commands:
+            try:
+                if _as_command_tuple(commands) != state.last_commands:
+                    return False
+            except Exception:  # no usable ==: _apply_commands treats it as new
+                return False
+        return state.recognizer.steady_with(contacts.active, contacts.stale, contacts.fault)
+
+    def pass_on(self, state: ModeState, contacts: SkinContacts) -> None:
+        """Set ``state.motion``: ``contacts`` held back by ``state.passed``."""
+        if state.all_passed and not contacts.active.flags.writeable:
             state.motion = contacts  # nothing held back, read-only (the mapper's): share it
         else:
-            state.motion = _frozen(hold_back(contacts, passed))
+            state.motion = _frozen(hold_back(contacts, state.passed))
+        state.source = contacts
 
     # ---- sources of mode changes
 
@@ -550,6 +608,7 @@ class ModeMachine:
         command = BehaviourCommand(state.next_seq, name, t, source, segment_ids)
         state.next_seq += 1
         state.behaviours = (*state.behaviours, command)[-BEHAVIOUR_HISTORY:]
+        state.behaviour_value = BehaviourCommands(state.behaviours)
         self._log(state, ModeEvent(t, EVENT_BEHAVIOUR, segment_ids,
                                    f"{name} #{command.seq} ({source})"))
 
@@ -586,6 +645,10 @@ def events_to_dicts(events: Sequence[ModeEvent]) -> list[dict]:
 # --------------------------------------------------------------------------- system
 
 
+_DID_NOTHING = EventStatus.DidNothing()
+_SUCCEEDED = EventStatus.Succeeded()
+
+
 class ModeManager(LeafSystem):
     """Per-segment modes, the tactile alphabet, task phases and the motion hold-back.
 
@@ -615,8 +678,10 @@ class ModeManager(LeafSystem):
     - ``modes.events``: the event log (time, kind, segment ids, detail).
 
     State: one abstract :class:`ModeState`, advanced by a periodic unrestricted
-    update every ``config.period`` (from t = 0).  All outputs are computed from
-    the state only (no direct feedthrough), so they lag the inputs by one tick.
+    update every ``config.period`` (from t = 0); the modes, the phase and its
+    motion are mirrored in discrete (and string) state for their outputs.  All
+    outputs are computed from the state only (no direct feedthrough), so they
+    lag the inputs by one tick.
     """
 
     def __init__(self, layout: SkinLayout, config: ModeManagerConfig | None = None, *,
@@ -630,13 +695,19 @@ class ModeManager(LeafSystem):
             PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
         self.command_input = self.DeclareAbstractInputPort(
             PORT_MODES_COMMAND, AbstractValue.Make(()))
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make(self.machine.initial_state()))
+        initial = self.machine.initial_state()
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        # The modes and the phase index also as discrete state (kept equal to the
+        # ModeState's), so that their outputs are plain state outputs.
+        self._modes_index = self.DeclareDiscreteState(initial.modes.astype(float))
+        self._phase_index = self.DeclareDiscreteState([float(initial.phase)])
+        # ... and the phase's motion name as a (C++ string) abstract state.
+        self._motion_index = self.DeclareAbstractState(AbstractValue.Make(
+            self._motion_of(initial.phase)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._on_tick)
 
         state_only = {self.abstract_state_ticket(self._state_index)}
-        self.modes_output = self.DeclareVectorOutputPort(
-            PORT_SKIN_MODES, n, self._calc_modes, prerequisites_of_calc=state_only)
+        self.modes_output = self.DeclareStateOutputPort(PORT_SKIN_MODES, self._modes_index)
         self.motion_contacts_output = self.DeclareAbstractOutputPort(
             PORT_MOTION_CONTACTS, lambda: AbstractValue.Make(SkinContacts.zeros(n)),
             self._calc_motion_contacts, prerequisites_of_calc=state_only)
@@ -646,49 +717,66 @@ class ModeManager(LeafSystem):
         self.events_output = self.DeclareAbstractOutputPort(
             PORT_MODES_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
             prerequisites_of_calc=state_only)
-        self.phase_output = self.DeclareVectorOutputPort(
-            PORT_MODES_PHASE, 1, self._calc_phase, prerequisites_of_calc=state_only)
-        self.motion_output = self.DeclareAbstractOutputPort(
-            PORT_MODES_MOTION, lambda: AbstractValue.Make(""), self._calc_motion,
-            prerequisites_of_calc=state_only)
+        self.phase_output = self.DeclareStateOutputPort(PORT_MODES_PHASE, self._phase_index)
+        self.motion_output = self.DeclareStateOutputPort(PORT_MODES_MOTION, self._motion_index)
 
     # ---- update
 
-    def _on_tick(self, context: Context, state: State) -> None:
+    def _on_tick(self, context: Context, state: State):
         contacts = self.contacts_input.Eval(context)
         commands = self.command_input.Eval(context) if self.command_input.HasValue(
             context) else None
-        # The simulator hands us a copy of the context's state (AbstractValue.SetFrom
-        # deep-copies); update it in place unless it is the context's own object.
-        value = state.get_mutable_abstract_state(self._state_index)
-        mode_state = value.get_value()
-        if mode_state is self.mode_state(context):
-            mode_state = mode_state.copy()
-            value.set_value(mode_state)
-        self.machine.advance(mode_state, context.get_time(), contacts, commands)
+        # The simulator's copy of the context's state shares the ModeState (its
+        # deepcopy is itself): replace it, never modify it.
+        old = self.mode_state(context)
+        new = self.step(old, context.get_time(), contacts, commands)
+        if new is old:
+            return _DID_NOTHING  # the same contacts: the same state
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+        if new.modes is not old.modes and not np.array_equal(new.modes, old.modes):
+            state.get_mutable_discrete_state(self._modes_index).SetFromVector(
+                new.modes.astype(float))
+        if new.phase != old.phase:
+            state.get_mutable_discrete_state(self._phase_index).SetFromVector(
+                [float(new.phase)])
+            state.get_mutable_abstract_state(self._motion_index).set_value(
+                self._motion_of(new.phase))
+        return _SUCCEEDED
+
+    def step(self, old: ModeState, t: float, contacts: SkinContacts, commands) -> ModeState:
+        """The state after one tick at time t (``old`` is not changed; returned as it
+        is when nothing changes)."""
+        machine = self.machine
+        if machine.quiet(old, t, contacts, commands):
+            if contacts is old.source and not contacts.active.flags.writeable:
+                return old
+            new = old._shallow()
+            machine.pass_on(new, contacts)
+            return new
+        new = old.copy()
+        machine.advance(new, t, contacts, commands)
+        return new
 
     # ---- outputs
 
-    def _calc_modes(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.mode_state(context).modes.astype(float))
-
     def _calc_motion_contacts(self, context: Context, output: AbstractValue) -> None:
-        motion = self.mode_state(context).motion
+        output.set_value(self.motion_contacts_of(self.mode_state(context)))
+
+    @staticmethod
+    def motion_contacts_of(state: ModeState) -> SkinContacts:
+        """The held-back contacts of a state, as the output hands them out."""
+        motion = state.motion
         # Read-only contacts (advance's) are handed out as they are; others copied.
-        output.set_value(motion if not motion.active.flags.writeable else motion.copy())
+        return motion if not motion.active.flags.writeable else motion.copy()
 
     def _calc_behaviour(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(BehaviourCommands(self.mode_state(context).behaviours))
+        output.set_value(self.mode_state(context).behaviour_value)
 
     def _calc_events(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.mode_state(context).events)
 
-    def _calc_phase(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector([float(self.mode_state(context).phase)])
-
-    def _calc_motion(self, context: Context, output: AbstractValue) -> None:
-        phase = self.mode_state(context).phase
-        output.set_value(self.config.phases[phase].motion if phase >= 0 else "")
+    def _motion_of(self, phase: int) -> str:
+        return self.config.phases[phase].motion if phase >= 0 else ""
 
     # ---- accessors
 

@@ -37,10 +37,15 @@ What they measure:
   Push evades when this travel is negative; and the net displacement of the
   script's spot on the segment.
 
-Cost (measured on the push scenario, 2 cores): the four sampling monitors'
-callbacks take about 40 µs per 1 ms tick together (contact 11, joint limits
-10, base 5, segment motion 14), 2-3 % of a closed-loop tick (about 1.8 ms);
-the counters monitor costs nothing until ``metrics`` is called.
+Cost: each sample is one compiled kernel (``contact_sample``,
+``joint_limit_sample``, ``base_motion_sample``, ``segment_motion_sample``) on
+the discrete state, called with the input values; measured on the push
+scenario (callbacks alone, warm): contact 4 µs, joint limits 2, base 1.6,
+segment motion 9.5 (of which 5 µs is reading ``sim.body_poses``, a list of
+every body's pose), about 17 µs per 1 ms tick together.  They sample every
+control period because their metrics need every sample (peaks, sample
+counts, path length, per-step normal velocities).  The counters monitor costs
+nothing until ``metrics`` is called.
 
 Pure functions carry the arithmetic and are tested directly.
 """
@@ -57,6 +62,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, Discrete
 
 from drake_skin.can_frames import FaultKind
 from drake_skin.controller import NUM_STATUS, Status
+from drake_skin.jit import kernel
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SkinDiagnostics
 from drake_skin.segments import contact_points
 from drake_skin.signals import (
@@ -116,6 +122,94 @@ def _float(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
+@kernel
+def _nan_max(a: float, b: float) -> float:
+    """``np.maximum`` of two floats (NaN wins)."""
+    if a != a or b != b:
+        return a + b
+    return a if a >= b else b
+
+
+@kernel
+def _nan_min(a: float, b: float) -> float:
+    """``np.minimum`` of two floats (NaN wins)."""
+    if a != a or b != b:
+        return a + b
+    return a if a <= b else b
+
+
+@kernel
+def _argmax(x: np.ndarray) -> int:
+    """``np.argmax`` (the first maximum; the first NaN if any)."""
+    best = 0
+    for i in range(x.shape[0]):
+        if x[i] != x[i]:
+            return i
+        if x[i] > x[best]:
+            best = i
+    return best
+
+
+@kernel
+def contact_sample(x: np.ndarray, n: int, t: float, force: np.ndarray, pressed: np.ndarray,
+                   pressure: np.ndarray, active: np.ndarray) -> bool:
+    """One :class:`ContactMonitor` sample on its state ``x``, in place.
+
+    Nothing happens (returns False) when no segment is pressed (true force) and
+    none is active (mapped); otherwise the per-segment peaks, the samples in
+    contact, first and last contact times and the overall peaks are updated.
+    """
+    any_pressed = False
+    for i in range(n):
+        if pressed[i] or active[i]:
+            any_pressed = True
+            break
+    if not any_pressed:
+        return False
+    peak_p, peak_f = _PEAK_P * n, _PEAK_F * n
+    samples, first, last = _SAMPLES * n, _FIRST * n, _LAST * n
+    for i in range(n):
+        x[peak_p + i] = _nan_max(x[peak_p + i], pressure[i])
+        x[peak_f + i] = _nan_max(x[peak_f + i], force[i])
+        if pressed[i]:
+            x[samples + i] += 1.0
+            if x[first + i] > t:
+                x[first + i] = t
+            x[last + i] = t
+    peaks = _NUM_BLOCKS * n
+    i = _argmax(force)
+    if force[i] > x[peaks + _PF]:
+        x[peaks + _T_PF], x[peaks + _PF], x[peaks + _SEG_PF] = t, force[i], i
+    j = _argmax(pressure)
+    if pressure[j] > x[peaks + _PP]:
+        x[peaks + _T_PP], x[peaks + _PP], x[peaks + _SEG_PP] = t, pressure[j], j
+    return True
+
+
+@kernel
+def joint_limit_sample(x: np.ndarray, state: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+                       v_bound: np.ndarray, position_tolerance: float) -> None:
+    """One :class:`JointLimitMonitor` sample of ``state`` [q; v] on its state ``x``, in place
+    (:func:`limit_excess`, the violation counts, the ranges and peaks)."""
+    nq = q_min.shape[0]
+    seen_min, seen_max, peak_speed, peak_excess = 3, 3 + nq, 3 + 2 * nq, 3 + 3 * nq
+    position_violation = False
+    velocity_violation = False
+    for k in range(nq):
+        q = state[k]
+        speed = abs(state[nq + k])
+        excess = _nan_max(_nan_max(q_min[k] - q, q - q_max[k]), 0.0)
+        position_violation = position_violation or excess > position_tolerance
+        velocity_violation = velocity_violation or speed > v_bound[k]
+        x[seen_min + k] = _nan_min(x[seen_min + k], q)
+        x[seen_max + k] = _nan_max(x[seen_max + k], q)
+        x[peak_speed + k] = _nan_max(x[peak_speed + k], speed)
+        x[peak_excess + k] = _nan_max(x[peak_excess + k], excess)
+    x[0] += 1.0
+    x[1] += 1.0 if position_violation else 0.0
+    x[2] += 1.0 if velocity_violation else 0.0
+
+
 class Monitor(LeafSystem):
     """Base of the monitors: ``metrics(context)`` takes this system's or the root's context."""
 
@@ -173,27 +267,12 @@ class ContactMonitor(Monitor):
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._on_sample)
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
-        n = self._n
         truth: SkinTruth = self.truth_input.Eval(context)
         contacts: SkinContacts = self.contacts_input.Eval(context)
-        force, pressure, pressed = truth.force, contacts.pressure, truth.pressed
-        if not (pressed.any() or contacts.active.any()):
-            return  # nothing touches: nothing to record (the state keeps its value)
-        t = context.get_time()
-        x = discrete_state.get_mutable_value(self._state_index)  # starts as the current state
-        blocks = x[:_NUM_BLOCKS * n].reshape(_NUM_BLOCKS, n)
-        peaks = x[_NUM_BLOCKS * n:]
-        np.maximum(blocks[_PEAK_P], pressure, out=blocks[_PEAK_P])
-        np.maximum(blocks[_PEAK_F], force, out=blocks[_PEAK_F])
-        blocks[_SAMPLES] += pressed
-        blocks[_FIRST][pressed & (blocks[_FIRST] > t)] = t
-        blocks[_LAST][pressed] = t
-        i = int(force.argmax())
-        if force[i] > peaks[_PF]:
-            peaks[_T_PF], peaks[_PF], peaks[_SEG_PF] = t, force[i], i
-        j = int(pressure.argmax())
-        if pressure[j] > peaks[_PP]:
-            peaks[_T_PP], peaks[_PP], peaks[_SEG_PP] = t, pressure[j], j
+        # The state starts as the current one: unchanged when nothing touches.
+        contact_sample(discrete_state.get_mutable_value(self._state_index), self._n,
+                       context.get_time(), truth.force, truth.pressed, contacts.pressure,
+                       contacts.active)
 
     def metrics(self, context: Context) -> dict:
         """``{segments: {id: {...}}, peak_contact_force: {...}, peak_pressure: {...}}``.
@@ -280,19 +359,9 @@ class JointLimitMonitor(Monitor):
         return x[3:].reshape(4, self._nq)
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
-        nq = self._nq
-        x = discrete_state.get_mutable_value(self._state_index)  # starts as the current state
-        state = self.state_input.Eval(context)
-        q, speed = state[:nq], np.abs(state[nq:])
-        seen_min, seen_max, peak_speed, peak_excess = self._blocks(x)
-        excess = limit_excess(q, self.q_min, self.q_max)
-        x[0] += 1
-        x[1] += bool((excess > self.position_tolerance).any())
-        x[2] += bool((speed > self._v_bound).any())
-        np.minimum(seen_min, q, out=seen_min)
-        np.maximum(seen_max, q, out=seen_max)
-        np.maximum(peak_speed, speed, out=peak_speed)
-        np.maximum(peak_excess, excess, out=peak_excess)
+        joint_limit_sample(discrete_state.get_mutable_value(self._state_index),
+                           self.state_input.Eval(context), self.q_min, self.q_max,
+                           self._v_bound, self.position_tolerance)
 
     def metrics(self, context: Context) -> dict:
         """Violation counts and, per joint, the range seen, margin and peak speed."""
@@ -326,6 +395,31 @@ class JointLimitMonitor(Monitor):
  _B_PATH) = range(13)
 
 
+@kernel
+def base_motion_sample(s: np.ndarray, state: np.ndarray, nq: int) -> None:
+    """One :class:`BaseMotionMonitor` sample of ``state`` [q (nq); v (nq)] on its state
+    ``s``, in place (the first sample's pose is the start pose)."""
+    x, y, yaw = state[0], state[1], state[2]
+    xdot, ydot, wz = state[nq], state[nq + 1], state[nq + 2]
+    if s[_B_INIT] < 0.5:
+        s[_B_INIT], s[_B_X0], s[_B_Y0], s[_B_YAW0] = 1.0, x, y, yaw
+        s[_B_X], s[_B_Y] = x, y
+    c, sn = math.cos(yaw), math.sin(yaw)
+    s[_B_PATH] += math.hypot(x - s[_B_X], y - s[_B_Y])
+    s[_B_X], s[_B_Y], s[_B_YAW] = x, y, yaw
+    # max(a, b) as Python's: b only if b > a.
+    disp = math.hypot(x - s[_B_X0], y - s[_B_Y0])
+    s[_B_DISP] = disp if disp > s[_B_DISP] else s[_B_DISP]
+    dyaw = abs(yaw - s[_B_YAW0])
+    s[_B_DYAW] = dyaw if dyaw > s[_B_DYAW] else s[_B_DYAW]
+    slip = abs(-xdot * sn + ydot * c)
+    s[_B_SLIP] = slip if slip > s[_B_SLIP] else s[_B_SLIP]
+    forward = abs(xdot * c + ydot * sn)
+    s[_B_V] = forward if forward > s[_B_V] else s[_B_V]
+    turn = abs(wz)
+    s[_B_W] = turn if turn > s[_B_W] else s[_B_W]
+
+
 class BaseMotionMonitor(Monitor):
     """The platform's motion: displacement, heading, lateral slip, speeds.
 
@@ -347,20 +441,9 @@ class BaseMotionMonitor(Monitor):
         self.DeclarePeriodicDiscreteUpdateEvent(float(period), 0.0, self._on_sample)
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
-        s = discrete_state.get_mutable_value(self._state_index)  # starts as the current state
-        state = self.state_input.Eval(context)
-        x, y, yaw, xdot, ydot, wz = (float(state[i]) for i in (0, 1, 2, _NQ, _NQ + 1, _NQ + 2))
-        if s[_B_INIT] < 0.5:
-            s[_B_INIT], s[_B_X0], s[_B_Y0], s[_B_YAW0] = 1.0, x, y, yaw
-            s[_B_X], s[_B_Y] = x, y
-        c, sn = math.cos(yaw), math.sin(yaw)
-        s[_B_PATH] += math.hypot(x - s[_B_X], y - s[_B_Y])
-        s[_B_X], s[_B_Y], s[_B_YAW] = x, y, yaw
-        s[_B_DISP] = max(s[_B_DISP], math.hypot(x - s[_B_X0], y - s[_B_Y0]))
-        s[_B_DYAW] = max(s[_B_DYAW], abs(yaw - s[_B_YAW0]))
-        s[_B_SLIP] = max(s[_B_SLIP], abs(-xdot * sn + ydot * c))
-        s[_B_V] = max(s[_B_V], abs(xdot * c + ydot * sn))
-        s[_B_W] = max(s[_B_W], abs(wz))
+        # The state starts as the current one.
+        base_motion_sample(discrete_state.get_mutable_value(self._state_index),
+                           self.state_input.Eval(context), _NQ)
 
     def metrics(self, context: Context) -> dict:
         """Start and end pose, displacement, peak slip and speeds."""
@@ -460,6 +543,57 @@ def patch_normal(normals: np.ndarray, lam: float, alpha: float) -> np.ndarray:
     return n / math.sqrt(n @ n)
 
 
+@kernel
+def segment_motion_sample(rows: np.ndarray, X_WB: np.ndarray, c_B: np.ndarray,
+                          n_B: np.ndarray, corner_normals: np.ndarray, segment: np.ndarray,
+                          pressed: np.ndarray, point_link: np.ndarray, lam_alpha: np.ndarray,
+                          period: float) -> None:
+    """One :class:`SegmentMotionMonitor` sample on its state ``rows`` (K, _M_WIDTH), in place.
+
+    ``X_WB`` (K, 3, 4): the tracked links' poses now; ``c_B``/``n_B`` (K, 3) the
+    tracked spots and normals, ``corner_normals`` (K, 4, 3), ``segment`` (K,) the
+    segments' indices into the truth ``pressed``/``point_link``/``lam_alpha``.
+    """
+    for j in range(rows.shape[0]):
+        row = rows[j]
+        m = X_WB[j]
+        i = segment[j]
+        if row[_M_HAS_PREV] < 0.5:
+            for a in range(3):
+                row[13 + a] = (m[a, 0] * c_B[j, 0] + m[a, 1] * c_B[j, 1]
+                               + m[a, 2] * c_B[j, 2] + m[a, 3])  # _M_START
+                row[16 + a] = m[a, 0] * n_B[j, 0] + m[a, 1] * n_B[j, 1] + m[a, 2] * n_B[j, 2]
+            row[_M_HAS_PREV] = 1.0
+        elif pressed[i]:
+            # The material point c moved by Δp = X(t) c − X(t − Δt) c; the normal at c
+            # (patch_normal), in the world now.
+            lam, alpha = lam_alpha[i, 0], lam_alpha[i, 1]
+            wa, wb = 1.0 - lam, 1.0 - alpha
+            w0, w1, w2, w3 = wa * wb, wa * alpha, lam * alpha, lam * wb
+            nl = np.empty(3)
+            for a in range(3):
+                nl[a] = (w0 * corner_normals[j, 0, a] + w1 * corner_normals[j, 1, a]
+                         + w2 * corner_normals[j, 2, a] + w3 * corner_normals[j, 3, a])
+            norm = math.sqrt(nl[0] * nl[0] + nl[1] * nl[1] + nl[2] * nl[2])
+            dot = 0.0
+            for a in range(3):
+                step = 0.0
+                nw = 0.0
+                for b in range(3):
+                    step += (m[a, b] - row[1 + 4 * a + b]) * point_link[i, b]
+                    nw += m[a, b] * (nl[b] / norm)
+                step += m[a, 3] - row[1 + 4 * a + 3]
+                dot += step * nw
+            v = dot / period
+            row[_M_TRAVEL] += v * period
+            row[_M_SAMPLES] += 1.0
+            row[_M_VMAX] = v if v > row[_M_VMAX] else row[_M_VMAX]
+            row[_M_VMIN] = v if v < row[_M_VMIN] else row[_M_VMIN]
+        for a in range(3):  # _M_POSE: X_WB, 3 x 4 row-major
+            for b in range(4):
+                row[1 + 4 * a + b] = m[a, b]
+
+
 class SegmentMotionMonitor(Monitor):
     """How the touched point of a segment moves along its outward normal.
 
@@ -502,6 +636,7 @@ class SegmentMotionMonitor(Monitor):
                               np.array([s.lam for s in self.spots]),
                               np.array([s.alpha for s in self.spots]), layout.bulge[index])
         self._c_B, self._n_B = c.reshape(k, 3), n.reshape(k, 3)
+        self._X_WB = np.zeros((k, 3, 4))  # scratch: the tracked links' poses
         initial = np.zeros((k, _M_WIDTH))
         initial[:, _M_VMAX], initial[:, _M_VMIN] = -np.inf, np.inf
         self.poses_input = self.DeclareAbstractInputPort(
@@ -526,27 +661,15 @@ class SegmentMotionMonitor(Monitor):
         return p, n
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
-        rows = discrete_state.get_mutable_value(self._state_index).reshape(self._k, _M_WIDTH)
         poses = self.poses_input.Eval(context)
         truth: SkinTruth = self.truth_input.Eval(context)
-        for j, row in enumerate(rows):
-            m = poses[self._body_index[j]].GetAsMatrix34()
-            i = self._segment_index[j]
-            if row[_M_HAS_PREV] < 0.5:
-                row[_M_START] = m[:, :3] @ self._c_B[j] + m[:, 3]
-                row[_M_NORMAL] = m[:, :3] @ self._n_B[j]
-                row[_M_HAS_PREV] = 1.0
-            elif truth.pressed[i]:
-                c = truth.point_link[i]
-                d = m - row[_M_POSE].reshape(3, 4)
-                step = d[:, :3] @ c + d[:, 3]
-                n = m[:, :3] @ patch_normal(self._corner_normals[j], *truth.lam_alpha[i])
-                v = float(step @ n) / self.period
-                row[_M_TRAVEL] += v * self.period
-                row[_M_SAMPLES] += 1.0
-                row[_M_VMAX] = max(row[_M_VMAX], v)
-                row[_M_VMIN] = min(row[_M_VMIN], v)
-            row[_M_POSE] = m.reshape(-1)
+        X_WB = self._X_WB
+        for j, b in enumerate(self._body_index):
+            X_WB[j] = poses[b].GetAsMatrix34()
+        segment_motion_sample(
+            discrete_state.get_mutable_value(self._state_index).reshape(self._k, _M_WIDTH),
+            X_WB, self._c_B, self._n_B, self._corner_normals, self._segment_index,
+            truth.pressed, truth.point_link, truth.lam_alpha, self.period)
 
     def metrics(self, context: Context) -> dict:
         """Per tracked segment id: contact time, contact travel along n, net displacement."""

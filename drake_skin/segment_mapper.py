@@ -6,7 +6,7 @@ Each control tick the :class:`SegmentMapper` ingests the frames on its
 ``skin.contacts`` (:class:`~drake_skin.signals.SkinContacts`) and
 ``skin.diagnostics`` (:class:`SkinDiagnostics`) are computed from that state.
 
-Per tick, all segments at once (numpy; no loop over segments):
+Per tick, all segments at once (the common tick compiled, see below):
 
 1. decode and validate every frame (:class:`~drake_skin.can_frames.FaultKind`);
    frames of ids not in the layout are ``UNKNOWN_ID``;
@@ -27,6 +27,15 @@ Per tick, all segments at once (numpy; no loop over segments):
 6. a segment without a good frame for longer than ``stale_timeout`` is
    ``stale``: inactive, zero force.
 
+The common tick — every frame good (or an idle keep-alive), one per segment,
+nothing to count — runs as one compiled kernel (:func:`ingest_plain_frames`,
+about 4 µs for 45 pressed segments) after one Python pass over the frames
+(:meth:`~drake_skin.can_frames.SkinFrameCodec.frame_data`); its state arrays
+are views of two blocks kept in :class:`MapperState`.  Any other batch takes the
+general numpy path, which counts and records (its per-reading math runs through
+the same compiled kernels: the numbers are the same either way, and equal to the
+numpy references of :mod:`drake_skin.segments`).
+
 Times are the mapper's tick times (the sim clock), not the frames' own
 timestamps (a live bus stamps with the wall clock).  Inactive, stale and
 faulted segments have zero point, normal, force, pressure and (λ, α).
@@ -46,8 +55,18 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_skin.can_frames import DBC_PATH, FaultKind, FrameList, SkinFrameCodec, Status
+from drake_skin.can_frames import (
+    DBC_PATH,
+    FaultKind,
+    FrameList,
+    SkinFrameCodec,
+    Status,
+    decode_word,
+    frame_index,
+    frame_word,
+)
 from drake_skin.errors import ConfigError
+from drake_skin.jit import kernel
 from drake_skin.segments import (
     DEFAULT_OUTSIDE_TOL,
     ContactGeometry,
@@ -55,6 +74,8 @@ from drake_skin.segments import (
     ReadingStatus,
     check_quads,
     contact_forces,
+    contact_point,
+    locate_point,
 )
 from drake_skin.signals import PORT_SKIN_CONTACTS, PORT_SKIN_FRAMES, SkinContacts
 from drake_skin.skin_layout import SkinLayout
@@ -69,6 +90,7 @@ __all__ = [
     "SkinDiagnostics",
     "counter_sequence",
     "hysteresis",
+    "ingest_plain_frames",
     "latest_per_segment",
     "pressure_from_voltage",
 ]
@@ -199,6 +221,9 @@ class MapperState:
     contacts: SkinContacts
     diagnostics: SkinDiagnostics
     last_counter: np.ndarray  # (N,) int16 counter of each segment's last frame (-1 none)
+    # (contacts, F, B): the blocks that the arrays of ``contacts`` are views of (see
+    # ingest_plain_frames), for the compiled tick; None: contacts not made from blocks.
+    blocks: tuple | None = field(default=None, repr=False, compare=False)
 
     def __copy__(self) -> "MapperState":
         return self
@@ -276,6 +301,141 @@ def latest_per_segment(seg: np.ndarray, mask: np.ndarray, num_segments: int
     return segments, latest[segments]
 
 
+# Layout of the compiled tick's float state block F (13 N,): the contacts' float arrays
+# end to end, each C-contiguous: point, normal, force (N, 3), lam_alpha (N, 2), pressure,
+# stamp (N,).  Offsets in units of N.  The bool block B (3 N,) holds active, stale, fault.
+_F_POINT, _F_NORMAL, _F_FORCE, _F_LAM_ALPHA, _F_PRESSURE, _F_STAMP, _F_SIZE = (
+    0, 3, 6, 9, 11, 12, 13)
+# Columns of the compiled tick's per-segment table: QuadInverse.table, k_press, tare,
+# ContactGeometry.table.
+_T_QUADS, _T_PRESS, _T_GEOMETRY = 0, 20, 22
+
+
+@kernel
+def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_counter,
+                        f, b, counter) -> int:
+    """Steps 1–6 of one tick, compiled, for a batch of plain frames.
+
+    ``ids``, ``data``: :meth:`SkinFrameCodec.frame_data`.  Constants:
+    ``codes`` (int64) the codec's ``fields`` (7×2, flattened) then its
+    ``index_table`` (:attr:`SkinFrameCodec.kernel_tables`); ``table (N, K)`` per
+    segment :attr:`QuadInverse.table`, k_press, tare,
+    :attr:`ContactGeometry.table`; ``settings`` on, off, outside tol, stale
+    timeout, curved (1.0/0.0), then the codec's ``scaling`` (4×3, flattened).
+    State: ``f (13 N,)`` the contacts' floats (see ``_F_POINT`` ...), ``b (3 N,)``
+    active, stale, fault, ``counter (N,)`` the last counters; writes the new
+    blocks from the old ones and returns 1 (2 if ``b`` differs from ``old_b``).
+
+    It does what :meth:`SegmentMapper.update` does for such a batch when nothing
+    is counted: every frame good (a segment's id, voltages in range, no fault or
+    saturated bit, the counter one up from the last or the first one, one frame
+    per segment, a reading INSIDE or CLAMPED) or an idle keep-alive, and no
+    segment going stale.  Otherwise it returns 0 (the new blocks are then
+    incomplete): the general path counts and records whatever happened.
+    """
+    n_seg = len(counter)
+    n = len(data) // 8
+    if n > n_seg:
+        return 0
+    fields = codes[0:14].reshape((7, 2))
+    index_table = codes[14:]
+    quads = table[:, _T_QUADS:_T_PRESS]
+    geometry = table[:, _T_GEOMETRY:]
+    scaling = settings[5:17].reshape((4, 3))
+    on, off, tol, timeout = settings[0], settings[1], settings[2], settings[3]
+    curved = settings[4] != 0.0
+    for j in range(len(f)):  # the old state (explicit loops: faster than slice copies)
+        f[j] = old_f[j]
+    for j in range(len(b)):
+        b[j] = old_b[j]
+    for i in range(n_seg):
+        counter[i] = old_counter[i]
+    point, normal, force = f[0:3 * n_seg], f[3 * n_seg:6 * n_seg], f[6 * n_seg:9 * n_seg]
+    lam_alpha = f[9 * n_seg:11 * n_seg]
+    pressure, stamp = f[11 * n_seg:12 * n_seg], f[12 * n_seg:13 * n_seg]
+    seen = np.zeros(n_seg, np.bool_)
+    for k in range(n):
+        i = frame_index(frame_word(ids, k), index_table)
+        ok, ux, uy, up, c, flags = decode_word(frame_word(data, k), fields, scaling)
+        if i < 0 or not ok or (flags & 3) != 0 or seen[i]:  # fault or saturated bit
+            return 0
+        seen[i] = True
+        prev = old_counter[i]
+        if prev >= 0 and c != ((prev + 1) & 15):  # a gap or a duplicate
+            return 0
+        counter[i] = c
+        b[2 * n_seg + i] = False  # fault
+        stamp[i] = t
+        active = False
+        if (flags & 4) == 0:  # pressed (not an idle keep-alive)
+            lam, alpha, status = locate_point(quads, i, ux, uy, tol, True)
+            if status >= 2:  # OUTSIDE or NO_PREIMAGE
+                return 0
+            p = up - table[i, _T_PRESS + 1]
+            p = table[i, _T_PRESS] * (p if p > 0.0 else 0.0)  # k_press · max(0, u_p − tare)
+            active = p > off if old_b[i] else p >= on
+            if active:
+                cx, cy, cz, nx, ny, nz = contact_point(geometry, i, lam, alpha, curved)
+                minus_p = -p
+                point[3 * i], point[3 * i + 1], point[3 * i + 2] = cx, cy, cz
+                normal[3 * i], normal[3 * i + 1], normal[3 * i + 2] = nx, ny, nz
+                force[3 * i], force[3 * i + 1], force[3 * i + 2] = (minus_p * nx, minus_p * ny,
+                                                                   minus_p * nz)
+                pressure[i] = p
+                lam_alpha[2 * i], lam_alpha[2 * i + 1] = lam, alpha
+        b[i] = active
+        if not active:
+            _zero_contact(point, normal, force, lam_alpha, pressure, i)
+    changed = False
+    for i in range(n_seg):  # 6. staleness
+        stale = (t - stamp[i]) > timeout
+        if stale and not old_b[n_seg + i]:  # going stale now: counted by the general path
+            return 0
+        b[n_seg + i] = stale
+        if stale:
+            b[i] = False
+            _zero_contact(point, normal, force, lam_alpha, pressure, i)
+        changed = (changed or b[i] != old_b[i] or b[n_seg + i] != old_b[n_seg + i]
+                   or b[2 * n_seg + i] != old_b[2 * n_seg + i])
+    return 2 if changed else 1
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def _zero_contact(point, normal, force, lam_alpha, pressure, i):
+    for d in range(3):
+        point[3 * i + d] = normal[3 * i + d] = force[3 * i + d] = 0.0
+    lam_alpha[2 * i] = lam_alpha[2 * i + 1] = 0.0
+    pressure[i] = 0.0
+
+
+def _contacts_of_blocks(f: np.ndarray, b: np.ndarray | None, old: SkinContacts
+                        ) -> SkinContacts:
+    """The contacts whose arrays are views of the blocks (``b`` None: active, stale
+    and fault are those of ``old``)."""
+    n = len(old.stamp)
+    n3 = 3 * n
+    point = f[:n3].reshape(n, 3)
+    normal = f[n3:2 * n3].reshape(n, 3)
+    force = f[2 * n3:3 * n3].reshape(n, 3)
+    lam_alpha = f[3 * n3:11 * n].reshape(n, 2)
+    if b is None:
+        return SkinContacts(old.active, point, normal, force, f[11 * n:12 * n], lam_alpha,
+                            old.stale, old.fault, f[12 * n:])
+    return SkinContacts(b[:n], point, normal, force, f[11 * n:12 * n], lam_alpha, b[n:2 * n],
+                        b[2 * n:], f[12 * n:])
+
+
+def _blocks_of_contacts(c: SkinContacts) -> tuple:
+    """``(c, F, B)``: the state blocks of ``ingest_plain_frames`` with the values of
+    ``c`` (read-only), for contacts not made from blocks."""
+    f = np.concatenate([c.point.ravel(), c.normal.ravel(), c.force.ravel(),
+                        c.lam_alpha.ravel(), c.pressure, c.stamp]).astype(float, copy=False)
+    b = np.concatenate([c.active, c.stale, c.fault]).astype(bool, copy=False)
+    f.setflags(write=False)
+    b.setflags(write=False)
+    return c, f, b
+
+
 def _copy_contacts(c: SkinContacts) -> SkinContacts:
     """``c.copy()`` (writable arrays), without the generic copy's overhead."""
     return SkinContacts(c.active.copy(), c.point.copy(), c.normal.copy(), c.force.copy(),
@@ -329,6 +489,16 @@ class SegmentMapper(LeafSystem):
         self._k_press = np.asarray(layout.k_press, float)
         self._tare = np.asarray(layout.tare, float)
         self._n = n
+        # Constants of the compiled tick (ingest_plain_frames), read-only.
+        index_table, fields, scaling = self.codec.kernel_tables
+        self._codes = np.concatenate([fields.ravel(), index_table])
+        self._table = np.concatenate([self._inverse.table, self._k_press[:, None],
+                                      self._tare[:, None], self._geometry.table], axis=1)
+        self._settings = np.concatenate([
+            [self.config.on_threshold, self.config.off_threshold, self.config.outside_tol,
+             self.config.stale_timeout, float(self._geometry.curved)], scaling.ravel()])
+        for table in (self._codes, self._table, self._settings):
+            table.setflags(write=False)
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(self.initial_state()))
         self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
@@ -347,7 +517,10 @@ class SegmentMapper(LeafSystem):
     def _on_tick(self, context, state) -> None:
         old = context.get_abstract_state(self._state_index).get_value()
         frames = self.frames_input.Eval(context)
-        new = self.update(old, frames, context.get_time())
+        t = context.get_time()
+        # The common tick straight to the compiled path (update() would do the same).
+        new = (len(frames) and self._update_compiled(old, frames, t)) or self.update(
+            old, frames, t)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
 
     def _calc_contacts(self, context, output) -> None:
@@ -375,6 +548,10 @@ class SegmentMapper(LeafSystem):
             stale = (t - old.stamp) > self.config.stale_timeout
             if np.array_equal(stale, old.stale):
                 return state  # nothing happened
+        else:
+            new_state = self._update_compiled(state, frames, t)
+            if new_state is not None:
+                return new_state
         d = self.codec.decode_batch(frames)
         new = _copy_contacts(old)
         counts = state.diagnostics.counts
@@ -413,6 +590,38 @@ class SegmentMapper(LeafSystem):
             array.setflags(write=False)
         return MapperState(new, diagnostics, last_counter)
 
+    def _update_compiled(self, state: MapperState, frames, t: float) -> MapperState | None:
+        """:meth:`update` by the compiled :func:`ingest_plain_frames` (the common tick:
+        nothing to count); None if the batch needs the general path."""
+        plain = self.codec.frame_data(frames)
+        if plain is None:
+            return None
+        old = state.contacts
+        blocks = state.blocks
+        if blocks is None or blocks[0] is not old:
+            blocks = _blocks_of_contacts(old)
+        n = self._n
+        f = np.empty(_F_SIZE * n)
+        b = np.empty(3 * n, bool)
+        counter = np.empty(n, np.int16)
+        done = ingest_plain_frames(plain[0], plain[1], self._codes, self._table, self._settings,
+                                   t, blocks[1], blocks[2], state.last_counter, f, b, counter)
+        if not done:
+            return None
+        f.setflags(write=False)  # and so every view of it (the contacts' arrays)
+        if done == 1:  # active, stale, fault as they were: share them (immutable)
+            contacts = _contacts_of_blocks(f, None, old)
+            b = blocks[2]
+        else:
+            b.setflags(write=False)
+            contacts = _contacts_of_blocks(f, b, old)
+        diagnostics = state.diagnostics
+        nf = len(plain[1]) // 8
+        return MapperState(contacts, SkinDiagnostics(diagnostics.counts, diagnostics.first,
+                                                     diagnostics.frames + nf,
+                                                     diagnostics.readings + nf),
+                           counter, (contacts, f, b))
+
     def _ingest_good(self, d, old: SkinContacts, new: SkinContacts, t: float,
                      state: MapperState) -> tuple[np.ndarray, int, np.ndarray] | None:
         """Steps 1–5 for a batch of good frames (the common case), as :meth:`_ingest`
@@ -431,7 +640,8 @@ class SegmentMapper(LeafSystem):
         u = np.empty((nf, 2))
         u[:, 0] = d.ux
         u[:, 1] = d.uy
-        lam, alpha, status = self._inverse.locate(u, index=seg, tol=self.config.outside_tol)
+        lam, alpha, status = self._inverse.locate_compiled(u, index=seg,
+                                                           tol=self.config.outside_tol)
         if status.max() >= _R_OUTSIDE:
             return None
         last_counter = state.last_counter.copy()
@@ -483,7 +693,7 @@ class SegmentMapper(LeafSystem):
             u = np.empty((len(reading), 2))
             u[:, 0] = d.ux[reading]
             u[:, 1] = d.uy[reading]
-            lam[reading], alpha[reading], status = self._inverse.locate(
+            lam[reading], alpha[reading], status = self._inverse.locate_compiled(
                 u, index=seg[reading], tol=self.config.outside_tol)
             if status.max() >= _R_OUTSIDE:
                 kind[reading] = _READING_KIND[status]
@@ -512,7 +722,7 @@ class SegmentMapper(LeafSystem):
         """Step 5 for the segments ``rs`` with a pressed reading: writes ``new``."""
         p = pressure_from_voltage(up, self._k_press[rs], self._tare[rs])
         act = hysteresis(old.active[rs], p, self.config.on_threshold, self.config.off_threshold)
-        c, n_hat = self._geometry(lam, alpha, index=rs)
+        c, n_hat = self._geometry.compiled(lam, alpha, index=rs)
         la = np.empty((len(rs), 2))
         la[:, 0] = lam
         la[:, 1] = alpha

@@ -84,6 +84,15 @@ Curved patches (``bulge``)
     of r = 6 cm by 0.75 mm; this profile by < 1e-16 m.)  With bulge 0 it is
     exactly the flat ERRATA form.  It needs ``|h| ≤ w`` (sector angle ≤ 180°).
 
+Compiled forms
+    :func:`locate_rows` / :meth:`QuadInverse.locate_compiled` and
+    :func:`contact_rows` / :meth:`ContactGeometry.compiled` (numba kernels over
+    the packed tables :attr:`QuadInverse.table`, :attr:`ContactGeometry.table`)
+    do the same operations point by point: the same numbers (tested against the
+    numpy forms, which stay the reference), without numpy's per-call overhead on a
+    tick's 45 readings.  :func:`locate_point` and :func:`contact_point` are the
+    per-point helpers for other kernels (the segment mapper's tick).
+
 :func:`locate_on_patch` is the 3-D inverse (point near the patch -> λ, α and
 the height along n̂); :func:`closed_form_reference` is the paper's closed form
 for tests and benchmarks only.  Bad *data* never raises here (see
@@ -98,6 +107,7 @@ from enum import IntEnum
 import numpy as np
 
 from drake_skin.errors import CalibrationError
+from drake_skin.jit import kernel
 
 __all__ = [
     "DEFAULT_OUTSIDE_TOL",
@@ -110,11 +120,15 @@ __all__ = [
     "check_quads",
     "closed_form_reference",
     "contact_forces",
+    "contact_point",
     "contact_points",
+    "contact_rows",
     "corner_jacobians",
     "inverse_bilinear",
     "locate",
     "locate_on_patch",
+    "locate_point",
+    "locate_rows",
     "quad_is_valid",
 ]
 
@@ -336,6 +350,36 @@ class QuadInverse:
     def shape(self) -> tuple[int, ...]:
         """Leading shape of the quads (``(N,)`` for a layout)."""
         return self._p.shape[1:]
+
+    @property
+    def table(self) -> np.ndarray:
+        """The packed constants as rows, ``(M, 20)`` float64 (M quads, the leading shape
+        flattened): the quad table of the compiled :func:`locate_rows`."""
+        table = self.__dict__.get("_table")
+        if table is None:
+            table = self._table = np.ascontiguousarray(self._p.reshape(len(self._p), -1).T)
+            table.setflags(write=False)
+        return table
+
+    def locate_compiled(self, u, *, index=None, tol: float = DEFAULT_OUTSIDE_TOL
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`locate` (with the Newton step) by the compiled :func:`locate_rows`.
+
+        The same numbers as :meth:`locate` (the same operations per point); for
+        readings ``u (n, 2)``, one per quad of the flattened leading shape, or one
+        per selected quad ``index (n,)``.  Status is int8 as from :meth:`locate`.
+        """
+        u = np.asarray(u, dtype=float)
+        table = self.table
+        index = (np.arange(len(table)) if index is None
+                 else np.asarray(index, dtype=np.int64).reshape(-1))
+        n = len(index)
+        if u.shape != (n, 2):
+            raise ValueError(f"locate_compiled takes readings of shape ({n}, 2), got {u.shape}")
+        lam, alpha, status = np.empty(n), np.empty(n), np.empty(n, np.int64)
+        locate_rows(table, index, np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1]),
+                    float(tol), True, lam, alpha, status)
+        return lam, alpha, status.astype(np.int8)
 
     def _solve(self, u, index, polish: bool):
         """``(λα, no_preimage)``: λ and α stacked as ``(2, ...)``.  Call inside
@@ -561,6 +605,32 @@ class ContactGeometry:
             packed = np.concatenate([packed, edges.reshape(-1, 6), e3, h2, 4.0 * h2, 2.0 * h],
                                     axis=1)
         self._table = packed  # one row per segment: one fancy index selects everything
+        packed.setflags(write=False)
+
+    @property
+    def table(self) -> np.ndarray:
+        """The packed constants, one row per patch, ``(N, 24)`` flat or ``(N, 39)``
+        curved (float64): the patch table of the compiled :func:`contact_rows`."""
+        return self._table
+
+    @property
+    def curved(self) -> bool:
+        """Whether any patch has a bulge (then every row carries the sagitta's constants)."""
+        return self._curved
+
+    def compiled(self, lam: np.ndarray, alpha: np.ndarray, *, index=None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`__call__` by the compiled :func:`contact_rows` (the same operations)."""
+        lam = np.ascontiguousarray(lam, dtype=float)
+        alpha = np.ascontiguousarray(alpha, dtype=float)
+        index = (np.arange(len(self._table)) if index is None
+                 else np.asarray(index, dtype=np.int64).reshape(-1))
+        if lam.shape != index.shape or alpha.shape != index.shape:
+            raise ValueError(f"compiled takes lam and alpha of shape {index.shape}, got "
+                             f"{lam.shape} and {alpha.shape}")
+        c, n_hat = np.empty((len(index), 3)), np.empty((len(index), 3))
+        contact_rows(self._table, index, lam, alpha, self._curved, c, n_hat)
+        return c, n_hat
 
     def __call__(self, lam: np.ndarray, alpha: np.ndarray, *, index=None
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -595,6 +665,145 @@ class ContactGeometry:
         den = np.where(den > 0.0, den, 1.0)  # only for h = w = 0, where δ = 0
         delta = two_h * W * (1.0 - t * t) / den
         return delta[..., 0] + delta[..., 1]
+
+
+# ----------------------------------------------------------------------- compiled per-tick forms
+#
+# The same arithmetic as QuadInverse.locate and ContactGeometry.__call__, one point at a
+# time (numba; no numpy call overhead on a tick's 45 readings).  The scalar helpers are
+# inlined into any kernel that calls them (the segment mapper's tick kernel does).
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def _clamp01(x):
+    """``np.minimum(np.maximum(x, 0.0), 1.0)``: NaN stays NaN, −0.0 becomes 0.0."""
+    x = x if (x > 0.0 or x != x) else 0.0
+    return x if (x < 1.0 or x != x) else 1.0
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def _dot3(px, py, pz, qx, qy, qz):
+    """``p·q`` summed as numpy's ``einsum("...i,...i")`` sums three terms (x, z, then y)."""
+    return (px * qx + pz * qz) + py * qy
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def locate_point(q, i, ux, uy, tol, polish):
+    """``(λ, α, status)`` of the reading ``(ux, uy)`` in quad row ``i`` of ``q``
+    (:attr:`QuadInverse.table`): :meth:`QuadInverse.locate` for one point, the
+    same operations in the same order (see ``QuadInverse._solve``)."""
+    dx = ux - q[i, 0]
+    dy = uy - q[i, 1]
+    G = dx * q[i, 2] - dy * q[i, 5]  # d×b
+    B = dx * q[i, 3] - dy * q[i, 6]  # d×a
+    de = dx * q[i, 4] - dy * q[i, 7]  # d×e
+    D = de + q[i, 8]
+    C = de + q[i, 9]
+    FG4 = q[i, 10] * G
+    DD = D * D
+    delta = DD - FG4
+    no_preimage = delta < -DELTA_RTOL * (DD + abs(FG4))
+    r = q[i, 13] * np.sqrt(delta if (delta > 0.0 or delta != delta) else 0.0)
+    minus_r = r * -1.0
+    t, t2 = D + r, D - r  # λ (negated, as in _solve)
+    lam = t / q[i, 11] if abs(t) >= abs(t2) else (-2.0 * G) / t2
+    t, t2 = C + minus_r, C - minus_r  # α
+    alpha = t / q[i, 12] if abs(t) >= abs(t2) else (-2.0 * B) / t2
+    if polish:
+        ax, ay, bx, by, ex, ey = q[i, 14], q[i, 15], q[i, 16], q[i, 17], q[i, 18], q[i, 19]
+        j1x = ax + alpha * ex
+        j1y = ay + alpha * ey
+        j2x = bx + lam * ex
+        j2y = by + lam * ey
+        rx = lam * ax + alpha * j2x - dx
+        ry = lam * ay + alpha * j2y - dy
+        det = j1x * j2y - j1y * j2x
+        if no_preimage or det == 0.0:
+            det = np.inf
+        step_lam = (rx * j2y - ry * j2x) / det
+        step_alpha = (j1x * ry - j1y * rx) / det
+        lam = lam - step_lam
+        alpha = alpha - step_alpha
+    lam_c = _clamp01(lam)
+    alpha_c = _clamp01(alpha)
+    dev_lam = abs(lam - lam_c)
+    dev_alpha = abs(alpha - alpha_c)
+    if dev_lam != dev_lam or dev_alpha != dev_alpha:  # a non-finite reading: the centre
+        return 0.5, 0.5, 3
+    excess = dev_lam if dev_lam > dev_alpha else dev_alpha
+    if no_preimage:
+        return lam_c, alpha_c, 3
+    return lam_c, alpha_c, (1 if excess > INSIDE_EPS else 0) + (1 if excess > tol else 0)
+
+
+@kernel
+def locate_rows(q, index, ux, uy, tol, polish, lam, alpha, status):
+    """:func:`locate_point` for readings ``k``: quad row ``index[k]``, written to
+    ``lam[k]``, ``alpha[k]``, ``status[k]`` (float64, float64, int64)."""
+    for k in range(len(index)):
+        lam[k], alpha[k], status[k] = locate_point(q, index[k], ux[k], uy[k], tol, polish)
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def contact_point(g, i, lam, alpha, curved):
+    """``(c_x, c_y, c_z, n_x, n_y, n_z)`` at ``(λ, α)`` on patch row ``i`` of ``g``
+    (:attr:`ContactGeometry.table`): :class:`ContactGeometry` for one point, the
+    same operations (the weighted sums in corner order)."""
+    lam1 = 1.0 - lam
+    alpha1 = 1.0 - alpha
+    w0 = lam1 * alpha1
+    w1 = lam1 * alpha
+    w2 = lam * alpha
+    w3 = lam * alpha1
+    cx = w0 * g[i, 0] + w1 * g[i, 6] + w2 * g[i, 12] + w3 * g[i, 18]
+    cy = w0 * g[i, 1] + w1 * g[i, 7] + w2 * g[i, 13] + w3 * g[i, 19]
+    cz = w0 * g[i, 2] + w1 * g[i, 8] + w2 * g[i, 14] + w3 * g[i, 20]
+    mx = w0 * g[i, 3] + w1 * g[i, 9] + w2 * g[i, 15] + w3 * g[i, 21]
+    my = w0 * g[i, 4] + w1 * g[i, 10] + w2 * g[i, 16] + w3 * g[i, 22]
+    mz = w0 * g[i, 5] + w1 * g[i, 11] + w2 * g[i, 17] + w3 * g[i, 23]
+    norm = np.sqrt(_dot3(mx, my, mz, mx, my, mz))
+    if not norm > 0.0:
+        norm = 1.0
+    nx = mx / norm
+    ny = my / norm
+    nz = mz / norm
+    if curved:
+        # P_d = [s4 − s1 + α e3, s2 − s1 + λ e3]; W = |P_d|²/4; t = 2[λ, α] − 1.
+        px = g[i, 24] + alpha * g[i, 30]
+        py = g[i, 25] + alpha * g[i, 31]
+        pz = g[i, 26] + alpha * g[i, 32]
+        W = 0.25 * _dot3(px, py, pz, px, py, pz)
+        t = 2.0 * lam - 1.0
+        Wh = W - g[i, 33]
+        Q = np.sqrt(Wh * Wh + g[i, 35] * t * t * W)
+        den = W + g[i, 33] + Q
+        if not den > 0.0:
+            den = 1.0
+        delta = g[i, 37] * W * (1.0 - t * t) / den
+        px = g[i, 27] + lam * g[i, 30]
+        py = g[i, 28] + lam * g[i, 31]
+        pz = g[i, 29] + lam * g[i, 32]
+        W = 0.25 * _dot3(px, py, pz, px, py, pz)
+        t = 2.0 * alpha - 1.0
+        Wh = W - g[i, 34]
+        Q = np.sqrt(Wh * Wh + g[i, 36] * t * t * W)
+        den = W + g[i, 34] + Q
+        if not den > 0.0:
+            den = 1.0
+        delta = delta + g[i, 38] * W * (1.0 - t * t) / den
+        cx = cx + delta * nx
+        cy = cy + delta * ny
+        cz = cz + delta * nz
+    return cx, cy, cz, nx, ny, nz
+
+
+@kernel
+def contact_rows(g, index, lam, alpha, curved, c, n_hat):
+    """:func:`contact_point` for points ``k`` on patch row ``index[k]``, written to
+    ``c[k]`` and ``n_hat[k]`` ``(n, 3)``."""
+    for k in range(len(index)):
+        c[k, 0], c[k, 1], c[k, 2], n_hat[k, 0], n_hat[k, 1], n_hat[k, 2] = contact_point(
+            g, index[k], lam[k], alpha[k], curved)
 
 
 # --------------------------------------------------------------------------- 3-D inverse

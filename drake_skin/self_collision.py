@@ -77,8 +77,13 @@ constant of about 0.1 s at 2 cm with the default gains), so the hold costs
 nothing in behaviour and halves the cost.  The guard decides every tick: one
 query when nothing is near (the common case, 57 µs per tick in all), two near
 a collision, up to ``2 (bisection_steps + 2)`` on a tick it scales, none while
-it holds.  Closed loop, CPU time of a whole simulation with and without
-self-collision avoidance: +12 % on ``push``, +17 % on ``self_collision``.
+it holds.  Both go through a :class:`PairDistanceCache`: a per-link-pair
+Lipschitz bound (:meth:`RobotCollisionModel.link_levers`) proves most queries'
+answers from the last one, so with nothing near neither asks Drake at all
+(repulsion + guard about 10-17 µs per tick instead of about 95 µs), and near a
+collision only the pairs that could be in range are queried.  Closed loop, CPU
+time of a whole simulation with and without self-collision avoidance (measured
+before the cache): +12 % on ``push``, +17 % on ``self_collision``.
 """
 
 # No ``from __future__ import annotations``: yaml_load_typed needs real field types.
@@ -111,12 +116,13 @@ from pydrake.systems.framework import (
     Context,
     DiagramBuilder,
     DiscreteValues,
+    EventStatus,
     LeafSystem,
-    State,
 )
 
 from drake_skin import robot_model
 from drake_skin.errors import ConfigError
+from drake_skin.jit import kernel
 from drake_skin.signals import (
     ARM_JOINTS,
     ARM_SLICE,
@@ -304,6 +310,54 @@ def distance_slack(joint_reach: np.ndarray, q_error: np.ndarray) -> float:
     return 2.0 * float(np.abs(q_error) @ joint_reach)
 
 
+#: [m] a pair whose distance bound clears a query's range by less than this is
+#: queried all the same (covers the narrow phase's own tolerance, ~1e-6 m, twice).
+BOUND_TOLERANCE = 1e-5
+#: Drake's convex-convex distances drift with the distance itself (measured up
+#: to 0.43 mm at 5-10 cm, 3 mm at 10-30 cm, none measurable below 5 cm; far
+#: pairs of the straight arm several cm): a reference distance d counts as only
+#: ``min(d, reference_range) - DISTANCE_RELATIVE_TOLERANCE |d|``.
+DISTANCE_RELATIVE_TOLERANCE = 0.02
+
+
+def pair_approach_bound(levers: np.ndarray, q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(P,) how much each pair's distance can have shrunk since its reference query.
+
+    ``levers`` (P, n): per position, a bound of how fast the pair's distance can
+    change per unit of that position (over every configuration, see
+    :meth:`RobotCollisionModel.pair_levers`); ``q_ref`` (P, n) the positions each
+    pair was last queried at, ``q`` (n,) the positions now.  The distance moves
+    by at most ``sum_j levers[p, j] |q_j - q_ref[p, j]|`` along the straight
+    joint-space path, so ``d_now >= d_ref - bound`` (the Lipschitz bound).
+    """
+    return (levers * np.abs(np.asarray(q, dtype=float)[None, :] - q_ref)).sum(axis=1)
+
+
+@kernel
+def _pairs_possibly_within(d_ref, q_ref, levers, q, limit, out):
+    """:func:`pair_approach_bound` as a mask: ``out[p]`` when ``d_ref[p] - bound[p]``
+    (less Drake's relative error on ``d_ref``) is not above ``limit`` (NaN counts
+    as within).  Returns the count."""
+    count = 0
+    for p in range(d_ref.shape[0]):
+        b = d_ref[p] - DISTANCE_RELATIVE_TOLERANCE * abs(d_ref[p])
+        for j in range(q.shape[0]):
+            b -= levers[p, j] * abs(q[j] - q_ref[p, j])
+        hit = not (b > limit)
+        out[p] = hit
+        count += hit
+    return count
+
+
+@kernel
+def _same_positions(a, b):
+    """``a == b`` elementwise for all entries (False on any NaN)."""
+    for i in range(a.shape[0]):  # noqa: SIM110 (a kernel: an explicit loop)
+        if a[i] != b[i]:  # NaN != NaN: not the same
+            return False
+    return True
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -462,6 +516,8 @@ class RobotCollisionModel:
             raise ValueError(f"the robot model has {self.num_positions} positions, "
                              f"expected {NUM_ROBOT_DOFS}")
         self.joint_reach = self._joint_reach()
+        self._vertices_of_link = self._link_vertices(by_link, inspector)
+        self._init_pairs()
 
     def _joint_reach(self) -> np.ndarray:
         """(8,) for each arm joint, the radius [m] around its origin that holds every
@@ -481,6 +537,111 @@ class RobotCollisionModel:
                     reach[i] = max(reach[i], np.linalg.norm(box.center() - origin)
                                    + np.linalg.norm(box.half_width()))
         return 1.1 * reach
+
+    def _link_vertices(self, by_link: dict, inspector) -> list[np.ndarray]:
+        """Per link, (K, 3) points in its frame whose convex hull holds its geometry."""
+        vertices = []
+        for name in self.body_names:
+            points = []
+            for g in by_link[name]:
+                _, R_BG, p_BG = self._geometry[g]
+                points.append(_shape_vertices(inspector.GetShape(g)) @ R_BG.T + p_BG)
+            vertices.append(np.vstack(points))
+        return vertices
+
+    def _init_pairs(self) -> None:
+        """The geometry pairs every query considers (Drake's own filters and
+        ``ignored_pairs`` applied), in Drake's order, and their levers."""
+        context = self.create_context()
+        everything = self._query(context, np.zeros(self.num_positions)) \
+            .ComputeSignedDistancePairwiseClosestPoints(math.inf)
+        self.geometry_pairs = [(r.id_A, r.id_B) for r in everything]
+        self._pair_of_geometries = {ids: k for k, ids in enumerate(self.geometry_pairs)}
+        #: (G, 2) the two links of each considered geometry pair
+        self.pair_links = np.array([[self._geometry[a][0], self._geometry[b][0]]
+                                    for a, b in self.geometry_pairs], dtype=np.int64
+                                   ).reshape(-1, 2)
+        levers = self.link_levers()
+        paths = self._joint_paths()
+        self.pair_levers = np.zeros((len(self.geometry_pairs), self.num_positions))
+        for k, (a, b) in enumerate(self.pair_links):
+            # Relative to their common ancestor: joints proximal to both move
+            # both rigidly and leave the distance unchanged.
+            only_a, only_b = paths[a] - paths[b], paths[b] - paths[a]
+            for j in only_a:
+                self.pair_levers[k, j] = levers[a, j]
+            for j in only_b:
+                self.pair_levers[k, j] = levers[b, j]
+
+    def _joint_paths(self) -> list[set[int]]:
+        """Per link, the positions (indices into q) of the joints between the world and it."""
+        paths = []
+        for k in self._body_index_of_link:
+            path, body = set(), self.plant.get_body(k)
+            while True:
+                joint = self._inboard_joint(body)
+                if joint is None:
+                    break
+                path.update(range(joint.position_start(),
+                                  joint.position_start() + joint.num_positions()))
+                body = joint.parent_body()
+            paths.append(path)
+        return paths
+
+    def _inboard_joint(self, body):
+        for j in self.plant.GetJointIndices(self.instance):
+            joint = self.plant.get_joint(j)
+            if joint.child_body().index() == body.index():
+                return joint
+        return None
+
+    def link_levers(self) -> np.ndarray:
+        """(L, n) a bound on how far any point of link L moves per unit of position n
+        (per radian of a revolute joint, per metre of a prismatic one), over
+        every configuration; 0 for the positions that do not move the link.
+
+        A revolute joint moves a point by at most its distance from the joint's
+        origin per radian; that distance is bounded by the triangle inequality
+        along the chain of joint origins (fixed in each body; a prismatic joint
+        on the way adds its largest travel + 1 cm) to the link's geometry
+        vertices (their hull holds the geometry).  A prismatic joint moves every
+        outboard point by exactly its travel.  So along the straight path
+        between two configurations a point moves at most ``sum_n lever |dq_n|``.
+        """
+        levers = np.zeros((len(self.body_names), self.num_positions))
+        for k, body_index in enumerate(self._body_index_of_link):
+            body = self.plant.get_body(body_index)
+            # (point in the current body's frame, accumulated distance bound)
+            points = self._vertices_of_link[k]
+            radius_extra = 0.0
+            while True:
+                joint = self._inboard_joint(body)
+                if joint is None:
+                    break
+                p_CJc = joint.frame_on_child().GetFixedPoseInBodyFrame().translation()
+                radius = float(np.max(np.linalg.norm(points - p_CJc, axis=1))) + radius_extra
+                i = joint.position_start()
+                if joint.num_positions() == 1:
+                    if joint.type_name() == "revolute":
+                        levers[k, i] = radius
+                    elif joint.type_name() == "prismatic":
+                        levers[k, i] = 1.0
+                        lower, upper = joint.position_lower_limits()[0], \
+                            joint.position_upper_limits()[0]
+                        radius += max(abs(lower), abs(upper)) + 0.01
+                    else:
+                        raise ValueError(f"self-collision bound: unsupported joint "
+                                         f"{joint.name()} ({joint.type_name()})")
+                elif joint.type_name() == "weld":
+                    radius += float(np.linalg.norm(joint.X_FM().translation()))
+                else:
+                    raise ValueError(f"self-collision bound: unsupported joint {joint.name()}")
+                # Continue from the joint's origin on the parent (the child frame's
+                # origin coincides with it, up to a prismatic joint's travel).
+                p_PJp = joint.frame_on_parent().GetFixedPoseInBodyFrame().translation()
+                points, radius_extra = p_PJp[None, :], radius
+                body = joint.parent_body()
+        return levers
 
     def create_context(self) -> Context:
         """A new context of the model's Diagram (owned by the caller)."""
@@ -502,7 +663,12 @@ class RobotCollisionModel:
                             max_distance: float) -> LinkPairDistances:
         """The closest geometry pair of every link pair within ``max_distance`` at ``q``."""
         query = self._query(context, q)
-        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        return self.link_pair_distances_of(
+            query, query.ComputeSignedDistancePairwiseClosestPoints(max_distance))
+
+    def link_pair_distances_of(self, query, pairs: list) -> LinkPairDistances:
+        """:class:`LinkPairDistances` of Drake's ``SignedDistancePair`` results ``pairs``
+        (from the query object ``query``)."""
         if not pairs:
             return LinkPairDistances.empty()
         geometry = self._geometry
@@ -534,6 +700,110 @@ class RobotCollisionModel:
             norm = np.linalg.norm(delta)
             nhat[k] = delta / norm if norm > 1e-12 else np.nan
         return LinkPairDistances(link_a, link_b, distance, p_A, p_B, nhat, R_WA, R_WB)
+
+
+class PairDistanceCache:
+    """Distance queries on a context of a :class:`RobotCollisionModel`, skipped where
+    a Lipschitz bound proves their answer.
+
+    For every considered geometry pair it keeps a lower bound of its distance
+    (``d_ref``, exact from its last query) and the positions it held then
+    (``q_ref``).  A query for the pairs within ``max_distance`` at ``q`` asks
+    Drake only about the pairs that :func:`pair_approach_bound` cannot keep
+    beyond ``max_distance + BOUND_TOLERANCE``: none (no Drake call at all: the
+    answer is "nothing in range"), a few (one ``ComputeSignedDistancePairClosestPoints``
+    each), or many (one pairwise query to ``max(max_distance, reference_range)``,
+    refreshing every pair's bound).  The answers are those of a pairwise query
+    with ``max_distance``: the same pairs, the same numbers.
+
+    The cache owns its context (positions are set only when they changed).
+    """
+
+    #: [m] range of the pairwise query that refreshes every pair's bound
+    reference_range = 0.1
+    #: at most this many candidate pairs are queried one by one (else pairwise)
+    pair_query_limit = 8
+
+    def __init__(self, model: RobotCollisionModel):
+        self.model = model
+        self.context = model.create_context()
+        n = len(model.geometry_pairs)
+        self.d_ref = np.full(n, -math.inf)
+        self.q_ref = np.zeros((n, model.num_positions))
+        self._levers = np.ascontiguousarray(model.pair_levers, dtype=float)
+        self._mask = np.zeros(n, dtype=np.bool_)
+        self._q_set = np.full(model.num_positions, math.nan)
+        self._query_object = None
+        self._pairs = model.geometry_pairs
+        self._pair_of = model._pair_of_geometries
+        #: Drake distance queries made (pairwise or a batch of pair queries)
+        self.queries = 0
+        #: calls answered by the bound alone
+        self.skipped = 0
+        #: False: every call queries Drake (pairwise), as without the cache
+        self.enabled = True
+
+    def set_positions(self, q: np.ndarray):
+        """The query object at ``q`` (``SetPositions`` only when q changed)."""
+        if self._query_object is None or not _same_positions(q, self._q_set):
+            self._query_object = self.model._query(self.context, q)
+            self._q_set[:] = q
+        return self._query_object
+
+    def possibly_within(self, q: np.ndarray, max_distance: float) -> bool:
+        """False when the bound proves no pair within ``max_distance`` at ``q``."""
+        if not self.enabled:
+            return True
+        return _pairs_possibly_within(self.d_ref, self.q_ref, self._levers, q,
+                                      max_distance + BOUND_TOLERANCE, self._mask) > 0
+
+    def pairs_within(self, q: np.ndarray, max_distance: float) -> tuple[list, object]:
+        """Drake's ``SignedDistancePair`` of every geometry pair within ``max_distance``
+        at ``q`` (the robot's positions, float64) and the query object (None when
+        no query was needed)."""
+        q = np.asarray(q, dtype=float)
+        if not self.enabled:
+            self.queries += 1
+            query = self.set_positions(q)
+            return query.ComputeSignedDistancePairwiseClosestPoints(max_distance), query
+        count = _pairs_possibly_within(self.d_ref, self.q_ref, self._levers, q,
+                                       max_distance + BOUND_TOLERANCE, self._mask)
+        if count == 0:
+            self.skipped += 1
+            return [], None
+        self.queries += 1
+        query = self.set_positions(q)
+        if count <= self.pair_query_limit:
+            found = []
+            for k in np.flatnonzero(self._mask).tolist():
+                r = query.ComputeSignedDistancePairClosestPoints(*self._pairs[k])
+                # Trusted only up to the reference range (far, near-degenerate
+                # pairs can come out several cm too large).
+                self.d_ref[k] = min(r.distance, self.reference_range)
+                self.q_ref[k] = q
+                if r.distance <= max_distance:
+                    found.append(r)
+            return found, query
+        reach = max(max_distance, self.reference_range)
+        everything = query.ComputeSignedDistancePairwiseClosestPoints(reach)
+        self.d_ref[:] = reach  # not reported: farther than the range
+        self.q_ref[:] = q
+        pair_of = self._pair_of
+        for r in everything:
+            self.d_ref[pair_of[(r.id_A, r.id_B)]] = r.distance
+        if reach == max_distance:
+            return everything, query
+        return [r for r in everything if r.distance <= max_distance], query
+
+    def min_distance(self, q: np.ndarray, max_distance: float) -> float:
+        """As :meth:`RobotCollisionModel.min_distance` on this cache's context."""
+        pairs, _ = self.pairs_within(q, max_distance)
+        return min((r.distance for r in pairs), default=math.inf)
+
+    def link_pair_distances(self, q: np.ndarray, max_distance: float) -> LinkPairDistances:
+        """As :meth:`RobotCollisionModel.link_pair_distances` on this cache's context."""
+        pairs, query = self.pairs_within(q, max_distance)
+        return self.model.link_pair_distances_of(query, pairs)
 
 
 def self_collision_wrenches(pairs: LinkPairDistances, body_names: tuple[str, ...],
@@ -580,10 +850,15 @@ class SelfCollisionWrenches(LeafSystem):
     - ``self_collision.distance`` (2): ``[smallest link-pair distance (inf when
       none is within d_influence), number of link pairs within d_influence]``.
 
-    Both outputs come from abstract / discrete state, refreshed by an
-    initialization event and a periodic unrestricted update every
+    Both outputs come from discrete state (the wrenches' numbers; the
+    :class:`LinkWrenches` value is rebuilt only when they change), refreshed by
+    an initialization event and a periodic discrete update every
     ``config.query_period`` (held in between: a zero-order hold, no direct
     feedthrough).  Non-finite q gives zero wrenches and a NaN distance.
+
+    The query goes through a :class:`PairDistanceCache`: while nothing was in
+    range and the Lipschitz bound proves nothing can be now, the update does
+    nothing at all (no Drake call, no state change).
     """
 
     def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None):
@@ -592,33 +867,78 @@ class SelfCollisionWrenches(LeafSystem):
         validate_self_collision_config(config)
         self.model = model
         self.body_names = model.body_names
-        self._model_context = model.create_context()
+        self._cache = PairDistanceCache(model)
+        self._model_context = self._cache.context
+        n = len(self.body_names)
+        self._num_links = n
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        self._wrench_index = self.DeclareAbstractState(
-            AbstractValue.Make(LinkWrenches.zeros(self.body_names)))
+        # The wrenches as numbers ([p (L, 3); [M; F] (L, 6); active (L)], flattened):
+        # discrete state costs no deepcopy per update, unlike a Python object.
+        self._wrench_index = self.DeclareDiscreteState(10 * n)
         self._distance_index = self.DeclareDiscreteState(np.array([math.inf, 0.0]))
-        self.link_wrenches_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_WRENCHES,
-                                                                self._wrench_index)
+        zeros = LinkWrenches.zeros(self.body_names)
+        self.link_wrenches_output = self.DeclareAbstractOutputPort(
+            PORT_SELF_COLLISION_WRENCHES, lambda: AbstractValue.Make(zeros),
+            self._calc_link_wrenches,
+            prerequisites_of_calc={self.discrete_state_ticket(self._wrench_index)})
         self.distance_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE,
                                                            self._distance_index)
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._on_query)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(config.query_period, 0.0, self._on_query)
+        self.DeclareInitializationDiscreteUpdateEvent(self._on_query)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.query_period, 0.0, self._on_query)
+
+    @property
+    def queries(self) -> int:
+        """Drake distance queries made so far (the bound answers the others)."""
+        return self._cache.queries
 
     def calc_wrenches(self, q: np.ndarray) -> tuple[LinkWrenches, float, int]:
         """The wrenches, the smallest distance and the pair count at robot positions q."""
-        pairs = self.model.link_pair_distances(self._model_context, q, self.config.d_influence)
+        pairs = self._cache.link_pair_distances(q, self.config.d_influence)
+        if not len(pairs.distance):
+            return LinkWrenches.zeros(self.body_names), math.inf, 0
         wrenches = self_collision_wrenches(pairs, self.body_names, self.config)
         d = float(pairs.distance.min()) if len(pairs.distance) else math.inf
         return wrenches, d, len(pairs.distance)
 
-    def _on_query(self, context: Context, state: State) -> None:
-        q = np.asarray(self.state_input.Eval(context))[:NUM_ROBOT_DOFS]
+    def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.wrenches_from_state(
+            context.get_discrete_state(self._wrench_index).value()))
+
+    def _on_query(self, context: Context, discrete_state: DiscreteValues):
+        result = self.query(self.state_input.Eval(context),
+                            context.get_discrete_state(self._distance_index).value())
+        if result is None:
+            return EventStatus.DidNothing()
+        discrete_state.get_mutable_vector(self._wrench_index).SetFromVector(result[0])
+        discrete_state.get_mutable_vector(self._distance_index).SetFromVector(result[1])
+        return None
+
+    def query(self, x: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, list] | None:
+        """The update without a context: the new ``(wrench numbers, [d, n])`` at state x
+        given the held ``[d, n]``; None when nothing changes (nothing was in range
+        and the Lipschitz bound proves nothing is)."""
+        q = np.asarray(x)[:NUM_ROBOT_DOFS]
         if np.isfinite(q).all():
+            if held[1] == 0.0 and held[0] == math.inf \
+                    and not self._cache.possibly_within(q, self.config.d_influence):
+                self._cache.skipped += 1
+                return None
             wrenches, d, n = self.calc_wrenches(q)
         else:
             wrenches, d, n = LinkWrenches.zeros(self.body_names), math.nan, 0
-        state.get_mutable_abstract_state(self._wrench_index).set_value(wrenches)
-        state.get_mutable_discrete_state(self._distance_index).SetFromVector([d, n])
+        return (np.concatenate([wrenches.point.ravel(), wrenches.wrench.ravel(),
+                                wrenches.active]), [d, n])
+
+    def wrenches_from_state(self, numbers: np.ndarray) -> LinkWrenches:
+        """The :class:`LinkWrenches` of the state's wrench numbers."""
+        n = self._num_links
+        return LinkWrenches(self.body_names, numbers[:3 * n].reshape(n, 3).copy(),
+                            numbers[3 * n:9 * n].reshape(n, 6).copy(), numbers[9 * n:] > 0.5)
+
+    @property
+    def num_state(self) -> int:
+        """Size of the wrench numbers (the first discrete group)."""
+        return 10 * self._num_links
 
 
 class GuardStatus(IntEnum):
@@ -647,9 +967,119 @@ _HELD = _RECOVERING + 1  # 1 after a tick that held the set-point (s = 0)
 _HELD_STEP = slice(_HELD + 1, _HELD + 1 + NUM_ARM_JOINTS)  # that tick's step ...
 _HELD_Q = slice(_HELD_STEP.stop, _HELD_STEP.stop + NUM_ROBOT_DOFS)  # ... and measured q
 _NUM_COMMAND = _HELD_Q.stop
+# The same layout as plain integers, for the kernel.
+NUM_ARM_JOINTS_K = NUM_ARM_JOINTS
+_ANCHORED_K, _RECOVERING_K, _HELD_K = _ANCHORED, _RECOVERING, _HELD
+_HELD_STEP_K, _HELD_Q_K = _HELD_STEP.start, _HELD_Q.start
 #: [rad] (or m for the fingers) a held command is re-checked once its step or the
 #: measured q moved this much since the tick that held it (holding is always safe).
 HOLD_RECHECK = 1e-4
+
+# Entries of the guard kernel's parameter vector.
+_P_DT, _P_RECOVERY, _P_GAIN, _P_DMIN, _P_MARGIN, _P_DINF = range(6)
+# Outcomes of _guard_tick_fast.
+_TICK_SLOW, _TICK_FAULT, _TICK_HOLD, _TICK_PASS = range(4)
+
+
+@kernel
+def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
+                     params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b):
+    """The guard's tick (:meth:`SelfCollisionGuard._on_tick`) in the cases that need
+    no distance query: a non-finite input, a hold that nothing changed, a
+    command the Lipschitz bound proves safe (s = 1, nothing within the first
+    query's range).  Writes ``command`` / ``status`` and returns the outcome,
+    or returns ``_TICK_SLOW`` (nothing written) when a query is needed.
+
+    The same operations in the same order as the Python path (bit-identical).
+    """
+    na = NUM_ARM_JOINTS_K
+    nq = x.shape[0] // 2
+    finite = True
+    for i in range(arm.shape[0]):
+        finite = finite and math.isfinite(arm[i])
+    for i in range(twist.shape[0]):
+        finite = finite and math.isfinite(twist[i])
+    for i in range(x.shape[0]):
+        finite = finite and math.isfinite(x[i])
+    if not finite:
+        command[:] = old_command
+        status[:] = old_status
+        command[na:2 * na] = 0.0
+        command[2 * na:2 * na + 2] = 0.0
+        status[6] += 1  # FAULT_TICKS
+        return _TICK_FAULT
+    q_p = np.empty(na)
+    step = np.empty(na)
+    anchored = old_command[_ANCHORED_K] >= 0.5
+    recovering = old_command[_RECOVERING_K] > 0.5
+    for i in range(na):
+        q_p[i] = old_command[i] if anchored else arm[i]
+        target = arm[i]
+        if recovering:
+            reach = (abs(arm[na + i]) + params[_P_RECOVERY]) * params[_P_DT]
+            target = q_p[i] + min(max(arm[i] - q_p[i], -reach), reach)
+        step[i] = target - q_p[i]
+    outcome = _TICK_SLOW
+    s, d_s, threshold = 0.0, 0.0, 0.0
+    if old_command[_HELD_K] > 0.5:
+        same = True
+        for i in range(na):
+            same = same and abs(step[i] - old_command[_HELD_STEP_K + i]) < HOLD_RECHECK
+        for i in range(3, nq):
+            same = same and abs(x[i] - old_command[_HELD_Q_K + i]) < HOLD_RECHECK
+        if same:
+            outcome = _TICK_HOLD
+            s, d_s, threshold = 0.0, old_status[0], old_status[5]
+    if outcome == _TICK_SLOW:
+        slack = 0.0
+        for i in range(na):
+            slack += abs(x[3 + i] - q_p[i]) * joint_reach[i]
+        slack *= 2.0
+        d_set = params[_P_DMIN] + params[_P_MARGIN]
+        for i in range(nq):
+            q_a[i] = x[i]
+        gain = 1.0 * params[_P_GAIN]
+        for i in range(na):
+            q_a[3 + i] = q_p[i] + gain * step[i]
+        if slack < params[_P_DINF]:
+            # (b) cannot come below d_min if (a) keeps d_set + the slack.
+            if _pairs_possibly_within(d_ref, q_ref, levers, q_a, d_set + slack
+                                      + BOUND_TOLERANCE, mask) > 0:
+                return _TICK_SLOW
+        else:
+            # A tracking error too large for the slack: (a) and (b) each checked
+            # to d_set, (b) by the measured path's own bounds.
+            if _pairs_possibly_within(d_ref, q_ref, levers, q_a, d_set + BOUND_TOLERANCE,
+                                      mask) > 0:
+                return _TICK_SLOW
+            for i in range(nq):
+                q_b[i] = x[i]
+            for i in range(na):
+                q_b[3 + i] = x[3 + i] + gain * step[i]
+            if _pairs_possibly_within(d_ref_b, q_ref_b, levers, q_b, d_set + BOUND_TOLERANCE,
+                                      mask) > 0:
+                return _TICK_SLOW
+        outcome = _TICK_PASS
+        s, d_s, threshold = 1.0, math.inf, params[_P_DMIN]
+    command[:] = old_command
+    status[:] = old_status
+    command[_ANCHORED_K] = 1.0
+    command[_HELD_K] = 1.0 if s == 0.0 else 0.0
+    moved = False
+    for i in range(na):
+        command[i] = q_p[i] + s * step[i]
+        command[na + i] = s * arm[na + i]
+        moved = moved or command[i] != arm[i]
+    command[2 * na] = twist[0]
+    command[2 * na + 1] = twist[1]
+    command[_RECOVERING_K] = 1.0 if moved else 0.0
+    status[0] = d_s
+    status[1] = s
+    status[2] += 1.0 if s < 1.0 else 0.0
+    status[3] += 1.0 if s == 0.0 else 0.0
+    status[4] = d_s if d_s < status[4] else status[4]
+    status[5] = threshold
+    return outcome
 
 
 class SelfCollisionGuard(LeafSystem):
@@ -719,19 +1149,27 @@ class SelfCollisionGuard(LeafSystem):
             raise ValueError(f"period must be > 0, got {period!r}")
         self.model = model
         self._dt = period
-        self._model_context = model.create_context()
-        self.queries = 0  # distance queries made (for benchmarks and tests)
+        self._cache = PairDistanceCache(model)
+        self._model_context = self._cache.context
+        # The checks from the measured q (b) get their own bounds: with a tracking
+        # error they lie too far from the set-point's (a) for one reference per pair.
+        self._cache_measured = PairDistanceCache(model)
+        #: False: every tick takes the Python path (the kernel's reference)
+        self.fast_path = model.pair_levers.shape[1] == NUM_ROBOT_DOFS
+        self._joint_reach = np.ascontiguousarray(model.joint_reach, dtype=float)
+        self._params = np.zeros(6)
+        self._params[[_P_DT, _P_RECOVERY, _P_GAIN, _P_DMIN, _P_MARGIN, _P_DINF]] = [
+            period, config.recovery_speed, 1.0 + config.lookahead / period, config.d_min,
+            config.compliance_margin, config.d_influence]
+        self._q_a = np.zeros(NUM_ROBOT_DOFS)
+        self._q_b = np.zeros(NUM_ROBOT_DOFS)
 
         self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
                                                                    2 * NUM_ARM_JOINTS)
         self.base_twist_input = self.DeclareVectorInputPort(PORT_BASE_TWIST, 2)
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
         self._command_index = self.DeclareDiscreteState(_NUM_COMMAND)
-        status = np.zeros(NUM_GUARD_STATUS)
-        status[[GuardStatus.MIN_DISTANCE, GuardStatus.LOWEST_DISTANCE]] = math.inf
-        status[GuardStatus.SCALE] = 1.0
-        status[GuardStatus.THRESHOLD] = config.d_min
-        self._status_index = self.DeclareDiscreteState(status)
+        self._status_index = self.DeclareDiscreteState(self.initial_status())
         ticket = {self.discrete_state_ticket(self._command_index)}
         self.arm_desired_state_output = self.DeclareVectorOutputPort(
             PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_arm_desired_state,
@@ -751,38 +1189,95 @@ class SelfCollisionGuard(LeafSystem):
     def _calc_base_twist(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._command_index).value()[_TWIST])
 
+    #: size of the command state vector (:meth:`step`'s ``command``)
+    num_command = _NUM_COMMAND
+
+    @staticmethod
+    def arm_command_of(command: np.ndarray) -> np.ndarray:
+        """The issued ``[q; v]`` arm command in a command state vector."""
+        return command[_ARM]
+
+    @staticmethod
+    def twist_command_of(command: np.ndarray) -> np.ndarray:
+        """The issued base twist in a command state vector."""
+        return command[_TWIST]
+
     # -- the distance of a predicted arm configuration
 
-    def distance(self, q_robot: np.ndarray, q_arm: np.ndarray, max_distance: float) -> float:
+    def distance(self, q_robot: np.ndarray, q_arm: np.ndarray, max_distance: float,
+                 *, measured: bool = False) -> float:
         """Smallest link-pair distance with the arm at ``q_arm`` (the other
-        positions from ``q_robot``); ``inf`` when none is within ``max_distance``."""
+        positions from ``q_robot``); ``inf`` when none is within ``max_distance``.
+        ``measured``: a configuration of path (b) (its own cache of bounds)."""
         q = np.array(q_robot, dtype=float)
         q[ARM_SLICE] = q_arm
-        self.queries += 1
-        return self.model.min_distance(self._model_context, q, max_distance)
+        cache = self._cache_measured if measured else self._cache
+        cache.enabled = self._cache.enabled
+        return cache.min_distance(q, max_distance)
+
+    @property
+    def queries(self) -> int:
+        """Drake distance queries made so far (for benchmarks and tests; the
+        Lipschitz bound of the :class:`PairDistanceCache` answers the others)."""
+        return self._cache.queries + self._cache_measured.queries
 
     # -- events
 
     def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        x = np.asarray(self.state_input.Eval(context))
-        if np.isfinite(x).all():
-            command = np.zeros(_NUM_COMMAND)
-            command[_Q] = x[ARM_SLICE]
-            command[_ANCHORED] = 1.0
+        command = self.initial_command(self.state_input.Eval(context))
+        if command is not None:
             discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
 
+    def initial_command(self, x: np.ndarray) -> np.ndarray | None:
+        """The command state anchored at the measured x (None: x not finite)."""
+        x = np.asarray(x)
+        if not np.isfinite(x).all():
+            return None
+        command = np.zeros(_NUM_COMMAND)
+        command[_Q] = x[ARM_SLICE]
+        command[_ANCHORED] = 1.0
+        return command
+
+    def initial_status(self) -> np.ndarray:
+        """The status group's initial value."""
+        status = np.zeros(NUM_GUARD_STATUS)
+        status[[GuardStatus.MIN_DISTANCE, GuardStatus.LOWEST_DISTANCE]] = math.inf
+        status[GuardStatus.SCALE] = 1.0
+        status[GuardStatus.THRESHOLD] = self.config.d_min
+        return status
+
     def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
+        # Drake hands the update the current discrete state to modify in place.
+        self.step(self.arm_desired_state_input.Eval(context),
+                  self.base_twist_input.Eval(context), self.state_input.Eval(context),
+                  discrete_state.get_mutable_vector(self._command_index).get_mutable_value(),
+                  discrete_state.get_mutable_vector(self._status_index).get_mutable_value())
+
+    def step(self, arm: np.ndarray, twist: np.ndarray, x: np.ndarray, command: np.ndarray,
+             status: np.ndarray) -> None:
+        """One guard tick on the ``command`` / ``status`` state vectors, in place."""
+        cache = self._cache
+        if self.fast_path and cache.enabled:
+            measured = self._cache_measured
+            outcome = _guard_tick_fast(arm, twist, x, command, status, command, status,
+                                       self._joint_reach, self._params, cache.d_ref,
+                                       cache.q_ref, cache._levers, self._q_a, cache._mask,
+                                       measured.d_ref, measured.q_ref, self._q_b)
+            if outcome != _TICK_SLOW:
+                if outcome == _TICK_PASS:
+                    cache.skipped += 1
+                return
+        self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
+
+    def _tick(self, arm, twist, x, command, status, out) -> None:
+        """The tick in Python (the reference of :func:`_guard_tick_fast`; queries)."""
         c, dt = self.config, self._dt
-        command = context.get_discrete_state(self._command_index).value().copy()
-        status = context.get_discrete_state(self._status_index).value().copy()
-        arm = np.asarray(self.arm_desired_state_input.Eval(context))
-        twist = np.asarray(self.base_twist_input.Eval(context))
-        x = np.asarray(self.state_input.Eval(context))
+        arm, twist, x = np.asarray(arm), np.asarray(twist), np.asarray(x)
         if not (np.isfinite(arm).all() and np.isfinite(twist).all() and np.isfinite(x).all()):
             command[_V] = 0.0
             command[_TWIST] = 0.0
             status[GuardStatus.FAULT_TICKS] += 1
-            self._store(discrete_state, command, status)
+            self._store(out, command, status)
             return
         q_c, v_c = arm[:NUM_ARM_JOINTS], arm[NUM_ARM_JOINTS:]
         q_robot = x[:NUM_ROBOT_DOFS]
@@ -815,7 +1310,7 @@ class SelfCollisionGuard(LeafSystem):
         status[GuardStatus.HELD_TICKS] += s == 0.0
         status[GuardStatus.LOWEST_DISTANCE] = min(status[GuardStatus.LOWEST_DISTANCE], d_s)
         status[GuardStatus.THRESHOLD] = threshold
-        self._store(discrete_state, command, status)
+        self._store(out, command, status)
 
     def scale(self, q_robot: np.ndarray, q_p: np.ndarray, step: np.ndarray
               ) -> tuple[float, float, float]:
@@ -846,7 +1341,8 @@ class SelfCollisionGuard(LeafSystem):
             key = (which, s)
             if key not in memo:
                 start = q_p if which == "a" else q_m
-                memo[key] = self.distance(q_robot, start + (s * gain) * step, max_distance)
+                memo[key] = self.distance(q_robot, start + (s * gain) * step, max_distance,
+                                          measured=which == "b")
             return memo[key]
 
         d_a1 = d("a", 1.0, first_range)
@@ -864,10 +1360,11 @@ class SelfCollisionGuard(LeafSystem):
         s = largest_safe_scale(is_safe, c.bisection_steps)
         return s, min(d("a", s), d("b", s)), min(threshold_a, threshold_b)
 
-    def _store(self, discrete_state: DiscreteValues, command: np.ndarray,
+    @staticmethod
+    def _store(out: tuple[np.ndarray, np.ndarray], command: np.ndarray,
                status: np.ndarray) -> None:
-        discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
+        out[0][:] = command
+        out[1][:] = status
 
 
 def make_self_collision_model(model_file: str | Path | None,

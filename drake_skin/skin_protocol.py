@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drake_skin.jit import kernel
+
 __all__ = [
     "CLASSIC_FRAME_BITS",
     "WORST_CASE_FRAME_BITS",
@@ -41,6 +43,8 @@ __all__ = [
     "TransmitConfig",
     "bus_load",
     "frame_bits",
+    "transmit_due",
+    "transmit_step",
     "worst_case_bus_load",
 ]
 
@@ -104,6 +108,47 @@ def worst_case_bus_load(num_segments: int, config: TransmitConfig | None = None,
     return bus_load(num_segments / config.min_interval, bitrate, bits_per_frame)
 
 
+@kernel
+def transmit_step(t: float, pressed: np.ndarray, last_sent: np.ndarray, counter: np.ndarray,
+                  idle: np.ndarray, sent_count: np.ndarray, min_interval: float,
+                  keepalive_period: float, out: np.ndarray) -> int:
+    """The transmit rule at ``t`` for all segments, in place: returns how many send.
+
+    ``pressed`` (N,) bool; ``last_sent`` (N,) float64 (time of each segment's last
+    frame), ``counter`` (N,) int64, ``idle`` (N,) bool (the last frame's flag) and
+    ``sent_count`` (N,) int64 are updated for the segments that send; their
+    indices (ascending) are written to ``out[:k]`` (``out`` (N,) int64).  A
+    segment sends when at least ``min_interval`` has passed since its last frame
+    and it is pressed, or its state differs from its last frame's, or a
+    keep-alive is due (``keepalive_period``); both intervals with the slack
+    ``_TIME_EPS``.
+    """
+    k = 0
+    for i in range(pressed.shape[0]):
+        since = t - last_sent[i]
+        if since >= min_interval - _TIME_EPS and (
+                pressed[i] or pressed[i] == idle[i] or since >= keepalive_period - _TIME_EPS):
+            last_sent[i] = t
+            counter[i] = (counter[i] + 1) % 16
+            idle[i] = not pressed[i]
+            sent_count[i] += 1
+            out[k] = i
+            k += 1
+    return k
+
+
+@kernel
+def transmit_due(t: float, pressed: np.ndarray, last_sent: np.ndarray, idle: np.ndarray,
+                 min_interval: float, keepalive_period: float) -> bool:
+    """Whether :func:`transmit_step` at ``t`` would send anything (nothing is changed)."""
+    for i in range(pressed.shape[0]):
+        since = t - last_sent[i]
+        if since >= min_interval - _TIME_EPS and (
+                pressed[i] or pressed[i] == idle[i] or since >= keepalive_period - _TIME_EPS):
+            return True
+    return False
+
+
 class SkinTransmitter:
     """The transmit rule of ``num_segments`` microcontrollers, vectorised.
 
@@ -111,8 +156,13 @@ class SkinTransmitter:
     at time ``t``; afterwards :attr:`counter` and :attr:`idle` hold each
     segment's most recent frame's counter and idle flag (so the frames to send
     are ``counter[idx]``, ``idle[idx]``).  Times must not decrease between
-    calls; :meth:`reset` starts over (power-up).
+    calls; :meth:`reset` starts over (power-up).  The rule itself is the
+    compiled :func:`transmit_step`; :meth:`copy` is cheap (the simulated skin
+    keeps a transmitter in its abstract state, which Drake copies every tick).
     """
+
+    __slots__ = ("_out", "_t", "config", "counter", "idle", "last_sent", "num_segments",
+                 "sent_count")
 
     def __init__(self, num_segments: int, config: TransmitConfig | None = None):
         self.num_segments = int(num_segments)
@@ -124,28 +174,53 @@ class SkinTransmitter:
         """Power-up: nothing sent yet; every segment sends at its first step."""
         n = self.num_segments
         self.last_sent = np.full(n, -np.inf)  # time of each segment's last frame
-        self.counter = np.full(n, 15, np.uint8)  # so the first frame carries 0
+        self.counter = np.full(n, 15, np.int64)  # so the first frame carries 0
         self.idle = np.ones(n, bool)  # idle flag of the last frame
         self.sent_count = np.zeros(n, np.int64)
+        self._out = np.empty(n, np.int64)
         self._t = -np.inf
 
-    def step(self, t: float, pressed: np.ndarray) -> np.ndarray:
-        """Indices (ascending) of the segments that send at ``t``."""
-        pressed = np.asarray(pressed, bool)
+    def copy(self) -> "SkinTransmitter":
+        """An independent copy (the arrays copied, the config shared)."""
+        new = SkinTransmitter.__new__(SkinTransmitter)
+        new.num_segments, new.config, new._t = self.num_segments, self.config, self._t
+        new.last_sent, new.counter = self.last_sent.copy(), self.counter.copy()
+        new.idle, new.sent_count = self.idle.copy(), self.sent_count.copy()
+        new._out = np.empty(self.num_segments, np.int64)
+        return new
+
+    def __copy__(self) -> "SkinTransmitter":
+        return self.copy()
+
+    def __deepcopy__(self, memo) -> "SkinTransmitter":
+        return self.copy()
+
+    def _checked(self, pressed) -> np.ndarray:
+        if not (isinstance(pressed, np.ndarray) and pressed.dtype == np.bool_):
+            pressed = np.asarray(pressed, bool)
         if pressed.shape != (self.num_segments,):
             raise ValueError(f"pressed must have shape ({self.num_segments},), "
                              f"got {pressed.shape}")
+        return pressed
+
+    def due(self, t: float, pressed: np.ndarray) -> bool:
+        """Whether :meth:`step` at ``t`` would send a frame; changes nothing.
+
+        (The simulated skin copies its transmitter only on the ticks that send.)
+        """
+        pressed = self._checked(pressed)
+        cfg = self.config
+        return bool(transmit_due(float(t), pressed, self.last_sent, self.idle,
+                                 float(cfg.min_interval), float(cfg.keepalive_period)))
+
+    def step(self, t: float, pressed: np.ndarray) -> np.ndarray:
+        """Indices (ascending) of the segments that send at ``t``."""
+        pressed = self._checked(pressed)
         if t < self._t:
             raise ValueError(f"time went backwards ({t} < {self._t}); call reset()")
         self._t = t
-        since = t - self.last_sent
-        may_send = since >= self.config.min_interval - _TIME_EPS
-        keepalive_due = since >= self.config.keepalive_period - _TIME_EPS
-        changed = pressed == self.idle  # pressed now but last frame idle, or vice versa
-        send = may_send & (pressed | changed | keepalive_due)
-        idx = np.flatnonzero(send)
-        self.last_sent[idx] = t
-        self.counter[idx] = (self.counter[idx] + 1) % 16
-        self.idle[idx] = ~pressed[idx]
-        self.sent_count[idx] += 1
-        return idx
+        cfg = self.config
+        k = transmit_step(float(t), pressed, self.last_sent, self.counter, self.idle,
+                          self.sent_count, float(cfg.min_interval),
+                          float(cfg.keepalive_period), self._out)
+        return self._out[:k].copy()

@@ -29,8 +29,14 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
 )
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import TrajectorySource
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Gain,
+    Selector,
+    SelectorParams,
+    TrajectorySource,
+)
 
 from drake_skin import robot_model
 from drake_skin.base_driver import UnicycleBaseDriver
@@ -54,7 +60,7 @@ from drake_skin.sim_skin import SimulatedSkin
 from drake_skin.skin_layout import SkinLayout, load_skin_layout, validate_against_plant
 
 
-class ActuatorCommandMux(LeafSystem):
+class ActuatorCommandMux(Diagram):
     """Packs base, arm and gripper set-points into the plant's desired-state port.
 
     .. code-block:: text
@@ -65,7 +71,10 @@ class ActuatorCommandMux(LeafSystem):
 
     The output is ordered by increasing JointActuatorIndex, as the plant wants.
     The gripper gap g becomes the left finger's set-point g / 2 (the right one
-    follows through the coupler constraint).
+    follows through the coupler constraint), with desired velocity 0.
+
+    Built from Drake primitives (a Gain of 1/2 on the gap, a zero source and a
+    Selector that picks each output element), so it costs no Python per tick.
     """
 
     def __init__(self, actuated_joint_names: list[str]):
@@ -79,18 +88,30 @@ class ActuatorCommandMux(LeafSystem):
                               item="robot model", field="actuators") from None
         self._q_index = index
         self._v_index = index + len(stacked)
-        self.base_input = self.DeclareVectorInputPort("base.desired_state", 6)
-        self.arm_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE, 16)
-        self.gripper_input = self.DeclareVectorInputPort(PORT_GRIPPER_COMMAND, 1)
-        self.output = self.DeclareVectorOutputPort(
-            "plant.desired_state", 2 * len(index), self._calc_output)
-
-    def _calc_output(self, context, output: BasicVector):
-        base = self.base_input.Eval(context)
-        arm = self.arm_input.Eval(context)
-        gap = self.gripper_input.Eval(context)[0]
-        stacked = np.concatenate([base[:3], arm[:8], [0.5 * gap], base[3:], arm[8:], [0.0]])
-        output.SetFromVector(np.concatenate([stacked[self._q_index], stacked[self._v_index]]))
+        builder = DiagramBuilder()
+        params = SelectorParams()
+        params.inputs = [SelectorParams.InputPortParams(name=name, size=size) for name, size in
+                         (("base", 6), ("arm", 16), ("half_gap", 1), ("zero", 1))]
+        # Where each element of the stacked vector comes from: (input port, offset).
+        source = ([(0, k) for k in range(3)] + [(1, k) for k in range(8)] + [(2, 0)]
+                  + [(0, 3 + k) for k in range(3)] + [(1, 8 + k) for k in range(8)] + [(3, 0)])
+        params.outputs = [SelectorParams.OutputPortParams(name="y0", selections=[
+            SelectorParams.OutputSelection(input_port_index=source[k][0],
+                                           input_offset=source[k][1])
+            for k in (*self._q_index, *self._v_index)])]
+        selector = builder.AddNamedSystem("selector", Selector(params))
+        half = builder.AddNamedSystem("half_gap", Gain(0.5, 1))
+        zero = builder.AddNamedSystem("zero", ConstantVectorSource(np.zeros(1)))
+        builder.Connect(half.get_output_port(), selector.get_input_port(2))
+        builder.Connect(zero.get_output_port(), selector.get_input_port(3))
+        inputs = [builder.ExportInput(selector.get_input_port(0), "base.desired_state"),
+                  builder.ExportInput(selector.get_input_port(1), PORT_ARM_DESIRED_STATE),
+                  builder.ExportInput(half.get_input_port(), PORT_GRIPPER_COMMAND)]
+        output = builder.ExportOutput(selector.get_output_port(0), "plant.desired_state")
+        builder.BuildInto(self)
+        self.base_input, self.arm_input, self.gripper_input = (
+            self.get_input_port(i) for i in inputs)
+        self.output = self.get_output_port(output)
 
 
 def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:

@@ -32,9 +32,10 @@ from enum import IntEnum
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem, ValueProducer
+from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from drake_skin.errors import ConfigError
+from drake_skin.jit import kernel
 from drake_skin.signals import (
     PORT_LINK_WRENCHES,
     PORT_SKIN_CONTACTS,
@@ -255,16 +256,109 @@ def shift_wrench(wrench: np.ndarray, p_from: np.ndarray, p_to: np.ndarray) -> np
     return np.concatenate([moment, force], axis=-1)
 
 
+@kernel
+def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
+                           segment_link, next_latch, forces, mask, link_point, link_wrench,
+                           link_active):
+    """One tick of the whole aggregator, allocation-free, over N segments and L links.
+
+    The compiled form of :func:`usable_segments`, :func:`pull_latch_step`,
+    :func:`motion_forces` and :func:`aggregate_link_wrenches` (which stay the
+    reference): ``modes`` (N,) float (rounded; non-finite counts as Off),
+    ``latch`` (2N,) the stored ``[phase; touching_prev]``, ``laws`` (4, N) the rows
+    ``[g_push, g_pull, p_ref, p_min]``, ``segment_link`` (N,) each segment's link
+    row.  Writes ``next_latch`` (2N,), ``forces`` (N, 3), ``mask`` (N,) and the
+    per-link ``link_point`` (L, 3), ``link_wrench`` (L, 6) ``[M; F]`` about the
+    control point and ``link_active`` (L,).  Returns the number of contributing
+    segments.
+    """
+    n = pressure.shape[0]
+    link_point[:] = 0.0
+    link_wrench[:] = 0.0  # first [c x F, F] sums, then [M; F] about p
+    link_active[:] = False
+    count = np.zeros(link_point.shape[0])
+    contributing = 0
+    for i in range(n):
+        m = modes[i]
+        mode = np.rint(m) if np.isfinite(m) else 0.0
+        p = pressure[i]
+        c0, c1, c2 = point[i, 0], point[i, 1], point[i, 2]
+        n0, n1, n2 = normal[i, 0], normal[i, 1], normal[i, 2]
+        touching = (active[i] and not stale[i] and not fault[i] and np.isfinite(p)
+                    and np.isfinite(c0) and np.isfinite(c1) and np.isfinite(c2)
+                    and np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2))
+        # The Pull latch (pull_latch_step).
+        in_contact = touching and p > laws[3, i]
+        phase = latch[i]
+        keep = mode == 2.0 and touching
+        armed = keep and (phase == 1.0 or not latch[n + i] > 0.5)
+        engaged = keep and in_contact and (phase == 2.0 or armed)
+        next_latch[i] = 2.0 if engaged else (1.0 if armed and not in_contact else 0.0)
+        next_latch[n + i] = 1.0 if touching else 0.0
+        # The force law (motion_forces).
+        scale = 0.0
+        contributes = False
+        if touching and mode == 1.0:
+            scale = -laws[0, i] * p
+            contributes = True
+        elif engaged:
+            scale = laws[1, i] * (laws[2, i] - p)
+            contributes = True
+        forces[i, 0], forces[i, 1], forces[i, 2] = scale * n0, scale * n1, scale * n2
+        mask[i] = contributes
+        if not contributes:
+            continue
+        contributing += 1
+        f0, f1, f2 = forces[i, 0], forces[i, 1], forces[i, 2]
+        k = segment_link[i]
+        count[k] += 1.0
+        link_point[k, 0] += c0
+        link_point[k, 1] += c1
+        link_point[k, 2] += c2
+        link_wrench[k, 0] += c1 * f2 - c2 * f1
+        link_wrench[k, 1] += c2 * f0 - c0 * f2
+        link_wrench[k, 2] += c0 * f1 - c1 * f0
+        link_wrench[k, 3] += f0
+        link_wrench[k, 4] += f1
+        link_wrench[k, 5] += f2
+    for k in range(link_point.shape[0]):  # sum (c - p) x F = sum c x F - p x sum F
+        if count[k] == 0.0:
+            continue
+        link_active[k] = True
+        p0 = link_point[k, 0] / count[k]
+        p1 = link_point[k, 1] / count[k]
+        p2 = link_point[k, 2] / count[k]
+        link_point[k, 0], link_point[k, 1], link_point[k, 2] = p0, p1, p2
+        f0, f1, f2 = link_wrench[k, 3], link_wrench[k, 4], link_wrench[k, 5]
+        link_wrench[k, 0] -= p1 * f2 - p2 * f1
+        link_wrench[k, 1] -= p2 * f0 - p0 * f2
+        link_wrench[k, 2] -= p0 * f1 - p1 * f0
+    return contributing
+
+
+@kernel
+def pull_latch_kernel(active, stale, fault, point, normal, pressure, modes, latch, p_min):
+    """The latch part of :func:`aggregator_tick_kernel` alone, in place on ``latch``
+    (2N,) ``[phase; touching_prev]``: what the periodic update stores."""
+    n = pressure.shape[0]
+    for i in range(n):
+        m = modes[i]
+        mode = np.rint(m) if np.isfinite(m) else 0.0
+        p = pressure[i]
+        touching = (active[i] and not stale[i] and not fault[i] and np.isfinite(p)
+                    and np.isfinite(point[i, 0]) and np.isfinite(point[i, 1])
+                    and np.isfinite(point[i, 2]) and np.isfinite(normal[i, 0])
+                    and np.isfinite(normal[i, 1]) and np.isfinite(normal[i, 2]))
+        in_contact = touching and p > p_min[i]
+        phase = latch[i]
+        keep = mode == 2.0 and touching
+        armed = keep and (phase == 1.0 or not latch[n + i] > 0.5)
+        engaged = keep and in_contact and (phase == 2.0 or armed)
+        latch[i] = 2.0 if engaged else (1.0 if armed and not in_contact else 0.0)
+        latch[n + i] = 1.0 if touching else 0.0
+
+
 # --------------------------------------------------------------------------- system
-
-
-@dataclass
-class _TickValues:
-    """Per-tick intermediate results shared by the output and the latch update."""
-
-    latch: np.ndarray  # (2N,) the next latch state [phase; touching]
-    forces: np.ndarray  # (N, 3) motion forces
-    mask: np.ndarray  # (N,) contributing segments
 
 
 class LinkWrenchAggregator(LeafSystem):
@@ -286,8 +380,11 @@ class LinkWrenchAggregator(LeafSystem):
     State: the Pull latch, discrete ``[phase (N); touching_prev (N)]``, advanced by
     a periodic discrete update every ``period`` seconds.  The output applies the
     same latch step to the current inputs without storing it (the step is
-    idempotent), so it is consistent with the inputs it is computed from; one
-    cache entry computes the step and the forces once per tick for both.
+    idempotent), so it is consistent with the inputs it is computed from.  Each
+    is one compiled kernel (:func:`aggregator_tick_kernel` for the output,
+    :func:`pull_latch_kernel` in place for the update; the numpy functions above
+    are their tested reference): two Python callbacks per tick, where a shared
+    cache entry would add a third.
     """
 
     def __init__(self, layout: SkinLayout, config: ForceLawConfig | None = None, *,
@@ -300,72 +397,58 @@ class LinkWrenchAggregator(LeafSystem):
         self.link_names = layout.link_names
         self.num_segments = n = layout.num_segments
         self._incidence = link_incidence(layout.links, self.link_names)
-        self._silent = np.zeros(n, np.int64)  # every Pull latch silent
-        self._silent.setflags(write=False)
+        self._segment_link = np.ascontiguousarray(np.argmax(self._incidence, axis=0),
+                                                  dtype=np.int64)
+        self._law_rows = np.ascontiguousarray(
+            [self.laws.g_push, self.laws.g_pull, self.laws.p_ref, self.laws.p_min], float)
 
         self.contacts_input = self.DeclareAbstractInputPort(
             PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
         self.modes_input = self.DeclareVectorInputPort(PORT_SKIN_MODES, n)
         self._latch_index = self.DeclareDiscreteState(2 * n)
-        prerequisites = {self.all_input_ports_ticket(),
-                         self.discrete_state_ticket(self._latch_index)}
-        self._tick_cache = self.DeclareCacheEntry(
-            "force laws and Pull latch step",
-            ValueProducer(allocate=lambda: AbstractValue.Make(
-                _TickValues(np.zeros(2 * n), np.zeros((n, 3)), np.zeros(n, bool))),
-                calc=self._calc_tick_values),
-            prerequisites_of_calc=prerequisites)
+        # Work arrays for the kernel's results a callback does not keep (reused).
+        self._scratch_latch = np.zeros(2 * n)
+        self._scratch_forces = np.zeros((n, 3))
+        self._scratch_mask = np.zeros(n, bool)
         self.link_wrenches_output = self.DeclareAbstractOutputPort(
             PORT_LINK_WRENCHES,
             lambda: AbstractValue.Make(LinkWrenches.zeros(self.link_names)),
             self._calc_link_wrenches,
-            prerequisites_of_calc={self._tick_cache.ticket()})
+            prerequisites_of_calc={self.all_input_ports_ticket(),
+                                   self.discrete_state_ticket(self._latch_index)})
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_tick)
 
-    def _calc_tick_values(self, context: Context, value: AbstractValue) -> None:
-        n = self.num_segments
-        contacts: SkinContacts = self.contacts_input.Eval(context)
-        modes = np.asarray(self.modes_input.Eval(context))
-        modes = (np.rint(modes) if _all_finite(modes)
-                 else np.where(np.isfinite(modes), np.rint(modes), _OFF))
-        latch = context.get_discrete_state(self._latch_index).value()
-        touching = usable_segments(contacts)
-        is_pull = modes == _PULL
-        if np.count_nonzero(is_pull) or np.count_nonzero(latch[:n]):
-            in_contact = touching & (contacts.pressure > self.laws.p_min)
-            phase = pull_latch_step(latch[:n], latch[n:] > 0.5, touching, in_contact, is_pull)
-        else:  # no Pull segment and every latch silent: the step keeps them silent
-            phase = self._silent
-        forces, mask = motion_forces(contacts.pressure, contacts.normal, modes, touching,
-                                     phase == _ENGAGED, self.laws)
-        next_latch = np.empty(2 * n)
-        next_latch[:n] = phase
-        next_latch[n:] = touching
-        value.set_value(_TickValues(next_latch, forces, mask))
-
     def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
-        tick: _TickValues = self._tick_cache.Eval(context)
-        discrete_state.get_mutable_vector(self._latch_index).SetFromVector(tick.latch)
+        # discrete_state starts as a copy of the current state: advanced in place.
+        self.advance_latch(self.contacts_input.Eval(context), self.modes_input.Eval(context),
+                           discrete_state.get_mutable_value(self._latch_index))
 
     def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
-        tick: _TickValues = self._tick_cache.Eval(context)
-        value: LinkWrenches = output.get_mutable_value()
-        if not np.count_nonzero(tick.mask):  # nothing contributes: all zero
-            value.point.fill(0.0)
-            value.wrench.fill(0.0)
-            value.active.fill(False)
-            return
-        contacts: SkinContacts = self.contacts_input.Eval(context)
-        p, wrench, active = aggregate_link_wrenches(self._incidence, contacts.point,
-                                                    tick.forces, tick.mask)
-        value.point[:] = p
-        value.wrench[:] = wrench
-        value.active[:] = active
+        self.link_wrenches(self.contacts_input.Eval(context), self.modes_input.Eval(context),
+                           context.get_discrete_state().get_value(self._latch_index),
+                           output.get_mutable_value())
+
+    def advance_latch(self, contacts: SkinContacts, modes: np.ndarray,
+                      latch: np.ndarray) -> None:
+        """One tick of the Pull latch ``[phase (N); touching_prev (N)]``, in place."""
+        pull_latch_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
+                          contacts.normal, contacts.pressure, modes, latch, self.laws.p_min)
+
+    def link_wrenches(self, contacts: SkinContacts, modes: np.ndarray, latch: np.ndarray,
+                      links: LinkWrenches) -> None:
+        """Writes the per-link wrenches of these contacts, modes and latch into ``links``
+        (the output calculation without a context; ``latch`` is not changed)."""
+        aggregator_tick_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
+                               contacts.normal, contacts.pressure, modes, latch,
+                               self._law_rows, self._segment_link, self._scratch_latch,
+                               self._scratch_forces, self._scratch_mask, links.point,
+                               links.wrench, links.active)
 
 
 __all__ = [
     "PORT_LINK_WRENCHES", "PORT_SKIN_CONTACTS", "PORT_SKIN_MODES", "ForceLawArrays",
     "ForceLawConfig", "ForceLawOverride", "LinkWrenchAggregator", "PullPhase",
-    "aggregate_link_wrenches", "cross3", "link_incidence", "motion_forces", "pull_latch_step",
-    "resolve_force_laws", "shift_wrench", "usable_segments",
+    "aggregate_link_wrenches", "aggregator_tick_kernel", "cross3", "link_incidence",
+    "motion_forces", "pull_latch_kernel", "pull_latch_step", "resolve_force_laws",
+    "shift_wrench", "usable_segments",
 ]

@@ -15,6 +15,7 @@ from drake_skin.alphabet import (
     TapRecognizer,
     compile_alphabet,
     load_alphabet,
+    usable_equals,
 )
 from drake_skin.errors import ConfigError
 from drake_skin.signals import Mode
@@ -485,3 +486,27 @@ def test_a_second_press_on_a_link_being_guided_is_motion_at_once():
     assert recognizer.motion_mask.tolist() == [True, True, False]
     run(0.41, 0.42, [1, 1, 1])  # a press on another link is held back as usual
     assert not recognizer.motion_mask[2]
+
+
+@settings(max_examples=200)
+@given(st.lists(st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans()),
+                min_size=0, max_size=50))
+def test_usable_equals_matches_numpy(rows):
+    active, stale, fault, mask = (np.array([r[k] for r in rows], bool).reshape(-1)
+                                  for k in range(4))
+    assert usable_equals(active, stale, fault, mask) == np.array_equal(
+        active & ~stale & ~fault, mask)
+    assert not usable_equals(active, stale, fault, np.ones(len(rows) + 1, bool))
+
+
+def test_steady_with_is_true_exactly_when_an_update_only_takes_the_time():
+    recognizer = TapRecognizer(AlphabetConfig(), ["a", "a", "b", "b", "pad_l", "pad_r"])
+    active, quiet = np.array([1, 0, 1, 0, 0, 0], bool), np.zeros(6, bool)
+    assert not recognizer.steady_with(active, quiet, quiet)  # never updated
+    for k in range(400):  # past the pulse length: both presses sustained
+        recognizer.update(k * 1e-3, active)
+    assert recognizer.steady_with(active, quiet, quiet)
+    assert not recognizer.steady_with(~active, quiet, quiet)
+    stale = np.array([1, 0, 0, 0, 0, 0], bool)
+    assert not recognizer.steady_with(active, stale, quiet)
+    assert recognizer.steady_with(active | stale, quiet, quiet)

@@ -438,3 +438,87 @@ def test_huge_but_finite_inputs_are_no_fault():
     tau[3] = -np.inf
     out = h.tick(tau)
     assert out["status"][Status.FAULT_BITS] == FaultBit.TORQUE
+
+
+# --------------------------------------------------------------------------- the compiled tick
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(limits=limit_strategy,
+       v_des=arrays(float, N, elements=st.one_of(st.floats(-20.0, 20.0),
+                                                 st.sampled_from([0.0, 1e308, -1e308]))),
+       v_prev=arrays(float, N, elements=st.floats(-5.0, 5.0)),
+       start=arrays(float, N, elements=st.floats(-0.1, 1.1)),
+       margin=st.sampled_from([0.0, 0.02, 0.1]), dt=st.sampled_from([1e-3, 1e-2, 5e-2]),
+       infinite=st.booleans())
+def test_arm_step_kernel_equals_arm_velocity_step(limits, v_des, v_prev, start, margin, dt,
+                                                  infinite):
+    from drake_skin.controller import arm_velocity_step_kernel
+
+    q_min, q_max, v_max, a_max = (np.array(a) for a in limits)
+    q_d = q_min + start * (q_max - q_min)
+    if infinite:  # a continuous joint
+        q_min[0], q_max[0] = -np.inf, np.inf
+    arm = ArmLimits(q_min, q_max, v_max, a_max)
+    v, q_next, flags = arm_velocity_step(v_des, v_prev, q_d, arm, margin, dt)
+    v_out, q_out = np.zeros(N), np.zeros(N)
+    bits = arm_velocity_step_kernel(v_des, v_prev, q_d, arm.q_min, arm.q_max, arm.v_max,
+                                    arm.a_max, margin, dt, v_out, q_out)
+    np.testing.assert_array_equal(v_out, v)
+    np.testing.assert_array_equal(q_out, q_next)
+    assert (bool(bits & 1), bool(bits & 2), bool(bits & 4)) == flags
+
+
+@settings(derandomize=True, max_examples=150, deadline=None)
+@given(ticks=st.lists(st.tuples(
+           arrays(float, NUM_ROBOT_DOFS, elements=st.floats(-50.0, 50.0)),
+           arrays(float, N, elements=st.floats(-0.3, 0.3)),
+           st.floats(-np.pi, np.pi),
+           st.sampled_from(["ok"] * 6 + ["nan_tau", "inf_state", "nan_request", "nan_enable",
+                                         "nan_auto", "hold"]),
+           st.floats(-0.05, 0.15),
+           arrays(float, N + 2, elements=st.floats(-2.0, 2.0))), min_size=3, max_size=20),
+       optional=st.tuples(st.booleans(), st.booleans(), st.booleans()),
+       anchored=st.booleans())
+def test_kernel_tick_equals_the_numpy_reference(ticks, optional, anchored):
+    """The system's compiled tick gives the same state as the numpy reference tick
+    (built from the pure functions), bit for bit, for any inputs, faults, hold,
+    connected or unconnected optional inputs, and an unanchored start."""
+    config = ControllerConfig(arm_gain=[2.0], base_k_lateral=0.3)
+    system = ReactiveController(uniform_limits(q=1.5), config)
+    context = system.CreateDefaultContext()
+    with_request, with_enable, with_auto = optional
+    system.joint_torques_input.FixValue(context, np.zeros(NUM_ROBOT_DOFS))
+    system.state_input.FixValue(context, np.zeros(2 * NUM_ROBOT_DOFS))
+    if anchored:
+        system.ExecuteInitializationEvents(context)
+    for tau, offset, yaw, kind, request, auto in ticks:
+        x = np.zeros(2 * NUM_ROBOT_DOFS)
+        x[ARM_SLICE] = context.get_discrete_state(0).value()[:N] + offset
+        x[2] = yaw
+        tau, auto = tau.copy(), auto.copy()
+        enable = 0.0 if kind == "hold" else 1.0
+        if kind == "nan_tau":
+            tau[4] = np.nan
+        elif kind == "inf_state":
+            x[NUM_ROBOT_DOFS + 1] = np.inf
+        elif kind == "nan_request":
+            request = np.nan
+        elif kind == "nan_enable":
+            enable = np.nan
+        elif kind == "nan_auto":
+            auto[9] = np.nan
+        system.joint_torques_input.FixValue(context, tau)
+        system.state_input.FixValue(context, x)
+        if with_request:
+            system.gripper_request_input.FixValue(context, [request])
+        if with_enable:
+            system.enable_input.FixValue(context, [enable])
+        if with_auto:
+            system.autonomy_input.FixValue(context, auto)
+        got = system.EvalUniquePeriodicDiscreteUpdate(context)
+        want = context.get_discrete_state().Clone()
+        system._on_tick_reference(context, want)
+        for group in range(got.num_groups()):
+            np.testing.assert_array_equal(got.get_value(group), want.get_value(group))
+        context.get_mutable_discrete_state().SetFrom(got)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_skin.jacobian_torque import JacobianTransposeTorque, torque_from_wrenches
@@ -311,3 +311,71 @@ def test_kept_jacobians_never_go_stale(chain):
         np.testing.assert_array_equal(got, want)
         if not active.any():
             np.testing.assert_array_equal(got, 0.0)
+
+
+def _drake_jacobians(plant, robot, names, q) -> np.ndarray:
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, robot, q)
+    columns = plant.GetVelocitiesFromArray(
+        robot, np.arange(plant.num_velocities(), dtype=float)).astype(int)
+    stack = []
+    for name in names:
+        frame = plant.GetBodyByName(name, robot).body_frame()
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame,
+                                              np.zeros(3), plant.world_frame(), frame)
+        stack.append(J[:, columns])
+    return np.array(stack)
+
+
+@pytest.mark.skipif(not ROBOT_SDF.exists(), reason="the robot model is not generated yet")
+@pytest.mark.parametrize("couple_fingers", [False, True])
+def test_own_kinematics_match_drake_jacobians_on_the_robot(couple_fingers):
+    """The kernel's J_B(Bo) (expressed in B, kV) equals CalcJacobianSpatialVelocity's
+    for every body of models/sdf/robot.sdf at random q."""
+    from drake_skin.jacobian_torque import kinematic_tree, tree_jacobians, tree_torque
+    from drake_skin.robot_model import add_robot
+
+    plant = MultibodyPlant(time_step=1e-3 if couple_fingers else 0.0)
+    if couple_fingers:
+        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+    robot = add_robot(plant, couple_fingers=couple_fingers)
+    plant.Finalize()
+    names = [plant.get_body(i).name() for i in plant.GetBodyIndices(robot)]
+    tree = kinematic_tree(plant, robot, names)
+    assert tree is not None
+    rng = np.random.default_rng(11)
+    for _ in range(25):
+        q = rng.uniform(-3.0, 3.0, plant.num_positions(robot))
+        want = _drake_jacobians(plant, robot, names, q)
+        np.testing.assert_allclose(tree_jacobians(tree, q), want, rtol=0, atol=1e-10)
+        wrench = rng.normal(size=(len(names), 6))
+        hit = rng.random(len(names)) < 0.7
+        np.testing.assert_allclose(tree_torque(tree, q, wrench, hit),
+                                   torque_from_wrenches(want[hit], wrench[hit]), atol=1e-10)
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(q=arrays(float, 3, elements=st.floats(-3.0, 3.0)))
+def test_own_kinematics_match_drake_jacobians_on_the_chain(chain, q):
+    from drake_skin.jacobian_torque import kinematic_tree, tree_jacobians
+
+    plant, robot = chain
+    tree = kinematic_tree(plant, robot, ("base",) + CHAIN_LINKS)
+    np.testing.assert_allclose(tree_jacobians(tree, q),
+                               _drake_jacobians(plant, robot, ("base",) + CHAIN_LINKS, q),
+                               rtol=0, atol=1e-10)
+
+
+def test_a_floating_body_keeps_drakes_jacobians():
+    """A body on a joint the kernel does not model (here a free body) takes Drake's path."""
+    from drake_skin.jacobian_torque import kinematic_tree
+
+    plant = MultibodyPlant(time_step=0.0)
+    (robot,) = Parser(plant).AddModelsFromString(BOX_SDF, "sdf")
+    plant.Finalize()
+    assert kinematic_tree(plant, robot, ("box",)) is None
+    system = JacobianTransposeTorque(plant, robot)
+    q = np.array([1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3])
+    push = LinkWrenches(("box",), np.zeros((1, 3)), np.array([[0.5, 0, 0, 0, 2.0, 0]]))
+    tau = evaluate(system, np.concatenate([q, np.zeros(6)]), push)
+    np.testing.assert_allclose(tau, [0.5, 0, 0, 0, 2.0, 0], atol=1e-12)

@@ -482,3 +482,37 @@ def test_motion_contacts_share_read_only_inputs_and_copy_writable_ones():
     machine.advance(state, 0.502, contacts)
     assert state.motion is not contacts and state.motion.active.tolist() == [
         True, False, False, False, False, False]
+
+
+def test_a_quiet_tick_gives_the_full_update_s_result():
+    # All pressed past the hold-back: the machine's quiet path (no recognizer
+    # update) gives what the full path gives.
+    layout = make_layout()
+    machine = ModeMachine(layout)
+    presses = [(seg, 0.0, 10.0) for seg in IDS]
+    state = machine.initial_state()
+    for k in range(400):
+        machine.advance(state, k * DT, contacts_at(k * DT, presses, layout))
+    contacts = contacts_at(0.4, presses, layout)
+    assert machine.quiet(state, 0.4, contacts)
+    fast = machine.step(state, 0.4, contacts)
+    full = state.copy()
+    full.passed = None  # not quiet: the full path
+    machine.advance(full, 0.4, contacts)
+    assert fast.passed.tolist() == full.passed.tolist() and fast.all_passed == full.all_passed
+    for name, array in fast.motion.__dict__.items():
+        np.testing.assert_array_equal(array, getattr(full.motion, name))
+    assert fast.events == full.events and fast.modes.tolist() == full.modes.tolist()
+    # A press released, a command, or a phase start is not quiet.
+    assert not machine.quiet(state, 0.4, contacts_at(0.4, presses[1:], layout))
+    assert not machine.quiet(state, 0.4, contacts, [SetMode(Mode.PULL, segments="all")])
+
+
+def test_the_outputs_follow_the_state_through_discrete_mirrors():
+    diagram, manager, simulator = build(taps([12, 12], gap=0.6))  # long break: PULL
+    simulator.AdvanceTo(2.0)
+    context = manager.GetMyContextFromRoot(simulator.get_context())
+    state = manager.mode_state(context)
+    assert manager.modes_output.Eval(context).tolist() == state.modes.astype(float).tolist()
+    assert manager.phase_output.Eval(context).tolist() == [float(state.phase)]
+    assert manager.motion_output.Eval(context) == ""

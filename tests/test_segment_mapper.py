@@ -401,7 +401,8 @@ def test_configuration_errors():
 
 
 def _general_only(m: SegmentMapper) -> SegmentMapper:
-    """The same mapper with the batch-of-good-frames path switched off."""
+    """The same mapper with the compiled tick and the batch-of-good-frames path switched off."""
+    m._update_compiled = lambda *args: None
     m._ingest_good = lambda *args: None
     return m
 
@@ -446,3 +447,94 @@ def test_contacts_are_shared_read_only_with_the_output(mapper):
     t = mapper.update(s, [frame(mapper, 0, 3.0, 2.5, 1.0, 1)], 0.002)
     assert s.contacts.lam_alpha[0][0] == pytest.approx(0.5, abs=1e-3)
     assert t.contacts.lam_alpha[0][0] > s.contacts.lam_alpha[0][0]
+
+
+def _numpy_only(m: SegmentMapper) -> SegmentMapper:
+    """The general path with the numpy references (QuadInverse.locate, ContactGeometry)
+    instead of the compiled kernels: the reference of the compiled tick."""
+    m = _general_only(m)
+    m._inverse.locate_compiled = m._inverse.locate
+    m._geometry.compiled = m._geometry.__call__
+    return m
+
+
+def _assert_close_states(a, b, atol=1e-12):
+    for x, y in zip(a, b, strict=True):
+        for f in fields(SkinContacts):
+            gx, gy = getattr(x.contacts, f.name), getattr(y.contacts, f.name)
+            assert gx.dtype == gy.dtype and gx.shape == gy.shape, f.name
+            if gx.dtype == bool or f.name == "stamp":
+                assert np.array_equal(gx, gy), f.name
+            else:
+                np.testing.assert_allclose(gx, gy, rtol=0, atol=atol, err_msg=f.name)
+        assert np.array_equal(x.diagnostics.counts, y.diagnostics.counts)
+        assert np.array_equal(x.last_counter, y.last_counter)
+        assert (x.diagnostics.frames, x.diagnostics.readings) == (y.diagnostics.frames,
+                                                                   y.diagnostics.readings)
+
+
+def test_the_compiled_tick_equals_the_numpy_reference(mapper):
+    """Moving readings on every patch (flat, trapezoid, bulged, skew), idle keep-alives,
+    releases below the thresholds, clamped edge readings, silences: the compiled tick
+    gives the numbers of the numpy reference path (and counts nothing)."""
+    rng = np.random.default_rng(5)
+    ticks = {}
+    counters = [0, 0, 0, 0]
+    for k in range(300):
+        # Segment 3 is silent for 40 ms (not yet stale); the others come in any order.
+        order = [0, 1, 2] if 100 <= k < 140 else list(rng.permutation(4))
+        frames = []
+        for i in order:
+            if k % 7 == 3 and i == 1:
+                frames.append(frame(mapper, 1, 2.5, 2.5, 0.0, counters[1], Status.IDLE))
+            else:
+                lam, alpha = rng.uniform(-0.02, 1.02, 2)  # some CLAMPED near the edges
+                u = bilinear(LAYOUT.voltages[i], lam, alpha)
+                up = rng.uniform(0.0, 0.3) if k % 11 == 0 else rng.uniform(0.05, 2.0)
+                frames.append(frame(mapper, int(i), *(code(x) for x in u), code(up),
+                                    counters[i]))
+            counters[i] += 1
+        ticks[k] = frames
+    fast = SegmentMapper(LAYOUT, CONFIG)
+    compiled_ticks = []
+    original = fast._update_compiled
+
+    def counting(*args):
+        new = original(*args)
+        compiled_ticks.append(new is not None)
+        return new
+
+    fast._update_compiled = counting
+    got = run(fast, ticks, 300)
+    want = run(_numpy_only(SegmentMapper(LAYOUT, CONFIG)), ticks, 300)
+    _assert_close_states(got, want)
+    assert np.mean(compiled_ticks) > 0.9  # the test exercises the compiled tick
+    assert got[-1].diagnostics.counts.sum() == 0
+    assert any(s.contacts.active.all() for s in got) and not all(
+        s.contacts.active.all() for s in got)
+
+
+def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
+    """A gap, a saturated bit, a reading outside its quad, a segment going stale (and
+    two frames of one segment): the compiled tick declines and the general path
+    counts (as in the reference)."""
+    s0 = mapper.update(mapper.initial_state(), [frame(mapper, i, 2.5, 2.5, 1.0, 0)
+                                                for i in range(4)], 0.001)
+    cases = [
+        [frame(mapper, 0, 2.5, 2.5, 1.0, 3)],  # gap
+        [frame(mapper, 0, 2.5, 2.5, 1.0, 1, Status.SATURATED)],
+        [frame(mapper, 0, 4.9, 2.5, 1.0, 1)],  # outside its quad
+        [frame(mapper, 0, 2.5, 2.5, 1.0, 1), frame(mapper, 0, 2.7, 2.5, 1.0, 2)],  # twice
+    ]
+    for k, frames in enumerate(cases):
+        assert mapper._update_compiled(s0, frames, 0.002) is None
+        got = mapper.update(s0, frames, 0.002)
+        want = _numpy_only(SegmentMapper(LAYOUT, CONFIG)).update(s0, frames, 0.002)
+        _assert_close_states([got], [want])
+        assert (got.diagnostics.counts.sum() > 0) == (k < 3)  # two frames: nothing to count
+    late = [frame(mapper, 0, 2.5, 2.5, 1.0, 1)]
+    assert mapper._update_compiled(s0, late, 0.3) is None  # 1..3 go stale: counted
+    assert mapper.update(s0, late, 0.3).diagnostics.count(FaultKind.STALE) == 3
+    # A state whose contacts were replaced (not the compiled tick's blocks) still works.
+    other = replace(s0, contacts=s0.contacts.copy())
+    _assert_close_states([mapper.update(other, late, 0.002)], [mapper.update(s0, late, 0.002)])

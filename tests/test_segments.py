@@ -18,10 +18,12 @@ from drake_skin.segments import (
     closed_form_reference,
     contact_forces,
     contact_points,
+    contact_rows,
     corner_jacobians,
     inverse_bilinear,
     locate,
     locate_on_patch,
+    locate_rows,
     quad_is_valid,
 )
 
@@ -492,3 +494,60 @@ def test_contact_geometry_is_contact_points_bit_for_bit(bulged):
                               bulge[sel] if bulged else None)
         for got, ref in zip(geometry(lam, alpha, index=index), want, strict=True):
             np.testing.assert_array_equal(got, ref)
+
+
+# ------------------------------------------------------------------------ the compiled kernels
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(v=quads(), seed=st.integers(0, 2**32 - 1), polish=st.booleans())
+def test_compiled_locate_is_the_reference_bit_for_bit(v, seed, polish):
+    """locate_rows / QuadInverse.locate_compiled == the numpy reference, on random quads
+    of every family and readings inside, near and far outside, beyond the fold, NaN."""
+    rng = np.random.default_rng(seed)
+    quads_ = np.stack([v, _mirror(v), HAND_MADE["trapezoid_F0"], GENERIC,
+                       np.array([[0.0, 0.0], [0.0, 1.0], [2.0, 2.0], [1.0, 0.0]])])
+    index = rng.integers(0, len(quads_), 40)
+    u = bilinear(quads_[index], *rng.uniform(-0.6, 1.6, (2, len(index))))
+    u += rng.normal(0, 0.05, u.shape)
+    u[0] = [-1.0, -1.0] if index[0] == 4 else u[0]  # beyond that quad's fold
+    u[1] = [np.nan, 0.5] if seed % 3 == 0 else u[1]
+    inv = QuadInverse(quads_)
+    want = _reference_locate(quads_[index], u, polish=polish)
+    if polish:
+        for got, ref in zip(inv.locate_compiled(u, index=index), want, strict=True):
+            assert got.dtype == ref.dtype and got.shape == ref.shape
+            np.testing.assert_array_equal(got, ref)
+    lam, alpha, status = np.empty(len(index)), np.empty(len(index)), np.empty(len(index),
+                                                                             np.int64)
+    locate_rows(inv.table, index, u[:, 0].copy(), u[:, 1].copy(), DEFAULT_OUTSIDE_TOL, polish,
+                lam, alpha, status)
+    np.testing.assert_array_equal(lam, want[0])
+    np.testing.assert_array_equal(alpha, want[1])
+    np.testing.assert_array_equal(status, want[2])
+
+
+@settings(derandomize=True, max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), bulged=st.booleans())
+def test_compiled_contact_points_are_the_reference(seed, bulged):
+    """contact_rows / ContactGeometry.compiled == contact_points (1e-15; in practice the
+    same bits) on random patches, flat and curved (arc profile), concave and convex."""
+    rng = np.random.default_rng(seed)
+    n = 9
+    corners = rng.normal(0, 0.05, (n, 4, 3))
+    normals = rng.normal(0, 1, (n, 4, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    bulge = rng.uniform(-0.004, 0.004, (n, 2)) * (np.arange(n) % 3 != 0)[:, None]
+    geometry = ContactGeometry(corners, normals, bulge if bulged else None)
+    index = rng.integers(0, n, 30)
+    lam, alpha = rng.uniform(0, 1, (2, len(index)))
+    lam[:2], alpha[2:4] = (0.0, 1.0), (1.0, 0.0)
+    want = contact_points(corners[index], normals[index], lam, alpha,
+                          bulge[index] if bulged else None)
+    got = geometry.compiled(lam, alpha, index=index)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-15)
+    c, n_hat = np.empty((len(index), 3)), np.empty((len(index), 3))
+    contact_rows(geometry.table, index, lam, alpha, geometry.curved, c, n_hat)
+    np.testing.assert_array_equal(c, got[0])
+    np.testing.assert_array_equal(n_hat, got[1])

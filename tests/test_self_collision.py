@@ -17,10 +17,12 @@ from drake_skin.errors import ConfigError
 from drake_skin.jacobian_torque import JacobianTransposeTorque
 from drake_skin.scenario import load_scenario
 from drake_skin.self_collision import (
+    DISTANCE_RELATIVE_TOLERANCE,
     PORT_SELF_COLLISION_DISTANCE,
     PORT_SELF_COLLISION_STATUS,
     PORT_SELF_COLLISION_WRENCHES,
     GuardStatus,
+    PairDistanceCache,
     RobotCollisionModel,
     SelfCollisionConfig,
     SelfCollisionGuard,
@@ -29,6 +31,7 @@ from drake_skin.self_collision import (
     distance_slack,
     largest_safe_scale,
     link_wrenches_from_point_forces,
+    pair_approach_bound,
     pair_point_forces,
     repulsion_magnitude,
     self_collision_wrenches,
@@ -433,17 +436,25 @@ def test_guard_stops_on_non_finite_input(model):
 # --------------------------------------------------------------------------- diagram
 
 
-def test_controller_ports_with_and_without_self_collision():
-    with_it = build_controller(load_scenario())
+@pytest.mark.parametrize("fused", [False, True])
+def test_controller_ports_with_and_without_self_collision(fused):
+    with_it = build_controller(load_scenario(), fused=fused)
     names = {with_it.get_output_port(i).get_name() for i in range(with_it.num_output_ports())}
     assert {PORT_SELF_COLLISION_WRENCHES, PORT_SELF_COLLISION_DISTANCE,
             PORT_SELF_COLLISION_STATUS} <= names
-    jt = with_it.GetSubsystemByName("jacobian_transpose")
-    assert [p.get_name() for p in jt.wrench_inputs] == ["skin", "self_collision"]
-    without = build_controller(load_scenario(overrides="{self_collision: {enabled: false}}"))
+    without = build_controller(load_scenario(overrides="{self_collision: {enabled: false}}"),
+                               fused=fused)
     names = {without.get_output_port(i).get_name() for i in range(without.num_output_ports())}
     assert not any(n.startswith("self_collision.") for n in names)
-    assert not without.HasSubsystemNamed("self_collision_guard")
+    if fused:
+        stages = with_it.GetSubsystemByName("fused_controller").stages
+        assert stages.repel is not None and stages.guard is not None
+        stages = without.GetSubsystemByName("fused_controller").stages
+        assert stages.repel is None and stages.guard is None
+    else:
+        jt = with_it.GetSubsystemByName("jacobian_transpose")
+        assert [p.get_name() for p in jt.wrench_inputs] == ["skin", "self_collision"]
+        assert not without.HasSubsystemNamed("self_collision_guard")
 
 
 def _closed_loop(overrides: str | None) -> dict:
@@ -512,3 +523,137 @@ def test_closed_loop_repulsion_alone_cushions_but_does_not_hold():
     # The saturated skin push (50 N) beats the 40 N repulsion: it needs the guard,
     # but the cushion keeps the arm well clear of the unprotected 6.0 mm.
     assert 0.01 < result["lowest"] < CONFIG.d_min, result  # measured 13.6 mm
+
+
+# --------------------------------------------------------------------------- Lipschitz bound
+
+_ARM_POSE = st.lists(st.floats(-1.9, 1.9), min_size=8, max_size=8)
+_STEP = st.lists(st.floats(-1.0, 1.0), min_size=13, max_size=13)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arm=_ARM_POSE, finger=st.floats(0.0, 0.05), direction=_STEP,
+       size=st.sampled_from([1e-4, 1e-3, 1e-2, 0.1]))
+def test_pair_levers_bound_every_pair_distance_change(model, arm, finger, direction, size):
+    cache = PairDistanceCache(model)
+    q0 = robot_q(arm, finger)
+    q1 = q0 + size * np.asarray(direction)
+    q1[11:] = np.clip(q1[11:], 0.0, 0.05)
+    query0 = model._query(cache.context, q0)
+    d0 = np.array([query0.ComputeSignedDistancePairClosestPoints(*p).distance
+                   for p in model.geometry_pairs])
+    query1 = model._query(cache.context, q1)
+    d1 = np.array([query1.ComputeSignedDistancePairClosestPoints(*p).distance
+                   for p in model.geometry_pairs])
+    bound = pair_approach_bound(model.pair_levers, np.tile(q0, (len(d0), 1)), q1)
+    # What the cache relies on, with its allowance for Drake's own distance
+    # error: distances trusted up to the reference range, less 2 %.
+    reach = PairDistanceCache.reference_range
+    d0, d1 = np.minimum(d0, reach), np.minimum(d1, reach)
+    for a, b in ((d0, d1), (d1, d0)):
+        assert np.all(b >= a - DISTANCE_RELATIVE_TOLERANCE * np.abs(a) - bound - 1e-5)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arm=_ARM_POSE, direction=_STEP, size=st.sampled_from([1e-5, 1e-4, 1e-3, 1e-2]),
+       max_distance=st.sampled_from([0.02, 0.021, 0.04, 0.06]))
+def test_cache_skips_only_what_a_real_query_confirms(model, arm, direction, size,
+                                                     max_distance):
+    cache = PairDistanceCache(model)
+    context = model.create_context()
+    q = robot_q(arm)
+    for k in range(4):  # a short walk: every step either skipped or queried
+        assert cache.min_distance(q, max_distance) == model.min_distance(context, q,
+                                                                         max_distance)
+        q = q + size * (k + 1) * np.asarray(direction)
+        q[11:] = np.clip(q[11:], 0.0, 0.05)
+        if not cache.possibly_within(q, max_distance):
+            # "Skip": a real query finds no pair within the range (nor near it).
+            assert model.min_distance(context, q, max_distance + 1e-6) == math.inf
+
+
+def test_cache_answers_like_the_pairwise_query(model):
+    cache = PairDistanceCache(model)
+    context = model.create_context()
+    rng = np.random.default_rng(11)
+    q = robot_q(OVER_PLATFORM)
+    for _ in range(30):
+        q = q + rng.normal(scale=2e-3, size=NUM_ROBOT_DOFS)
+        for reach in (0.021, 0.04):
+            assert cache.min_distance(q, reach) == model.min_distance(context, q, reach)
+        a = cache.link_pair_distances(q, 0.04)
+        b = model.link_pair_distances(context, q, 0.04)
+        order_a = np.lexsort((a.link_b, a.link_a))
+        order_b = np.lexsort((b.link_b, b.link_a))
+        for name in ("link_a", "link_b", "distance", "point_a", "point_b", "normal"):
+            np.testing.assert_array_equal(getattr(a, name)[order_a], getattr(b, name)[order_b])
+    assert cache.skipped == 0 or cache.queries < 60  # some answered by pair queries or skips
+
+
+def test_far_from_everything_the_cache_skips_the_query(model):
+    cache = PairDistanceCache(model)
+    q = robot_q(DEFAULT_ARM)
+    assert cache.min_distance(q, 0.04) == math.inf and cache.queries == 1
+    for k in range(20):
+        q[ARM_SLICE] += 1e-5 * (-1) ** k
+        assert cache.min_distance(q, 0.04) == math.inf
+    assert cache.queries == 1 and cache.skipped == 20
+
+
+@settings(max_examples=15, deadline=None)
+@given(start=st.sampled_from([DEFAULT_ARM, [0.0, 0.6, 0.0, 1.8, 0.0, 0.6, 0.0, 0.0],
+                              OVER_PLATFORM]),
+       velocity=st.lists(st.floats(-1.0, 1.0), min_size=8, max_size=8),
+       noise=st.sampled_from([0.0, 1e-5, 1e-3]))
+def test_guard_kernel_path_is_bit_identical_to_the_python_path(model, start, velocity, noise):
+    # The kernel path, the Python path (with the cache), neither (pairwise queries only).
+    fast, slow, plain = (GuardBench(model, start) for _ in range(3))
+    slow.guard.fast_path = False
+    plain.guard.fast_path = False
+    plain.guard._cache.enabled = False
+    v = np.asarray(velocity)
+    rng = np.random.default_rng(5)
+    q_c = fast.q[ARM_SLICE].copy()
+    for k in range(40):
+        q_c = q_c + 1e-3 * v
+        x = np.concatenate([fast.q, np.zeros(NUM_ROBOT_DOFS)])
+        x[ARM_SLICE] += noise * rng.normal(size=NUM_ARM_JOINTS)
+        if k == 30:
+            x[5] = np.nan  # a fault tick
+        for bench in (fast, slow, plain):
+            bench.state.GetMutableData().get_mutable_value().SetFromVector(x)
+        out_fast, out_slow, out_plain = fast.tick(q_c, v), slow.tick(q_c, v), \
+            plain.tick(q_c, v)
+        for a, b, c in zip(out_fast, out_slow, out_plain, strict=True):
+            np.testing.assert_array_equal(a, c)
+            np.testing.assert_array_equal(b, c)
+        np.testing.assert_array_equal(fast.context.get_discrete_state(0).value(),
+                                      plain.context.get_discrete_state(0).value())
+    assert plain.guard._cache.skipped == 0
+
+
+def test_repulsion_does_nothing_while_the_bound_proves_nothing_near(model):
+    system = SelfCollisionWrenches(model, CONFIG)
+    context = system.CreateDefaultContext()
+    x = np.concatenate([robot_q(DEFAULT_ARM), np.zeros(NUM_ROBOT_DOFS)])
+    fixed = system.state_input.FixValue(context, x)
+    system.ExecuteInitializationEvents(context)
+    queries = system.queries
+    simulator = Simulator(system, context)
+    for k in range(1, 20):
+        x[4] += 1e-5
+        fixed.GetMutableData().get_mutable_value().SetFromVector(x)
+        simulator.AdvanceTo(k * CONFIG.query_period)
+    assert system.queries == queries  # every update skipped the query
+    assert not system.link_wrenches_output.Eval(context).active.any()
+    # Near: the wrenches equal those of a direct query, the output a LinkWrenches.
+    x[ARM_SLICE] = ELBOW_FOLDED
+    fixed.GetMutableData().get_mutable_value().SetFromVector(x)
+    simulator.AdvanceTo(20 * CONFIG.query_period)
+    value = system.link_wrenches_output.Eval(context)
+    reference, d, n = SelfCollisionWrenches(model, CONFIG).calc_wrenches(x[:NUM_ROBOT_DOFS])
+    np.testing.assert_array_equal(value.wrench, reference.wrench)
+    np.testing.assert_array_equal(value.point, reference.point)
+    np.testing.assert_array_equal(value.active, reference.active)
+    assert value.body_names == reference.body_names
+    np.testing.assert_array_equal(system.distance_output.Eval(context), [d, n])

@@ -91,3 +91,129 @@ def test_distorted_quads_are_valid_and_seeded():
     np.testing.assert_array_equal(a, b)
     assert 0.05 < np.std(a - nominal) < 0.25
     assert SimSkinConfig().quad_distortion > 0
+
+
+# --------------------------------------------------------------------------- compiled kernels
+
+
+def _layout():
+    return load_layout(load_scenario())
+
+
+def test_locate_touches_matches_locate_on_patch_and_contact_points():
+    """The feel kernel against the numpy reference (segments.locate_on_patch, clamp,
+    segments.contact_points): spots within 1 cm of every patch, some beside it."""
+    from drake_skin.segments import locate_on_patch
+    from drake_skin.sim_skin import locate_touches, patch_tables
+
+    layout = _layout()
+    n = layout.num_segments
+    rng = np.random.default_rng(7)
+    tables = patch_tables(layout.corners, layout.normals)
+    for _ in range(20):
+        lam, alpha = rng.uniform(-0.2, 1.2, n), rng.uniform(-0.2, 1.2, n)
+        c, n_hat = contact_points(layout.corners, layout.normals, lam, alpha, layout.bulge)
+        x = c + rng.uniform(-0.01, 0.01, (n, 1)) * n_hat  # link frame
+        # A random body pose per segment, the contact given in the world.
+        R = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+        p = rng.normal(size=(n, 3))
+        X_WB = np.concatenate([R, p[:, :, None]], axis=2)
+        x_W = np.einsum("nij,nj->ni", R, x) + p
+        f_link = rng.normal(size=(n, 3)) * 5.0
+        f_W = np.einsum("nij,nj->ni", R, f_link)
+        out = (np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros(n, bool))
+        touched = locate_touches(np.arange(n), np.ones(n), f_W, x_W, X_WB, *tables, 0.1, *out)
+        assert touched == n
+        ref_lam, ref_alpha, _ = locate_on_patch(layout.corners, layout.normals, layout.bulge, x)
+        ref_lam, ref_alpha = np.clip(ref_lam, 0.0, 1.0), np.clip(ref_alpha, 0.0, 1.0)
+        _, ref_n = contact_points(layout.corners, layout.normals, ref_lam, ref_alpha,
+                                  layout.bulge)
+        ref_force = np.maximum(-np.einsum("ij,ij->i", f_link, ref_n), 0.0)
+        np.testing.assert_allclose(out[2], np.column_stack([ref_lam, ref_alpha]), atol=1e-11)
+        np.testing.assert_allclose(out[1], x, atol=1e-12)
+        np.testing.assert_allclose(out[0], ref_force, atol=1e-10)
+        np.testing.assert_array_equal(out[3], ref_force > 0.1)
+
+
+def test_locate_touches_sums_several_contacts_per_segment_and_skips_the_rest():
+    from drake_skin.sim_skin import locate_touches, patch_tables
+
+    layout = _layout()
+    n = layout.num_segments
+    i = layout.index_of_id(21)
+    c, n_hat = contact_points(layout.corners[i], layout.normals[i], np.array([0.3, 0.7]),
+                              np.array([0.4, 0.6]), layout.bulge[i])
+    X_WB = np.zeros((n, 3, 4))
+    X_WB[:, :, :3] = np.eye(3)
+    # Two pushes into the patch (forces on the segment along -n), weights 1 and 3.
+    f = np.stack([-1.0 * n_hat[0], -3.0 * n_hat[1]])
+    out = (np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros(n, bool))
+    touched = locate_touches(np.array([i, i]), np.array([1.0, 1.0]), f, c, X_WB,
+                             *patch_tables(layout.corners, layout.normals), 0.1, *out)
+    assert touched == 1
+    np.testing.assert_allclose(out[1][i], (1.0 * c[0] + 3.0 * c[1]) / 4.0, atol=1e-15)
+    assert 3.5 < out[0][i] < 4.0  # the normal parts of 1 N and 3 N at nearby normals
+    assert out[3].tolist() == [k == i for k in range(n)]
+    # The sign flips the force: pulling on the segment reads no pressure.
+    out = (np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros(n, bool))
+    locate_touches(np.array([i]), np.array([-1.0]), f[:1], c[:1], X_WB,
+                   *patch_tables(layout.corners, layout.normals), 0.1, *out)
+    assert out[0][i] == 0.0 and not out[3].any()
+
+
+def _readings_reference(skin, idx, truth, pressed, table, position, idle):
+    """The pre-kernel numpy arithmetic of the readings (SimulatedSkin._encode)."""
+    from drake_skin.can_frames import Status
+    from drake_skin.segments import bilinear
+    from drake_skin.sim_skin import V_MAX, V_MIN
+
+    cfg = skin._config
+    take = lambda k: table[(position + np.arange(k)) % len(table)]  # noqa: E731
+    la = np.where(pressed[idx, None], truth.lam_alpha[idx], 0.5)
+    u = bilinear(skin.true_voltages[idx], la[:, 0], la[:, 1])
+    u = u + cfg.voltage_noise * take(2 * len(idx)).reshape(u.shape)
+    noise_up = table[(position + 2 * len(idx) + np.arange(len(idx))) % len(table)]
+    up = (skin.true_tare[idx] + np.where(pressed[idx], truth.force[idx], 0.0)
+          / skin.true_k_press[idx] + cfg.pressure_noise * noise_up)
+    saturated = (up >= V_MAX) | np.any(u >= V_MAX, axis=1) | np.any(u <= V_MIN, axis=1)
+    u, up = np.clip(u, V_MIN, V_MAX), np.clip(up, V_MIN, V_MAX)
+    status = (np.where(saturated, int(Status.SATURATED), 0)
+              | np.where(idle[idx], int(Status.IDLE), 0))
+    return u[:, 0], u[:, 1], up, status
+
+
+def test_readings_kernel_matches_the_numpy_arithmetic():
+    from drake_skin.sim_skin import NOISE_TABLE_SIZE, SkinTruth, readings
+    from drake_skin.station import build_station
+
+    scenario = load_scenario(overrides="{sim_skin: {k_press_spread: 0.1, tare_spread: 0.05}}")
+    skin = build_station(scenario).GetSubsystemByName("sim_skin")
+    n = skin._layout.num_segments
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        pressed = rng.random(n) < 0.5
+        truth = SkinTruth(pressed, np.where(pressed, rng.uniform(0, 80, n), 0.0),
+                          np.zeros((n, 3)), rng.uniform(-0.1, 1.1, (n, 2)))
+        idx = np.sort(rng.choice(n, int(rng.integers(1, n + 1)), replace=False))
+        idle = rng.random(n) < 0.5
+        position = int(rng.integers(NOISE_TABLE_SIZE - 100, NOISE_TABLE_SIZE))  # wraps
+        k = len(idx)
+        out = (np.empty(k), np.empty(k), np.empty(k), np.empty(k, np.int64))
+        new_position = readings(idx, pressed, truth.lam_alpha, truth.force, idle,
+                                skin.true_voltages, skin.true_tare, skin.true_k_press,
+                                skin._noise_table, position, skin._config.voltage_noise,
+                                skin._config.pressure_noise, *out)
+        assert new_position == (position + 3 * k) % NOISE_TABLE_SIZE
+        ref = _readings_reference(skin, idx, truth, pressed, skin._noise_table, position, idle)
+        for a, b in zip(out, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
+
+
+def test_untouched_skin_shares_one_truth_and_feel_returns_a_fresh_one():
+    from pydrake.multibody.plant import ContactResults
+
+    from drake_skin.station import build_station
+
+    skin = build_station(load_scenario()).GetSubsystemByName("sim_skin")
+    a, b = skin.feel(ContactResults(), None), skin.feel(ContactResults(), None)
+    assert a is not b and not a.pressed.any() and not a.force.any()

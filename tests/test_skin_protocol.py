@@ -133,3 +133,45 @@ def test_bad_arguments():
         tx.step(0.5, np.zeros(2, bool))
     tx.reset()
     assert tx.step(0.5, np.zeros(2, bool)).tolist() == [0, 1]
+
+
+# --------------------------------------------------------------------------- kernel
+
+
+def _step_reference(state, t, pressed, config):
+    """The numpy form of the transmit rule (the pre-kernel SkinTransmitter.step)."""
+    last_sent, counter, idle, sent_count = state
+    since = t - last_sent
+    may_send = since >= config.min_interval - 1e-9
+    keepalive_due = since >= config.keepalive_period - 1e-9
+    changed = pressed == idle
+    send = may_send & (pressed | changed | keepalive_due)
+    idx = np.flatnonzero(send)
+    last_sent[idx] = t
+    counter[idx] = (counter[idx] + 1) % 16
+    idle[idx] = ~pressed[idx]
+    sent_count[idx] += 1
+    return idx
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_kernel_matches_the_numpy_rule_on_random_press_sequences(seed):
+    rng = np.random.default_rng(seed)
+    n = 45
+    config = TransmitConfig(min_interval=0.002 * (1 + seed), keepalive_period=0.05)
+    tx = SkinTransmitter(n, config)
+    ref = (np.full(n, -np.inf), np.full(n, 15), np.ones(n, bool), np.zeros(n, np.int64))
+    pressed = np.zeros(n, bool)
+    for k in range(400):
+        flip = rng.random(n) < 0.05
+        pressed = pressed ^ flip
+        t = k * DT
+        due = tx.due(t, pressed)
+        idx = tx.step(t, pressed)
+        assert idx.tolist() == _step_reference(ref, t, pressed, config).tolist()
+        assert due == bool(len(idx))
+        for a, b in zip((tx.last_sent, tx.counter, tx.idle, tx.sent_count), ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+    copy = tx.copy()
+    copy.step(400 * DT, ~pressed)
+    assert not np.array_equal(copy.last_sent, tx.last_sent)  # independent arrays

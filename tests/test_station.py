@@ -6,6 +6,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
+from drake_skin.errors import ConfigError
 from drake_skin.scenario import load_scenario
 from drake_skin.signals import (
     ARM_SLICE,
@@ -86,3 +87,26 @@ def test_gripper_fingers_follow_the_gap_symmetrically(scenario):
     left, right = x[11, -1], x[12, -1]
     assert left == pytest.approx(0.01, abs=1e-3)
     assert right == pytest.approx(left, abs=1e-4)
+
+
+def test_command_mux_packs_set_points_in_actuator_order():
+    from drake_skin.signals import ARM_JOINTS, BASE_JOINTS, FINGER_JOINTS
+    from drake_skin.station import ActuatorCommandMux
+
+    names = [*ARM_JOINTS[::-1], FINGER_JOINTS[0], *BASE_JOINTS]  # any actuator order
+    mux = ActuatorCommandMux(names)
+    context = mux.CreateDefaultContext()
+    rng = np.random.default_rng(1)
+    base, arm, gap = rng.normal(size=6), rng.normal(size=16), 0.05
+    mux.base_input.FixValue(context, base)
+    mux.arm_input.FixValue(context, arm)
+    mux.gripper_input.FixValue(context, [gap])
+    q = dict(zip([*BASE_JOINTS, *ARM_JOINTS, FINGER_JOINTS[0]],
+                 [*base[:3], *arm[:8], 0.5 * gap], strict=True))
+    v = dict(zip([*BASE_JOINTS, *ARM_JOINTS, FINGER_JOINTS[0]],
+                 [*base[3:], *arm[8:], 0.0], strict=True))
+    expected = [q[name] for name in names] + [v[name] for name in names]
+    np.testing.assert_array_equal(mux.output.Eval(context), expected)
+    assert mux.output.get_name() == "plant.desired_state"
+    with pytest.raises(ConfigError):
+        ActuatorCommandMux(["no_such_joint"])

@@ -375,3 +375,60 @@ def test_the_system_matches_the_pure_functions_tick_by_tick():
         assert out.active.tolist() == active.tolist()
         np.testing.assert_array_equal(h.context.get_discrete_state(0).value(),
                                       np.concatenate([phase, touching]))
+
+
+some_floats = st.one_of(st.floats(-2.0, 2.0), st.sampled_from([np.nan, np.inf, -np.inf]))
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(modes=arrays(float, 5, elements=st.one_of(
+           st.sampled_from([float(m) for m in Mode]), st.floats(-1.0, 7.0),
+           st.sampled_from([np.nan, np.inf]))),
+       pressure=arrays(float, 5, elements=st.one_of(st.floats(0.0, 6.0),
+                                                    st.sampled_from([np.nan]))),
+       active=arrays(bool, 5), stale=arrays(bool, 5), fault=arrays(bool, 5),
+       points=arrays(float, (5, 3), elements=some_floats),
+       normals=arrays(float, (5, 3), elements=some_floats),
+       phase=arrays(np.int64, 5, elements=st.integers(0, 2)),
+       touching_prev=arrays(bool, 5))
+def test_tick_kernel_matches_the_pure_functions(modes, pressure, active, stale, fault, points,
+                                                normals, phase, touching_prev):
+    from drake_skin.wrench_aggregator import aggregator_tick_kernel, pull_latch_kernel
+
+    layout = make_layout()
+    laws = resolve_force_laws(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.5, p_min=0.5,
+                                             per_segment={"101": ForceLawOverride(g_pull=2.0)}),
+                              layout)
+    contacts = SkinContacts.zeros(5)
+    contacts.active[:], contacts.stale[:], contacts.fault[:] = active, stale, fault
+    contacts.point[:], contacts.normal[:], contacts.pressure[:] = points, normals, pressure
+    # The reference, as the system computed it before the kernel.
+    rounded = np.where(np.isfinite(modes), np.rint(modes), float(Mode.OFF))
+    touching = usable_segments(contacts)
+    in_contact = touching & (contacts.pressure > laws.p_min)
+    new_phase = pull_latch_step(phase, touching_prev, touching, in_contact,
+                                rounded == Mode.PULL)
+    with np.errstate(invalid="ignore"):  # 0 times a non-finite normal
+        forces, mask = motion_forces(contacts.pressure, contacts.normal, rounded, touching,
+                                     new_phase == PullPhase.ENGAGED, laws)
+    links = tuple(dict.fromkeys(LINKS))
+    incidence = link_incidence(LINKS, links)
+    p, wrench, link_active = aggregate_link_wrenches(incidence, contacts.point, forces, mask)
+    # The kernel.
+    latch = np.concatenate([phase, touching_prev]).astype(float)
+    rows = np.array([g for g in (laws.g_push, laws.g_pull, laws.p_ref, laws.p_min)])
+    out = (np.zeros(10), np.zeros((5, 3)), np.zeros(5, bool), np.zeros((3, 3)),
+           np.zeros((3, 6)), np.zeros(3, bool))
+    count = aggregator_tick_kernel(active, stale, fault, contacts.point, contacts.normal,
+                                   contacts.pressure, modes, latch, rows,
+                                   np.argmax(incidence, axis=0), *out)
+    np.testing.assert_array_equal(out[0], np.concatenate([new_phase, touching]))
+    pull_latch_kernel(active, stale, fault, contacts.point, contacts.normal, contacts.pressure,
+                      modes, latch, laws.p_min)  # in place
+    np.testing.assert_array_equal(latch, out[0])
+    np.testing.assert_array_equal(out[2], mask)
+    assert count == np.count_nonzero(mask)
+    np.testing.assert_array_equal(out[1][mask], forces[mask])
+    np.testing.assert_allclose(out[3], p, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(out[4], wrench, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(out[5], link_active)

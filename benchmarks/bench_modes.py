@@ -1,0 +1,200 @@
+"""Modes, alphabet, autonomy, hand-over, environment model: cost per 1 kHz control tick.
+
+The systems after the segment mapper that are not on the reactive force path
+(:class:`ModeManager`, :class:`AutonomousMotion`, :class:`HandoverBehaviour`
+when the scenario enables it, :class:`EnvironmentModelSystem`), wired as in
+``builder.add_autonomy``, fed by a source of :class:`SkinContacts` with all 45
+segments active (a fresh read-only value every tick, like the mapper's) and a
+constant measured state, stepped by a Simulator one 1 ms tick at a time after
+0.3 s (past the alphabet's hold-back: every press is motion input), the
+outputs the pipeline reads evaluated each tick.  The cost of the same diagram
+without the measured systems (the sources alone, their outputs evaluated) is
+subtracted.  Times are the process's CPU time (the median of 31 samples of 100
+ticks): the benchmark machine is shared, and wall time there is too noisy for
+differences of a few microseconds.
+
+``*/after_long_run`` repeats the measurement with the logs full (an event log
+with ``max_events`` entries, an environment model with 500 vertices): a tick
+must not cost more the longer a run has gone on.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+from benchmarks.runner import Row
+from drake_skin.autonomy import AutonomousMotion
+from drake_skin.builder import make_controller_plant
+from drake_skin.environment_model import EnvironmentModelSystem, WorldContact
+from drake_skin.handover import HandoverBehaviour
+from drake_skin.modes import ModeEvent, ModeManager
+from drake_skin.scenario import load_scenario
+from drake_skin.signals import NUM_ROBOT_DOFS, SkinContacts
+from drake_skin.station import initial_robot_positions, load_layout
+
+GOAL_US = 15.0  # all of them together, 45 pressed
+TICKS = 100  # per sample
+SAMPLES = 31
+
+
+class _AllActive(LeafSystem):
+    """SkinContacts with every segment active at its patch centre, a new value every tick."""
+
+    def __init__(self, layout, period: float = 1e-3):
+        super().__init__()
+        n = layout.num_segments
+        contacts = SkinContacts.zeros(n)
+        normal = layout.normals.mean(axis=1)
+        contacts.normal[:] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+        contacts.point[:] = layout.corners.mean(axis=1)
+        contacts.pressure[:] = np.linspace(1.0, 4.0, n)
+        contacts.force[:] = -contacts.pressure[:, None] * contacts.normal
+        contacts.active[:] = True
+        contacts.stale[:] = False
+        contacts.stamp[:] = 0.0
+        self._contacts = contacts
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._tick)
+        self._counter = self.DeclareDiscreteState(1)
+        self.contacts_output = self.DeclareAbstractOutputPort(
+            "skin.contacts", lambda: AbstractValue.Make(SkinContacts.zeros(n)), self._calc,
+            prerequisites_of_calc={self.discrete_state_ticket(self._counter)})
+
+    def _tick(self, context, state):
+        state.get_mutable_discrete_state(self._counter)[0] += 1.0
+
+    def _calc(self, context, output):
+        new = self._contacts.copy()  # the mapper hands out a new read-only value per tick
+        new.stamp[:] = context.get_time()
+        for array in new.__dict__.values():
+            array.setflags(write=False)
+        output.set_value(new)
+
+
+def _diagram(scenario, *, systems: bool = True, records: tuple = ()):
+    """The measured systems (or, ``systems=False``, only the sources) in one diagram."""
+    layout = load_layout(scenario)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(_AllActive(layout, scenario.controller.period))
+    q0 = initial_robot_positions(scenario)
+    state = builder.AddSystem(ConstantVectorSource(np.concatenate([q0,
+                                                                   np.zeros(NUM_ROBOT_DOFS)])))
+    found = {}
+    if not systems:  # what the measured systems read: the sources' outputs
+        builder.ExportOutput(source.contacts_output, "skin.contacts")
+        builder.ExportOutput(state.get_output_port(), "robot.state_measured")
+    else:
+        config = scenario.autonomy
+        modes = found["modes"] = builder.AddSystem(ModeManager(layout, scenario.modes))
+        builder.Connect(source.contacts_output, modes.contacts_input)
+        auto = found["autonomy"] = builder.AddSystem(AutonomousMotion(
+            make_controller_plant(scenario), layout, config,
+            pulse_max=scenario.modes.alphabet.pulse[1]))
+        builder.Connect(modes.motion_output, auto.motion_input)
+        builder.Connect(modes.phase_output, auto.phase_input)
+        builder.Connect(source.contacts_output, auto.contacts_input)
+        builder.Connect(modes.modes_output, auto.modes_input)
+        builder.Connect(state.get_output_port(), auto.state_input)
+        if config.handover.enabled:
+            handover = found["handover"] = builder.AddSystem(
+                HandoverBehaviour(config.handover, layout, period=config.period))
+            builder.Connect(source.contacts_output, handover.contacts_input)
+            builder.Connect(modes.behaviour_output, handover.behaviour_input)
+            builder.Connect(state.get_output_port(), handover.state_input)
+            builder.ExportOutput(handover.velocity_output, "handover.velocity")
+        environment = found["environment"] = builder.AddSystem(
+            EnvironmentModelSystem(config.environment))
+        if records:
+            recorded = builder.AddSystem(_Records(records))
+            builder.Connect(recorded.get_output_port(), environment.contacts_input)
+        else:
+            builder.Connect(auto.recorded_contacts_output, environment.contacts_input)
+        builder.ExportOutput(auto.velocity_output, "autonomy.velocity")
+        builder.ExportOutput(modes.motion_contacts_output, "skin.motion_contacts")
+        builder.ExportOutput(modes.modes_output, "skin.modes")
+    return builder.Build(), found
+
+
+class _Records(LeafSystem):
+    """A fixed tuple of recorded contacts (as if an exploration had made them)."""
+
+    def __init__(self, records: tuple):
+        super().__init__()
+        self._records = records
+        self.DeclareAbstractOutputPort("records", lambda: AbstractValue.Make(()),
+                                       lambda context, output: output.set_value(self._records))
+
+
+def _per_tick_us(diagram, prepare=None) -> float:
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
+    if prepare is not None:
+        prepare(simulator.get_mutable_context())
+    t = simulator.get_context().get_time()
+    # Evaluate what the pipeline reads each tick (held-back contacts, modes, velocities).
+    ports = [diagram.get_output_port(i) for i in range(diagram.num_output_ports())]
+    context = simulator.get_context()
+    samples = []
+    for _ in range(SAMPLES):
+        t0 = time.process_time()  # CPU time: the machine is shared, wall time is noisy
+        for _ in range(TICKS):
+            t += 1e-3
+            simulator.AdvanceTo(t)
+            for port in ports:
+                port.Eval(context)
+        samples.append((time.process_time() - t0) / TICKS)
+    return float(np.median(samples) * 1e6)
+
+
+def _fill_logs(found, n_vertices: int):
+    """A ``prepare`` that fills the mode manager's event log to its limit."""
+
+    def prepare(context):
+        modes = found["modes"]
+        state = modes.mode_state(modes.GetMyContextFromRoot(context))
+        limit = modes.config.max_events
+        state.events = tuple(ModeEvent(0.0, "symbol", (1,), "filler")
+                             for _ in range(limit - 1))
+    return prepare
+
+
+def _grid_records(count: int) -> tuple:
+    side = int(np.ceil(np.sqrt(count)))
+    out = []
+    for k in range(count):
+        i, j = divmod(k, side)
+        out.append(WorldContact(0.0, 1, (0.8 + 0.01 * i, 0.01 * j, 0.3), (0.0, 0.0, 1.0), 2.0,
+                                "explore"))
+    return tuple(out)
+
+
+def _case(name: str, scenario) -> list[Row]:
+    base, _ = _diagram(scenario, systems=False)
+    base_us = _per_tick_us(base)
+    full, found = _diagram(scenario)
+    full_us = _per_tick_us(full) - base_us
+    rows = [Row(f"modes/{name}_45_pressed", full_us, "us", f"<= {GOAL_US:g} us",
+                full_us <= GOAL_US,
+                f"{', '.join(found)} per 1 ms tick (minus the sources' {base_us:.0f} us)")]
+    records = _grid_records(500)
+    long_run, found = _diagram(scenario, records=records)
+    long_us = _per_tick_us(long_run, _fill_logs(found, 500)) - base_us
+    rows.append(Row(f"modes/{name}_after_long_run", long_us, "us", f"<= {GOAL_US:g} us",
+                    long_us <= GOAL_US,
+                    f"event log full ({scenario.modes.max_events}), environment model with "
+                    f"{len(records)} records"))
+    return rows
+
+
+def bench_default() -> list[Row]:
+    return _case("default", load_scenario())
+
+
+def bench_grasp_handover() -> list[Row]:
+    return _case("grasp_handover", load_scenario("grasp_handover"))

@@ -1,0 +1,508 @@
+"""The whole controller in one LeafSystem: the stages' own code, one tick, no glue.
+
+:func:`drake_skin.builder.build_controller` wires the paper's pipeline as a
+Diagram of stage systems (mapper, modes, aggregator, Jᵀ, P-controller,
+self-collision, autonomy, hand-over, gripper, environment model).  Each stage
+is a few microseconds of math, but every Python LeafSystem also costs about
+4-5 µs of Drake <-> Python dispatch per tick (event handlers, port Evals,
+state copies), which for a dozen stages is most of a 100 µs budget.
+
+:class:`FusedController` runs the *same* stage objects' per-tick methods
+(``SegmentMapper.update``, ``ModeManager.step``,
+``LinkWrenchAggregator.link_wrenches`` / ``advance_latch``,
+``JacobianTransposeTorque.joint_torques``, ``ReactiveController.tick``, ...)
+inside one periodic unrestricted update, on the same state variables, in the
+order Drake gives the stage diagram: every stage's update reads its inputs
+from the outputs of the *pre-tick* states (each stateful stage adds one tick
+of delay, as in the diagram) and direct-feedthrough stages (aggregator, Jᵀ)
+are evaluated on those.  Its outputs are therefore the stage diagram's,
+number for number (``tests/test_fused_controller.py`` checks them bit for
+bit in closed-loop runs), with the same port names.
+
+Use the stage diagram (``controller.fused: false``) to look at or replace a
+single stage; the fused one is the default because it is the one that meets
+the control-tick budget.  Stage periods must be whole multiples of the
+shortest one (the tick); each stage runs on its own multiple.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, State
+
+from drake_skin.autonomy import (
+    NUM_AUTONOMY_VELOCITY,
+    PORT_AUTONOMY_EVENTS,
+    PORT_AUTONOMY_STATUS,
+    AutonomousMotion,
+)
+from drake_skin.behaviours import GripperBehaviour
+from drake_skin.can_frames import FrameList
+from drake_skin.controller import NUM_STATUS, ReactiveController
+from drake_skin.environment_model import EnvironmentModelSystem
+from drake_skin.errors import ConfigError
+from drake_skin.handover import (
+    PORT_HANDOVER_EVENTS,
+    PORT_HANDOVER_STATUS,
+    PORT_HANDOVER_VELOCITY,
+    HandoverBehaviour,
+)
+from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, JacobianTransposeTorque
+from drake_skin.modes import (
+    PORT_BEHAVIOUR_COMMAND,
+    PORT_MODES_COMMAND,
+    PORT_MODES_EVENTS,
+    PORT_MOTION_CONTACTS,
+    BehaviourCommands,
+    ModeManager,
+)
+from drake_skin.scenario import Scenario
+from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SegmentMapper, SkinDiagnostics
+from drake_skin.self_collision import (
+    PORT_SELF_COLLISION_DISTANCE,
+    PORT_SELF_COLLISION_STATUS,
+    PORT_SELF_COLLISION_WRENCHES,
+    SelfCollisionGuard,
+    SelfCollisionWrenches,
+)
+from drake_skin.signals import (
+    NUM_ARM_JOINTS,
+    NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_CONTROLLER_STATUS,
+    PORT_ENVIRONMENT_MODEL,
+    PORT_GRIPPER_COMMAND,
+    PORT_LINK_WRENCHES,
+    PORT_MODES_PHASE,
+    PORT_RECORDED_CONTACTS,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_FRAMES,
+    PORT_SKIN_MODES,
+    LinkWrenches,
+    SkinContacts,
+)
+from drake_skin.skin_layout import SkinLayout
+
+
+class Stages:
+    """The stage objects of one controller (their LeafSystem parts stay unused here).
+
+    Built from a scenario exactly as :func:`~drake_skin.builder.build_controller`
+    builds the stage diagram, so both run the same configuration.
+    """
+
+    def __init__(self, scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
+                 collision_model=None):
+        from drake_skin.signals import ROBOT_INSTANCE
+
+        period = scenario.controller.period
+        avoid = scenario.self_collision
+        self.mapper = SegmentMapper(layout, scenario.mapper)
+        self.modes = ModeManager(layout, scenario.modes)
+        from drake_skin.wrench_aggregator import LinkWrenchAggregator
+
+        self.aggregator = LinkWrenchAggregator(layout, scenario.force_laws, period=period)
+        repulsion = avoid.enabled and avoid.repulsion
+        guarded = avoid.enabled and avoid.guard
+        self.repel = (SelfCollisionWrenches(collision_model, avoid) if repulsion else None)
+        self.jt = JacobianTransposeTorque(
+            plant, ROBOT_INSTANCE,
+            wrench_input_names=["skin", "self_collision"] if repulsion else ["skin"])
+        self.controller = ReactiveController(plant, scenario.controller,
+                                             model_instance=ROBOT_INSTANCE)
+        self.gripper = GripperBehaviour(open_gap=scenario.controller.gripper_initial_gap,
+                                        period=period)
+        self.guard = (SelfCollisionGuard(collision_model, avoid, period=period)
+                      if guarded else None)
+        config = scenario.autonomy
+        self.autonomy = AutonomousMotion(plant, layout, config,
+                                         pulse_max=scenario.modes.alphabet.pulse[1])
+        self.handover = (HandoverBehaviour(config.handover, layout, period=config.period)
+                         if config.handover.enabled else None)
+        self.environment = EnvironmentModelSystem(config.environment)
+        periods = {"controller.period": period, "mapper.period": scenario.mapper.period,
+                   "modes.period": self.modes.config.period,
+                   "autonomy.period": self.autonomy.machine.period,
+                   "autonomy.environment.update_period": config.environment.update_period}
+        if self.repel is not None:
+            periods["self_collision.query_period"] = avoid.query_period
+        self.tick = min(periods.values())
+        self.every = {}
+        for name, value in periods.items():
+            multiple = round(value / self.tick)
+            if multiple < 1 or abs(multiple * self.tick - value) > 1e-9 * value:
+                raise ConfigError(
+                    f"is {value:g} s, not a whole multiple of the tick {self.tick:g} s: the "
+                    f"fused controller runs every stage on a multiple of the shortest period "
+                    f"(set controller.fused: false to run the stage diagram)", field=name)
+            self.every[name] = multiple
+
+
+class FusedController(LeafSystem):
+    """The controller diagram's stages in one system (same ports, same numbers).
+
+    .. code-block:: text
+
+                             ┌─────────────────┐
+           skin.frames ─────►│                 ├─► arm.desired_state, base.twist_command,
+      robot.state_measured ─►│ FusedController │   gripper.position_command
+         modes.command ─────►│                 ├─► skin.contacts, skin.modes, ... (every
+         (optional)          └─────────────────┘   output the stage diagram exports)
+
+    ``FusedController(scenario, layout=..., plant=..., collision_model=...)``;
+    usually built by ``build_controller(scenario)`` (``controller.fused``,
+    default true).  See the module docstring.
+    """
+
+    def __init__(self, scenario: Scenario, *, layout: SkinLayout, plant: MultibodyPlant,
+                 collision_model=None):
+        super().__init__()
+        self.stages = s = Stages(scenario, layout, plant, collision_model)
+        n = layout.num_segments
+        self._tick = s.tick
+        every = s.every
+        self._every_mapper = every["mapper.period"]
+        self._every_modes = every["modes.period"]
+        self._every_control = every["controller.period"]
+        self._every_autonomy = every["autonomy.period"]
+        self._every_environment = every["autonomy.environment.update_period"]
+        self._every_repel = every.get("self_collision.query_period", 0)
+
+        # -- inputs
+        self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
+                                                          AbstractValue.Make(FrameList()))
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
+        self.command_input = self.DeclareAbstractInputPort(PORT_MODES_COMMAND,
+                                                           AbstractValue.Make(()))
+
+        # -- state: each stage's own variables
+        abstract = self.DeclareAbstractState
+        discrete = self.DeclareDiscreteState
+        self._mapper = abstract(AbstractValue.Make(s.mapper.initial_state()))
+        self._modes = abstract(AbstractValue.Make(s.modes.machine.initial_state()))
+        self._autonomy = abstract(AbstractValue.Make(s.autonomy.machine.initial_state()))
+        self._environment = abstract(AbstractValue.Make(s.environment.initial_state()))
+        self._latch = discrete(2 * n)
+        c = s.controller
+        initial = c.command_groups(c.initial_value())
+        self._arm, self._twist, self._gap, self._anchored = (discrete(v) for v in initial)
+        self._status = discrete(NUM_STATUS)
+        self._gripper = discrete(s.gripper.initial_value())
+        if s.repel is not None:
+            self._repel_wrench = discrete(s.repel.num_state)
+            self._repel_distance = discrete(np.array([math.inf, 0.0]))
+        if s.guard is not None:
+            self._guard_command = discrete(s.guard.num_command)
+            self._guard_status = discrete(s.guard.initial_status())
+        if s.handover is not None:
+            h = s.handover.machine.initial_state()
+            self._handover = abstract(AbstractValue.Make(h))
+            self._handover_velocity = discrete(h.velocity)
+            self._handover_status = discrete(s.handover.status_of(h))
+
+        # Work arrays of the discrete update (values it passes between stages) and
+        # the last repulsion wrenches built (a cache of a function of the state).
+        self._links = LinkWrenches.zeros(s.aggregator.link_names)
+        self._tau = np.zeros(NUM_ROBOT_DOFS)
+        self._repel_held = (None, None)
+
+        # -- events: the stages' initialization; per tick the stages with Python
+        #    state (an unrestricted update), then those with numbers (discrete).
+        self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._tick, 0.0, self._on_unrestricted)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._tick, 0.0, self._on_discrete)
+
+        # -- outputs (the stage diagram's exported ones)
+        def ticket(index):
+            return {self.abstract_state_ticket(index)}
+
+        def out(name, model, calc, prerequisites):
+            return self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(model), calc,
+                                                  prerequisites_of_calc=prerequisites)
+
+        if s.guard is not None:
+            self.DeclareVectorOutputPort(
+                PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_guarded_arm,
+                prerequisites_of_calc={self.discrete_state_ticket(self._guard_command)})
+            self.DeclareVectorOutputPort(
+                PORT_BASE_TWIST, 2, self._calc_guarded_twist,
+                prerequisites_of_calc={self.discrete_state_ticket(self._guard_command)})
+        else:
+            self.DeclareStateOutputPort(PORT_ARM_DESIRED_STATE, self._arm)
+            self.DeclareStateOutputPort(PORT_BASE_TWIST, self._twist)
+        self.DeclareStateOutputPort(PORT_GRIPPER_COMMAND, self._gap)
+        self._contacts_port = out(PORT_SKIN_CONTACTS, SkinContacts.zeros(n), self._calc_contacts,
+                                  ticket(self._mapper))
+        out(PORT_SKIN_DIAGNOSTICS, SkinDiagnostics.zeros(n), self._calc_diagnostics,
+            ticket(self._mapper))
+        self._modes_port = self.DeclareVectorOutputPort(
+            PORT_SKIN_MODES, n, self._calc_modes, prerequisites_of_calc=ticket(self._modes))
+        self._motion_port = out(PORT_MOTION_CONTACTS, SkinContacts.zeros(n),
+                                self._calc_motion_contacts, ticket(self._modes))
+        out(PORT_BEHAVIOUR_COMMAND, BehaviourCommands(), self._calc_behaviour,
+            ticket(self._modes))
+        out(PORT_MODES_EVENTS, (), self._calc_mode_events, ticket(self._modes))
+        self.DeclareVectorOutputPort(PORT_MODES_PHASE, 1, self._calc_phase,
+                                     prerequisites_of_calc=ticket(self._modes))
+        self._link_wrenches_port = out(
+            PORT_LINK_WRENCHES, LinkWrenches.zeros(s.aggregator.link_names),
+            self._calc_link_wrenches,
+            {self.abstract_state_ticket(self._modes), self.discrete_state_ticket(self._latch)})
+        self._torques_port = self.DeclareVectorOutputPort(
+            PORT_JOINT_TORQUES, NUM_ROBOT_DOFS, self._calc_joint_torques,
+            prerequisites_of_calc=self._torque_prerequisites())
+        self.DeclareStateOutputPort(PORT_CONTROLLER_STATUS, self._status)
+        if s.repel is not None:
+            self._repel_port = out(
+                PORT_SELF_COLLISION_WRENCHES, LinkWrenches.zeros(s.repel.body_names),
+                self._calc_repel_wrenches, {self.discrete_state_ticket(self._repel_wrench)})
+            self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE, self._repel_distance)
+        if s.guard is not None:
+            self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS, self._guard_status)
+        self._autonomy_velocity_port = self.DeclareVectorOutputPort(
+            "autonomy.velocity", NUM_AUTONOMY_VELOCITY, self._calc_autonomy_velocity,
+            prerequisites_of_calc=ticket(self._autonomy))
+        out(PORT_AUTONOMY_EVENTS, (), self._calc_autonomy_events, ticket(self._autonomy))
+        self.DeclareVectorOutputPort(PORT_AUTONOMY_STATUS, 4, self._calc_autonomy_status,
+                                     prerequisites_of_calc=ticket(self._autonomy))
+        out(PORT_RECORDED_CONTACTS, (), self._calc_records, ticket(self._autonomy))
+        out(PORT_ENVIRONMENT_MODEL, s.environment.empty_model(), self._calc_environment,
+            ticket(self._environment))
+        if s.handover is not None:
+            self.DeclareStateOutputPort(PORT_HANDOVER_VELOCITY, self._handover_velocity)
+            out(PORT_HANDOVER_EVENTS, (), self._calc_handover_events, ticket(self._handover))
+            self.DeclareStateOutputPort(PORT_HANDOVER_STATUS, self._handover_status)
+
+    def _torque_prerequisites(self) -> set:
+        tickets = {self.abstract_state_ticket(self._modes),
+                   self.discrete_state_ticket(self._latch),
+                   self.input_port_ticket(self.state_input.get_index())}
+        if self.stages.repel is not None:
+            tickets.add(self.discrete_state_ticket(self._repel_wrench))
+        return tickets
+
+    # ------------------------------------------------------------------ events
+
+    def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
+        """The stages' initialization events: controller, guard, repulsion."""
+        s = self.stages
+        x = self.state_input.Eval(context)
+        command = s.controller.initial_command(x)
+        if command is not None:
+            for index, part in zip((self._arm, self._twist, self._gap, self._anchored),
+                                   s.controller.command_groups(command), strict=True):
+                discrete_state.set_value(index, part)
+        if s.guard is not None:
+            guard = s.guard.initial_command(x)
+            if guard is not None:
+                discrete_state.set_value(self._guard_command, guard)
+        if s.repel is not None:
+            self._query_repulsion(context, x, discrete_state)
+
+    def _query_repulsion(self, context: Context, x: np.ndarray,
+                         discrete_state: DiscreteValues) -> None:
+        result = self.stages.repel.query(
+            x, context.get_discrete_state(self._repel_distance).value())
+        if result is not None:
+            discrete_state.set_value(self._repel_wrench, result[0])
+            discrete_state.set_value(self._repel_distance, result[1])
+
+    def _on_unrestricted(self, context: Context, state: State):
+        """The stages with Python state: mapper, modes, autonomy, hand-over, model.
+
+        As in the stage diagram these read the pre-tick context (the mapper's
+        contacts of the last tick, the last modes, the measured state before
+        the plant's step) and Drake applies them before the discrete updates.
+        """
+        s = self.stages
+        t = context.get_time()
+        k = int(round(t / self._tick))
+        abstract = state.get_mutable_abstract_state
+        mapper_old = context.get_abstract_state(self._mapper).get_value()
+        modes_old = context.get_abstract_state(self._modes).get_value()
+        contacts = mapper_old.contacts
+        # 1. Mapper: this tick's frames.
+        if k % self._every_mapper == 0:
+            new = s.mapper.update(mapper_old, self.frames_input.Eval(context), t)
+            if new is not mapper_old:
+                abstract(self._mapper).set_value(new)
+        # 2. Modes, alphabet, hold-back.
+        if k % self._every_modes == 0:
+            commands = (self.command_input.Eval(context)
+                        if self.command_input.HasValue(context) else None)
+            new = s.modes.step(modes_old, t, contacts, commands)
+            if new is not modes_old:
+                abstract(self._modes).set_value(new)
+        # 3. Autonomy (phase motion, obstacle, exploration) and the hand-over.
+        if k % self._every_autonomy == 0:
+            phase = modes_old.phase
+            motion = s.modes.config.phases[phase].motion if phase >= 0 else ""
+            autonomy_old = context.get_abstract_state(self._autonomy).get_value()
+            new = s.autonomy.step(autonomy_old, t, motion, phase, self.state_input,
+                                  self._contacts_port, self._modes_port, context)
+            if new is not None:
+                abstract(self._autonomy).set_value(new)
+            if s.handover is not None:
+                old = context.get_abstract_state(self._handover).get_value()
+                new = s.handover.step(old, t, contacts, modes_old.behaviour_value,
+                                      self.state_input.Eval(context))
+                abstract(self._handover).set_value(new)
+                if new.velocity is not old.velocity:
+                    state.get_mutable_discrete_state(self._handover_velocity).SetFromVector(
+                        new.velocity)
+                state.get_mutable_discrete_state(self._handover_status).SetFromVector(
+                    s.handover.status_of(new))
+        # 4. The environment model takes in the recorded contacts.
+        if k % self._every_environment == 0:
+            new = s.environment.step(
+                context.get_abstract_state(self._environment).get_value(),
+                context.get_abstract_state(self._autonomy).get_value().records)
+            if new is not None:
+                abstract(self._environment).set_value(new)
+
+    def _on_discrete(self, context: Context, discrete_state: DiscreteValues):
+        """The stages with numeric state: Pull latch, P-controller, gripper, guard,
+        repulsion; as in the stage diagram they see the tick's new modes,
+        autonomy and hand-over states and the measured state after the plant's step."""
+        s = self.stages
+        k = int(round(context.get_time() / self._tick))
+        x = self.state_input.Eval(context)
+        value = discrete_state.get_mutable_value  # starts as a copy of the current state
+        if k % self._every_control == 0:
+            # The values the stage diagram passes between these stages, computed here
+            # from the states directly (no output-port calculations on the way).
+            modes_state = context.get_abstract_state(self._modes).get_value()
+            modes = modes_state.modes.astype(float)
+            motion = s.modes.motion_contacts_of(modes_state)
+            latch = context.get_discrete_state(self._latch).value()
+            links = self._links
+            s.aggregator.link_wrenches(motion, modes, latch, links)
+            # 5. The Pull latch.
+            s.aggregator.advance_latch(motion, modes, value(self._latch))
+            # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's wrenches.
+            wrenches = [links]
+            if s.repel is not None:
+                wrenches.append(self._repulsion_wrenches(context))
+            s.jt.joint_torques(x, wrenches, self._tau)
+            autonomy = context.get_abstract_state(self._autonomy).get_value().velocity
+            if s.handover is not None:
+                autonomy = autonomy + context.get_discrete_state(
+                    self._handover_velocity).value()
+            gripper_old = context.get_discrete_state(self._gripper).value()
+            s.controller.tick(value(self._arm), value(self._status), value(self._twist),
+                              value(self._gap), value(self._anchored), self._tau, x,
+                              float(gripper_old[0]), True, 1.0, autonomy)
+            # 7. The gripper behaviour (behaviour commands, then the hand-over's).
+            handover = (context.get_abstract_state(self._handover).get_value().command_value
+                        if s.handover is not None else None)
+            gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
+            if gripper is not None:
+                discrete_state.set_value(self._gripper, gripper)
+            # 8. The self-collision guard on the controller's pre-tick command.
+            if s.guard is not None:
+                s.guard.step(context.get_discrete_state(self._arm).value(),
+                             context.get_discrete_state(self._twist).value(), x,
+                             value(self._guard_command), value(self._guard_status))
+        # 9. The repulsion's query.
+        if self._every_repel and k % self._every_repel == 0:
+            self._query_repulsion(context, x, discrete_state)
+
+    # ------------------------------------------------------------------ outputs
+
+    def _calc_guarded_arm(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.stages.guard.arm_command_of(
+            context.get_discrete_state(self._guard_command).value()))
+
+    def _calc_guarded_twist(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.stages.guard.twist_command_of(
+            context.get_discrete_state(self._guard_command).value()))
+
+    def _calc_contacts(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._mapper).get_value().contacts)
+
+    def _calc_diagnostics(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._mapper).get_value()
+                         .diagnostics.copy())
+
+    def _calc_modes(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_abstract_state(self._modes).get_value()
+                             .modes.astype(float))
+
+    def _calc_motion_contacts(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.stages.modes.motion_contacts_of(
+            context.get_abstract_state(self._modes).get_value()))
+
+    def _calc_behaviour(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(BehaviourCommands(
+            context.get_abstract_state(self._modes).get_value().behaviours))
+
+    def _calc_mode_events(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._modes).get_value().events)
+
+    def _calc_phase(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector([float(context.get_abstract_state(self._modes).get_value().phase)])
+
+    def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
+        self.stages.aggregator.link_wrenches(
+            self._motion_port.Eval(context), self._modes_port.Eval(context),
+            context.get_discrete_state(self._latch).value(), output.get_mutable_value())
+
+    def _calc_joint_torques(self, context: Context, output: BasicVector) -> None:
+        wrenches = [self._link_wrenches_port.Eval(context)]
+        if self.stages.repel is not None:
+            wrenches.append(self._repel_port.Eval(context))
+        self.stages.jt.joint_torques(self.state_input.Eval(context), wrenches,
+                                     output.get_mutable_value())
+
+    def _calc_repel_wrenches(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._repulsion_wrenches(context))
+
+    def _repulsion_wrenches(self, context: Context) -> LinkWrenches:
+        """The repulsion's LinkWrenches of the state's numbers (rebuilt when they change)."""
+        numbers = context.get_discrete_state(self._repel_wrench).value()
+        held, wrenches = self._repel_held
+        if held is None or not np.array_equal(numbers, held):
+            wrenches = self.stages.repel.wrenches_from_state(numbers)
+            self._repel_held = (numbers.copy(), wrenches)
+        return wrenches
+
+    def _calc_autonomy_velocity(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_abstract_state(self._autonomy).get_value().velocity)
+
+    def _calc_autonomy_events(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._autonomy).get_value().events)
+
+    def _calc_autonomy_status(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self.stages.autonomy.status_of(
+            context.get_abstract_state(self._autonomy).get_value()))
+
+    def _calc_records(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._autonomy).get_value().records)
+
+    def _calc_environment(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._environment).get_value().model)
+
+    def _calc_handover_events(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._handover).get_value().events)
+
+    # ------------------------------------------------------------------ accessors
+
+    def mode_events(self, context: Context) -> tuple:
+        """The mode manager's event log in this system's context (or the root's)."""
+        return self.GetOutputPort(PORT_MODES_EVENTS).Eval(self._own(context))
+
+    def _own(self, context: Context) -> Context:
+        try:
+            self.ValidateContext(context)
+        except RuntimeError:
+            context = self.GetMyContextFromRoot(context)
+        return context
+
+
+__all__ = ["FusedController", "Stages"]
