@@ -188,6 +188,60 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     return diagram
 
 
+def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
+                       duration: float = 0.4) -> float:
+    """Runs a throw-away copy of the controller for ``duration`` s of simulated time
+    with every segment pressed; returns the wall time it took.
+
+    The stages' compiled kernels are compiled on their first call (then cached
+    on disk, see :mod:`drake_skin.jit`): on a machine that has not run them yet
+    that takes seconds, which a real-time loop must not spend in its first
+    ticks (the watchdogs would trip).  :func:`drake_skin.hardware.run_hardware`
+    calls this before it opens the buses.
+    """
+    import time
+
+    import numpy as np
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_skin.can_frames import SkinFrameCodec
+    from drake_skin.can_sources import FrameSource
+    from drake_skin.segments import bilinear
+    from drake_skin.station import initial_robot_positions
+
+    layout = layout if layout is not None else load_layout(scenario)
+
+    class _PressedSkin(FrameSource):  # every segment pressed mid-patch, every tick
+        def __init__(self):
+            super().__init__(scenario.mapper.period)
+            n = layout.num_segments
+            self._codec = SkinFrameCodec(can_ids=layout.can_ids)
+            self._u = bilinear(layout.voltages, np.full(n, 0.45), np.full(n, 0.55))
+            self._up = layout.tare + 5.0 / layout.k_press
+            self._k = 0
+
+        def _poll(self, context, state):
+            self._k += 1
+            n = layout.num_segments
+            return self._codec.encode_batch(layout.can_ids, self._u[:, 0], self._u[:, 1],
+                                            self._up, np.full(n, self._k % 16),
+                                            np.zeros(n, int), context.get_time())
+
+    t0 = time.perf_counter()
+    builder = DiagramBuilder()
+    controller = builder.AddSystem(build_controller(scenario, layout=layout))
+    skin = builder.AddSystem(_PressedSkin())
+    builder.Connect(skin.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
+    x = np.concatenate([initial_robot_positions(scenario), np.zeros(13)])
+    state = builder.AddSystem(ConstantVectorSource(x))
+    builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return time.perf_counter() - t0
+
+
 def check_phase_motions(scenario: Scenario) -> None:
     """Every task phase's ``motion`` must be one of ``autonomy.motions`` (ConfigError)."""
     from drake_skin.errors import ConfigError

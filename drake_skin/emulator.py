@@ -278,6 +278,9 @@ class RobotEmulator:
         self._fix_commands(np.zeros(8), (0.0, 0.0))
         self.simulator.Initialize()
         self._sync_axes()
+        # Compile the simulated skin's kernels now (a throw-away run of a copy of the
+        # station through the scenario's first touch), not in the real-time loop.
+        Simulator(self.station, self.context.Clone()).AdvanceTo(min(scenario.duration, 1.0))
         # 4. Keep-alives before the start, by the skin's own transmit rule.
         self._codec = SkinFrameCodec(can_ids=self.layout.can_ids)
         self._idle = SkinTransmitter(self.layout.num_segments, TransmitConfig(

@@ -374,27 +374,27 @@ class FusedController(LeafSystem):
         k = int(round(context.get_time() / self._tick))
         x = self.state_input.Eval(context)
         value = discrete_state.get_mutable_value  # starts as a copy of the current state
+        old = context.get_discrete_state().get_value  # the pre-update values
         if k % self._every_control == 0:
             # The values the stage diagram passes between these stages, computed here
             # from the states directly (no output-port calculations on the way).
             modes_state = context.get_abstract_state(self._modes).get_value()
             modes = modes_state.modes.astype(float)
             motion = s.modes.motion_contacts_of(modes_state)
-            latch = context.get_discrete_state(self._latch).value()
             links = self._links
-            s.aggregator.link_wrenches(motion, modes, latch, links)
+            s.aggregator.link_wrenches(motion, modes, old(self._latch), links)
             # 5. The Pull latch.
             s.aggregator.advance_latch(motion, modes, value(self._latch))
-            # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's wrenches.
+            # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's
+            #    wrenches (none while no link pair is within the influence distance).
             wrenches = [links]
-            if s.repel is not None:
+            if s.repel is not None and old(self._repel_distance)[1] > 0.0:
                 wrenches.append(self._repulsion_wrenches(context))
             s.jt.joint_torques(x, wrenches, self._tau)
             autonomy = context.get_abstract_state(self._autonomy).get_value().velocity
             if s.handover is not None:
-                autonomy = autonomy + context.get_discrete_state(
-                    self._handover_velocity).value()
-            gripper_old = context.get_discrete_state(self._gripper).value()
+                autonomy = autonomy + old(self._handover_velocity)
+            gripper_old = old(self._gripper)
             s.controller.tick(value(self._arm), value(self._status), value(self._twist),
                               value(self._gap), value(self._anchored), self._tau, x,
                               float(gripper_old[0]), True, 1.0, autonomy)
@@ -406,8 +406,7 @@ class FusedController(LeafSystem):
                 discrete_state.set_value(self._gripper, gripper)
             # 8. The self-collision guard on the controller's pre-tick command.
             if s.guard is not None:
-                s.guard.step(context.get_discrete_state(self._arm).value(),
-                             context.get_discrete_state(self._twist).value(), x,
+                s.guard.step(old(self._arm), old(self._twist), x,
                              value(self._guard_command), value(self._guard_status))
         # 9. The repulsion's query.
         if self._every_repel and k % self._every_repel == 0:

@@ -658,6 +658,11 @@ def run_hardware(scenario: "Scenario", duration: float | None = None, *,
     duration = scenario.duration if duration is None else float(duration)
     if not duration > 0:
         raise ValueError(f"duration must be > 0, got {duration}")
+    from drake_skin.builder import warm_up_controller
+
+    # Compile the stages' kernels now, not in the first ticks of the real-time loop.
+    warmed = warm_up_controller(scenario)
+    log.info("controller warmed up in %.2f s", warmed)
     with build_hardware_diagram(scenario) as built:
         simulator = Simulator(built.diagram)
         simulator.set_target_realtime_rate(scenario.hardware.realtime_rate)

@@ -494,6 +494,8 @@ class JacobianTransposeTorque(LeafSystem):
         # Accumulate every source's wrench about each body's origin Bo, then one
         # kernel: forward kinematics and sum_b J_B^T W_b.
         tree = self._tree
+        if len(wrenches) > 1:  # a source with no active link adds nothing: leave it out
+            wrenches = [w for w in wrenches if w.active.any()] or wrenches[:1]
         if len(wrenches) == 1:  # the common case: one kernel call
             value = wrenches[0]
             _one_source_torque(q, tree.ints, tree.floats, tree.body_node,
