@@ -28,6 +28,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from benchmarks.bench_reactive import _touch_everything
 from benchmarks.runner import Row
 from drake_skin.autonomy import AutonomousMotion
 from drake_skin.builder import make_controller_plant
@@ -49,15 +50,7 @@ class _AllActive(LeafSystem):
     def __init__(self, layout, period: float = 1e-3):
         super().__init__()
         n = layout.num_segments
-        contacts = SkinContacts.zeros(n)
-        normal = layout.normals.mean(axis=1)
-        contacts.normal[:] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
-        contacts.point[:] = layout.corners.mean(axis=1)
-        contacts.pressure[:] = np.linspace(1.0, 4.0, n)
-        contacts.force[:] = -contacts.pressure[:, None] * contacts.normal
-        contacts.active[:] = True
-        contacts.stale[:] = False
-        contacts.stamp[:] = 0.0
+        contacts, _ = _touch_everything(layout)
         self._contacts = contacts
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._tick)
         self._counter = self.DeclareDiscreteState(1)

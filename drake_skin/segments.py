@@ -682,6 +682,23 @@ def _clamp01(x):
 
 
 @kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def _arc_term(g, d, a, b, c, s, t_of):
+    """One direction's arc bulge of :func:`contact_point`: side ``g[d:d+3] + s e3``
+    (e3 = ``g[30:33]``), constants ``g[a]``, ``g[b]``, ``g[c]``, t = 2 t_of − 1."""
+    px = g[d] + s * g[30]
+    py = g[d + 1] + s * g[31]
+    pz = g[d + 2] + s * g[32]
+    W = 0.25 * _dot3(px, py, pz, px, py, pz)
+    t = 2.0 * t_of - 1.0
+    Wh = W - g[a]
+    Q = np.sqrt(Wh * Wh + g[b] * t * t * W)
+    den = W + g[a] + Q
+    if not den > 0.0:
+        den = 1.0
+    return g[c] * W * (1.0 - t * t) / den
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
 def _dot3(px, py, pz, qx, qy, qz):
     """``p·q`` summed as numpy's ``einsum("...i,...i")`` sums three terms (x, z, then y)."""
     return (px * qx + pz * qz) + py * qy
@@ -769,28 +786,8 @@ def contact_point(g, i, lam, alpha, curved):
     nz = mz / norm
     if curved:
         # P_d = [s4 − s1 + α e3, s2 − s1 + λ e3]; W = |P_d|²/4; t = 2[λ, α] − 1.
-        px = g[i, 24] + alpha * g[i, 30]
-        py = g[i, 25] + alpha * g[i, 31]
-        pz = g[i, 26] + alpha * g[i, 32]
-        W = 0.25 * _dot3(px, py, pz, px, py, pz)
-        t = 2.0 * lam - 1.0
-        Wh = W - g[i, 33]
-        Q = np.sqrt(Wh * Wh + g[i, 35] * t * t * W)
-        den = W + g[i, 33] + Q
-        if not den > 0.0:
-            den = 1.0
-        delta = g[i, 37] * W * (1.0 - t * t) / den
-        px = g[i, 27] + lam * g[i, 30]
-        py = g[i, 28] + lam * g[i, 31]
-        pz = g[i, 29] + lam * g[i, 32]
-        W = 0.25 * _dot3(px, py, pz, px, py, pz)
-        t = 2.0 * alpha - 1.0
-        Wh = W - g[i, 34]
-        Q = np.sqrt(Wh * Wh + g[i, 36] * t * t * W)
-        den = W + g[i, 34] + Q
-        if not den > 0.0:
-            den = 1.0
-        delta = delta + g[i, 38] * W * (1.0 - t * t) / den
+        delta = _arc_term(g[i], 24, 33, 35, 37, alpha, lam)
+        delta = delta + _arc_term(g[i], 27, 34, 36, 38, lam, alpha)
         cx = cx + delta * nx
         cy = cy + delta * ny
         cz = cz + delta * nz
