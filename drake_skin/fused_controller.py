@@ -144,6 +144,31 @@ class Stages:
             self.every[name] = multiple
 
 
+class PythonStates:
+    """The stages' Python-object states, held as one abstract state of the fused system.
+
+    Copy-on-write like each of its members: a tick that changes a member
+    stores a new container, so Drake's copies (``deepcopy``) share it.
+    """
+
+    __slots__ = ("mapper", "modes", "autonomy", "handover", "environment")
+
+    def __init__(self, mapper, modes, autonomy, handover, environment):
+        self.mapper, self.modes, self.autonomy = mapper, modes, autonomy
+        self.handover, self.environment = handover, environment
+
+    def same_as(self, other: PythonStates) -> bool:
+        return (self.mapper is other.mapper and self.modes is other.modes
+                and self.autonomy is other.autonomy and self.handover is other.handover
+                and self.environment is other.environment)
+
+    def __copy__(self) -> PythonStates:
+        return self
+
+    def __deepcopy__(self, memo) -> PythonStates:
+        return self
+
+
 class FusedController(LeafSystem):
     """The controller diagram's stages in one system (same ports, same numbers).
 
@@ -184,10 +209,12 @@ class FusedController(LeafSystem):
         # -- state: each stage's own variables
         abstract = self.DeclareAbstractState
         discrete = self.DeclareDiscreteState
-        self._mapper = abstract(AbstractValue.Make(s.mapper.initial_state()))
-        self._modes = abstract(AbstractValue.Make(s.modes.machine.initial_state()))
-        self._autonomy = abstract(AbstractValue.Make(s.autonomy.machine.initial_state()))
-        self._environment = abstract(AbstractValue.Make(s.environment.initial_state()))
+        # The Python-object states of the stages in one abstract state: Drake copies
+        # each abstract state in and out of every unrestricted update, one call each.
+        handover = s.handover.machine.initial_state() if s.handover is not None else None
+        self._python = abstract(AbstractValue.Make(PythonStates(
+            s.mapper.initial_state(), s.modes.machine.initial_state(),
+            s.autonomy.machine.initial_state(), handover, s.environment.initial_state())))
         self._latch = discrete(2 * n)
         c = s.controller
         initial = c.command_groups(c.initial_value())
@@ -201,10 +228,8 @@ class FusedController(LeafSystem):
             self._guard_command = discrete(s.guard.num_command)
             self._guard_status = discrete(s.guard.initial_status())
         if s.handover is not None:
-            h = s.handover.machine.initial_state()
-            self._handover = abstract(AbstractValue.Make(h))
-            self._handover_velocity = discrete(h.velocity)
-            self._handover_status = discrete(s.handover.status_of(h))
+            self._handover_velocity = discrete(handover.velocity)
+            self._handover_status = discrete(s.handover.status_of(handover))
 
         # Work arrays of the discrete update (values it passes between stages) and
         # the last repulsion wrenches built (a cache of a function of the state).
@@ -238,22 +263,22 @@ class FusedController(LeafSystem):
             self.DeclareStateOutputPort(PORT_BASE_TWIST, self._twist)
         self.DeclareStateOutputPort(PORT_GRIPPER_COMMAND, self._gap)
         self._contacts_port = out(PORT_SKIN_CONTACTS, SkinContacts.zeros(n), self._calc_contacts,
-                                  ticket(self._mapper))
+                                  ticket(self._python))
         out(PORT_SKIN_DIAGNOSTICS, SkinDiagnostics.zeros(n), self._calc_diagnostics,
-            ticket(self._mapper))
+            ticket(self._python))
         self._modes_port = self.DeclareVectorOutputPort(
-            PORT_SKIN_MODES, n, self._calc_modes, prerequisites_of_calc=ticket(self._modes))
+            PORT_SKIN_MODES, n, self._calc_modes, prerequisites_of_calc=ticket(self._python))
         self._motion_port = out(PORT_MOTION_CONTACTS, SkinContacts.zeros(n),
-                                self._calc_motion_contacts, ticket(self._modes))
+                                self._calc_motion_contacts, ticket(self._python))
         out(PORT_BEHAVIOUR_COMMAND, BehaviourCommands(), self._calc_behaviour,
-            ticket(self._modes))
-        out(PORT_MODES_EVENTS, (), self._calc_mode_events, ticket(self._modes))
+            ticket(self._python))
+        out(PORT_MODES_EVENTS, (), self._calc_mode_events, ticket(self._python))
         self.DeclareVectorOutputPort(PORT_MODES_PHASE, 1, self._calc_phase,
-                                     prerequisites_of_calc=ticket(self._modes))
+                                     prerequisites_of_calc=ticket(self._python))
         self._link_wrenches_port = out(
             PORT_LINK_WRENCHES, LinkWrenches.zeros(s.aggregator.link_names),
             self._calc_link_wrenches,
-            {self.abstract_state_ticket(self._modes), self.discrete_state_ticket(self._latch)})
+            {self.abstract_state_ticket(self._python), self.discrete_state_ticket(self._latch)})
         self._torques_port = self.DeclareVectorOutputPort(
             PORT_JOINT_TORQUES, NUM_ROBOT_DOFS, self._calc_joint_torques,
             prerequisites_of_calc=self._torque_prerequisites())
@@ -267,20 +292,20 @@ class FusedController(LeafSystem):
             self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS, self._guard_status)
         self._autonomy_velocity_port = self.DeclareVectorOutputPort(
             "autonomy.velocity", NUM_AUTONOMY_VELOCITY, self._calc_autonomy_velocity,
-            prerequisites_of_calc=ticket(self._autonomy))
-        out(PORT_AUTONOMY_EVENTS, (), self._calc_autonomy_events, ticket(self._autonomy))
+            prerequisites_of_calc=ticket(self._python))
+        out(PORT_AUTONOMY_EVENTS, (), self._calc_autonomy_events, ticket(self._python))
         self.DeclareVectorOutputPort(PORT_AUTONOMY_STATUS, 4, self._calc_autonomy_status,
-                                     prerequisites_of_calc=ticket(self._autonomy))
-        out(PORT_RECORDED_CONTACTS, (), self._calc_records, ticket(self._autonomy))
+                                     prerequisites_of_calc=ticket(self._python))
+        out(PORT_RECORDED_CONTACTS, (), self._calc_records, ticket(self._python))
         out(PORT_ENVIRONMENT_MODEL, s.environment.empty_model(), self._calc_environment,
-            ticket(self._environment))
+            ticket(self._python))
         if s.handover is not None:
             self.DeclareStateOutputPort(PORT_HANDOVER_VELOCITY, self._handover_velocity)
-            out(PORT_HANDOVER_EVENTS, (), self._calc_handover_events, ticket(self._handover))
+            out(PORT_HANDOVER_EVENTS, (), self._calc_handover_events, ticket(self._python))
             self.DeclareStateOutputPort(PORT_HANDOVER_STATUS, self._handover_status)
 
     def _torque_prerequisites(self) -> set:
-        tickets = {self.abstract_state_ticket(self._modes),
+        tickets = {self.abstract_state_ticket(self._python),
                    self.discrete_state_ticket(self._latch),
                    self.input_port_ticket(self.state_input.get_index())}
         if self.stages.repel is not None:
@@ -323,48 +348,43 @@ class FusedController(LeafSystem):
         s = self.stages
         t = context.get_time()
         k = int(round(t / self._tick))
-        abstract = state.get_mutable_abstract_state
-        mapper_old = context.get_abstract_state(self._mapper).get_value()
-        modes_old = context.get_abstract_state(self._modes).get_value()
-        contacts = mapper_old.contacts
+        old = self._states(context)
+        mapper, modes, autonomy, handover, environment = (
+            old.mapper, old.modes, old.autonomy, old.handover, old.environment)
+        contacts = old.mapper.contacts
         # 1. Mapper: this tick's frames.
         if k % self._every_mapper == 0:
-            new = s.mapper.update(mapper_old, self.frames_input.Eval(context), t)
-            if new is not mapper_old:
-                abstract(self._mapper).set_value(new)
+            mapper = s.mapper.update(old.mapper, self.frames_input.Eval(context), t)
         # 2. Modes, alphabet, hold-back.
         if k % self._every_modes == 0:
             commands = (self.command_input.Eval(context)
                         if self.command_input.HasValue(context) else None)
-            new = s.modes.step(modes_old, t, contacts, commands)
-            if new is not modes_old:
-                abstract(self._modes).set_value(new)
+            modes = s.modes.step(old.modes, t, contacts, commands)
         # 3. Autonomy (phase motion, obstacle, exploration) and the hand-over.
         if k % self._every_autonomy == 0:
-            phase = modes_old.phase
+            phase = old.modes.phase
             motion = s.modes.config.phases[phase].motion if phase >= 0 else ""
-            autonomy_old = context.get_abstract_state(self._autonomy).get_value()
-            new = s.autonomy.step(autonomy_old, t, motion, phase, self.state_input,
+            new = s.autonomy.step(old.autonomy, t, motion, phase, self.state_input,
                                   self._contacts_port, self._modes_port, context)
             if new is not None:
-                abstract(self._autonomy).set_value(new)
+                autonomy = new
             if s.handover is not None:
-                old = context.get_abstract_state(self._handover).get_value()
-                new = s.handover.step(old, t, contacts, modes_old.behaviour_value,
-                                      self.state_input.Eval(context))
-                abstract(self._handover).set_value(new)
-                if new.velocity is not old.velocity:
+                handover = s.handover.step(old.handover, t, contacts,
+                                           old.modes.behaviour_value,
+                                           self.state_input.Eval(context))
+                if handover.velocity is not old.handover.velocity:
                     state.get_mutable_discrete_state(self._handover_velocity).SetFromVector(
-                        new.velocity)
+                        handover.velocity)
                 state.get_mutable_discrete_state(self._handover_status).SetFromVector(
-                    s.handover.status_of(new))
+                    s.handover.status_of(handover))
         # 4. The environment model takes in the recorded contacts.
         if k % self._every_environment == 0:
-            new = s.environment.step(
-                context.get_abstract_state(self._environment).get_value(),
-                context.get_abstract_state(self._autonomy).get_value().records)
+            new = s.environment.step(old.environment, old.autonomy.records)
             if new is not None:
-                abstract(self._environment).set_value(new)
+                environment = new
+        new = PythonStates(mapper, modes, autonomy, handover, environment)
+        if not new.same_as(old):
+            state.get_mutable_abstract_state(self._python).set_value(new)
 
     def _on_discrete(self, context: Context, discrete_state: DiscreteValues):
         """The stages with numeric state: Pull latch, P-controller, gripper, guard,
@@ -378,7 +398,7 @@ class FusedController(LeafSystem):
         if k % self._every_control == 0:
             # The values the stage diagram passes between these stages, computed here
             # from the states directly (no output-port calculations on the way).
-            modes_state = context.get_abstract_state(self._modes).get_value()
+            modes_state = self._states(context).modes
             modes = modes_state.modes.astype(float)
             motion = s.modes.motion_contacts_of(modes_state)
             links = self._links
@@ -391,7 +411,7 @@ class FusedController(LeafSystem):
             if s.repel is not None and old(self._repel_distance)[1] > 0.0:
                 wrenches.append(self._repulsion_wrenches(context))
             s.jt.joint_torques(x, wrenches, self._tau)
-            autonomy = context.get_abstract_state(self._autonomy).get_value().velocity
+            autonomy = self._states(context).autonomy.velocity
             if s.handover is not None:
                 autonomy = autonomy + old(self._handover_velocity)
             gripper_old = old(self._gripper)
@@ -399,7 +419,7 @@ class FusedController(LeafSystem):
                               value(self._gap), value(self._anchored), self._tau, x,
                               float(gripper_old[0]), True, 1.0, autonomy)
             # 7. The gripper behaviour (behaviour commands, then the hand-over's).
-            handover = (context.get_abstract_state(self._handover).get_value().command_value
+            handover = (self._states(context).handover.command_value
                         if s.handover is not None else None)
             gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
             if gripper is not None:
@@ -414,6 +434,9 @@ class FusedController(LeafSystem):
 
     # ------------------------------------------------------------------ outputs
 
+    def _states(self, context: Context) -> PythonStates:
+        return context.get_abstract_state(self._python).get_value()
+
     def _calc_guarded_arm(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self.stages.guard.arm_command_of(
             context.get_discrete_state(self._guard_command).value()))
@@ -423,29 +446,29 @@ class FusedController(LeafSystem):
             context.get_discrete_state(self._guard_command).value()))
 
     def _calc_contacts(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._mapper).get_value().contacts)
+        output.set_value(self._states(context).mapper.contacts)
 
     def _calc_diagnostics(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._mapper).get_value()
+        output.set_value(self._states(context).mapper
                          .diagnostics.copy())
 
     def _calc_modes(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_abstract_state(self._modes).get_value()
+        output.SetFromVector(self._states(context).modes
                              .modes.astype(float))
 
     def _calc_motion_contacts(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.stages.modes.motion_contacts_of(
-            context.get_abstract_state(self._modes).get_value()))
+            self._states(context).modes))
 
     def _calc_behaviour(self, context: Context, output: AbstractValue) -> None:
         output.set_value(BehaviourCommands(
-            context.get_abstract_state(self._modes).get_value().behaviours))
+            self._states(context).modes.behaviours))
 
     def _calc_mode_events(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._modes).get_value().events)
+        output.set_value(self._states(context).modes.events)
 
     def _calc_phase(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector([float(context.get_abstract_state(self._modes).get_value().phase)])
+        output.SetFromVector([float(self._states(context).modes.phase)])
 
     def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
         self.stages.aggregator.link_wrenches(
@@ -472,23 +495,23 @@ class FusedController(LeafSystem):
         return wrenches
 
     def _calc_autonomy_velocity(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_abstract_state(self._autonomy).get_value().velocity)
+        output.SetFromVector(self._states(context).autonomy.velocity)
 
     def _calc_autonomy_events(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._autonomy).get_value().events)
+        output.set_value(self._states(context).autonomy.events)
 
     def _calc_autonomy_status(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self.stages.autonomy.status_of(
-            context.get_abstract_state(self._autonomy).get_value()))
+            self._states(context).autonomy))
 
     def _calc_records(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._autonomy).get_value().records)
+        output.set_value(self._states(context).autonomy.records)
 
     def _calc_environment(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._environment).get_value().model)
+        output.set_value(self._states(context).environment.model)
 
     def _calc_handover_events(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._handover).get_value().events)
+        output.set_value(self._states(context).handover.events)
 
     # ------------------------------------------------------------------ accessors
 
@@ -504,4 +527,4 @@ class FusedController(LeafSystem):
         return context
 
 
-__all__ = ["FusedController", "Stages"]
+__all__ = ["FusedController", "PythonStates", "Stages"]
