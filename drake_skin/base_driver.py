@@ -70,10 +70,15 @@ class UnicycleBaseDriver(LeafSystem):
         self.pose_output = self.DeclareStateOutputPort("base.pose_reference", self._pose_index)
 
     def _on_update(self, context, discrete_state):
-        x, y, th = context.get_discrete_state(self._pose_index).get_value().tolist()
+        # ``discrete_state`` starts as a copy of the current one: read the pose from
+        # it and write both groups in place (fewer calls into Drake than set_value).
+        pose = discrete_state.get_mutable_value(self._pose_index)
+        x, y, th = pose.tolist()
         v, omega = self.twist_input.Eval(context).tolist()
         if not (math.isfinite(v) and math.isfinite(omega)):
             v, omega = 0.0, 0.0
         x, y, th = _unicycle_step(x, y, th, v, omega, self._period)
-        discrete_state.set_value(self._desired_index, desired_state(x, y, th, v, omega))
-        discrete_state.set_value(self._pose_index, [x, y, th])
+        pose[:] = (x, y, th)
+        # desired_state(x, y, th, v, omega), inline.
+        discrete_state.get_mutable_value(self._desired_index)[:] = (
+            x, y, th, v * math.cos(th), v * math.sin(th), omega)

@@ -465,6 +465,7 @@ class SimulatedSkin(LeafSystem):
         segment, sign, force, point = (self._hit_segment, self._hit_sign, self._hit_force,
                                        self._hit_point)
         k = 0
+        bodies = set()  # the touched segments (their body poses are needed)
         for c in range(n_point):
             info = contact_results.point_pair_contact_info(c)
             pair = info.point_pair()
@@ -472,10 +473,14 @@ class SimulatedSkin(LeafSystem):
             if a is None and b is None:
                 continue
             f, p = info.contact_force(), info.contact_point()
-            for i, sgn in ((a, -1.0), (b, 1.0)):
-                if i is not None:
-                    segment[k], sign[k], force[k], point[k] = i, sgn, f, p
-                    k += 1
+            if a is not None:
+                segment[k], sign[k], force[k], point[k] = a, -1.0, f, p
+                bodies.add(a)
+                k += 1
+            if b is not None:
+                segment[k], sign[k], force[k], point[k] = b, 1.0, f, p
+                bodies.add(b)
+                k += 1
         for c in range(n_hydro):
             info = contact_results.hydroelastic_contact_info(c)
             surface = info.contact_surface()
@@ -483,17 +488,22 @@ class SimulatedSkin(LeafSystem):
             if m is None and n is None:
                 continue
             f, p = info.F_Ac_W().translational(), surface.centroid()
-            for i, sgn in ((m, -1.0), (n, 1.0)):
-                if i is not None:
-                    segment[k], sign[k], force[k], point[k] = i, sgn, f, p
-                    k += 1
+            if m is not None:
+                segment[k], sign[k], force[k], point[k] = m, -1.0, f, p
+                bodies.add(m)
+                k += 1
+            if n is not None:
+                segment[k], sign[k], force[k], point[k] = n, 1.0, f, p
+                bodies.add(n)
+                k += 1
         if k == 0:
             return self._untouched
         poses = get_poses()
-        for i in set(segment[:k].tolist()):
-            self._X_WB[i] = poses[self._body_of[i]].GetAsMatrix34()
+        X_WB, body_of = self._X_WB, self._body_of
+        for i in bodies:
+            X_WB[i] = poses[body_of[i]].GetAsMatrix34()
         truth = self._empty_truth()
-        touched = locate_touches(segment[:k], sign[:k], force[:k], point[:k], self._X_WB,
+        touched = locate_touches(segment[:k], sign[:k], force[:k], point[:k], X_WB,
                                  *self._patches, self._press_threshold, truth.force,
                                  truth.point_link, truth.lam_alpha, truth.pressed)
         return truth if touched else self._untouched
