@@ -734,6 +734,12 @@ class PairDistanceCache:
         self._mask = np.zeros(n, dtype=np.bool_)
         self._q_set = np.full(model.num_positions, math.nan)
         self._query_object = None
+        # The subsystem contexts and the port, looked up once (as model._query does).
+        self._plant = model.plant
+        self._instance = model.instance
+        self._plant_context = model.plant.GetMyMutableContextFromRoot(self.context)
+        self._sg_context = model.scene_graph.GetMyContextFromRoot(self.context)
+        self._query_port = model.scene_graph.get_query_output_port()
         self._pairs = model.geometry_pairs
         self._pair_of = model._pair_of_geometries
         #: Drake distance queries made (pairwise or a batch of pair queries)
@@ -746,7 +752,8 @@ class PairDistanceCache:
     def set_positions(self, q: np.ndarray):
         """The query object at ``q`` (``SetPositions`` only when q changed)."""
         if self._query_object is None or not _same_positions(q, self._q_set):
-            self._query_object = self.model._query(self.context, q)
+            self._plant.SetPositions(self._plant_context, self._instance, q)
+            self._query_object = self._query_port.Eval(self._sg_context)
             self._q_set[:] = q
         return self._query_object
 
@@ -775,13 +782,17 @@ class PairDistanceCache:
         query = self.set_positions(q)
         if count <= self.pair_query_limit:
             found = []
+            pairs, d_ref, q_ref, reference_range = self._pairs, self.d_ref, self.q_ref, \
+                self.reference_range
+            pair_distance = query.ComputeSignedDistancePairClosestPoints
             for k in np.flatnonzero(self._mask).tolist():
-                r = query.ComputeSignedDistancePairClosestPoints(*self._pairs[k])
+                r = pair_distance(*pairs[k])
+                distance = r.distance
                 # Trusted only up to the reference range (far, near-degenerate
                 # pairs can come out several cm too large).
-                self.d_ref[k] = min(r.distance, self.reference_range)
-                self.q_ref[k] = q
-                if r.distance <= max_distance:
+                d_ref[k] = min(distance, reference_range)
+                q_ref[k] = q
+                if distance <= max_distance:
                     found.append(r)
             return found, query
         reach = max(max_distance, self.reference_range)
@@ -829,6 +840,114 @@ def self_collision_wrenches(pairs: LinkPairDistances, body_names: tuple[str, ...
     return LinkWrenches(tuple(body_names), p, wrench, active)
 
 
+@kernel
+def _repulsion_numbers(link_a, link_b, distance, point_a, point_b, normal, rotation_a,
+                       rotation_b, d_influence, gain, force_max, out):
+    """:func:`self_collision_wrenches` compiled, as the wrench numbers ``out`` (10 L,
+    overwritten): ``[p (L, 3); [M; F] (L, 6); active (L)]`` flattened, the layout of
+    :class:`SelfCollisionWrenches`' state.  The arrays are those of a
+    :class:`LinkPairDistances` (int64 / float64).  Returns the number of pairs
+    with a force.
+
+    The same operations in the same order as the numpy reference
+    (:func:`repulsion_magnitude`, :func:`pair_point_forces`,
+    :func:`link_wrenches_from_point_forces`): each link's sums run over the
+    A forces, then the B forces, in pair order (bit-identical).
+    """
+    n = out.shape[0] // 10
+    num_pairs = distance.shape[0]
+    contact = force_max if gain > 0.0 else 0.0  # the limit d -> 0+
+    inverse_influence = 1.0 / d_influence
+    magnitude = np.zeros(num_pairs)
+    live = 0
+    for k in range(num_pairs):
+        ok = True
+        for j in range(3):
+            ok = ok and math.isfinite(normal[k, j])
+        d = distance[k]
+        if ok and d < d_influence:  # False for NaN
+            if d <= 0.0:
+                f = contact
+            else:
+                ramp = gain * (1.0 / max(d, 1e-12) - inverse_influence)
+                f = ramp if ramp < force_max else force_max
+            if f > 0.0:
+                magnitude[k] = f
+                live += 1
+    # Per link: [count, sum c, sum c x F, sum F].
+    sums = np.zeros((n, 10))
+    force = np.zeros(3)
+    f_W = np.zeros(3)
+    for side in range(2):
+        for k in range(num_pairs):
+            if not magnitude[k] > 0.0:
+                continue
+            for j in range(3):
+                f_W[j] = magnitude[k] * normal[k, j]
+            if side == 0:
+                link = link_a[k]
+                for i in range(3):
+                    acc = 0.0
+                    for j in range(3):
+                        acc += rotation_a[k, j, i] * f_W[j]
+                    force[i] = acc
+                c0, c1, c2 = point_a[k, 0], point_a[k, 1], point_a[k, 2]
+            else:
+                link = link_b[k]
+                for i in range(3):
+                    acc = 0.0
+                    for j in range(3):
+                        acc += rotation_b[k, j, i] * f_W[j]
+                    force[i] = -acc
+                c0, c1, c2 = point_b[k, 0], point_b[k, 1], point_b[k, 2]
+            F0, F1, F2 = force[0], force[1], force[2]
+            sums[link, 0] += 1.0
+            sums[link, 1] += c0
+            sums[link, 2] += c1
+            sums[link, 3] += c2
+            sums[link, 4] += c1 * F2 - c2 * F1
+            sums[link, 5] += c2 * F0 - c0 * F2
+            sums[link, 6] += c0 * F1 - c1 * F0
+            sums[link, 7] += F0
+            sums[link, 8] += F1
+            sums[link, 9] += F2
+    for link in range(n):
+        count = sums[link, 0]
+        scale = count if count > 1.0 else 1.0
+        p0, p1, p2 = sums[link, 1] / scale, sums[link, 2] / scale, sums[link, 3] / scale
+        F0, F1, F2 = sums[link, 7], sums[link, 8], sums[link, 9]
+        out[3 * link] = p0
+        out[3 * link + 1] = p1
+        out[3 * link + 2] = p2
+        w = 3 * n + 6 * link
+        out[w] = sums[link, 4] - (p1 * F2 - p2 * F1)
+        out[w + 1] = sums[link, 5] - (p2 * F0 - p0 * F2)
+        out[w + 2] = sums[link, 6] - (p0 * F1 - p1 * F0)
+        out[w + 3] = F0
+        out[w + 4] = F1
+        out[w + 5] = F2
+        out[9 * n + link] = 1.0 if count > 0.0 else 0.0
+    return live
+
+
+def self_collision_wrench_numbers(pairs: LinkPairDistances, num_links: int,
+                                  config: SelfCollisionConfig) -> np.ndarray:
+    """:func:`self_collision_wrenches` as the (10 L,) numbers ``[p; [M; F]; active]``
+    (flattened, the repulsion's state layout), by the compiled kernel."""
+    out = np.empty(10 * num_links)
+    _repulsion_numbers(np.asarray(pairs.link_a, dtype=np.int64),
+                       np.asarray(pairs.link_b, dtype=np.int64),
+                       np.asarray(pairs.distance, dtype=float),
+                       np.asarray(pairs.point_a, dtype=float),
+                       np.asarray(pairs.point_b, dtype=float),
+                       np.asarray(pairs.normal, dtype=float),
+                       np.asarray(pairs.rotation_a, dtype=float),
+                       np.asarray(pairs.rotation_b, dtype=float),
+                       float(config.d_influence), float(config.gain),
+                       float(config.force_max), out)
+    return out
+
+
 # --------------------------------------------------------------------------- systems
 
 
@@ -871,6 +990,7 @@ class SelfCollisionWrenches(LeafSystem):
         self._model_context = self._cache.context
         n = len(self.body_names)
         self._num_links = n
+        self._zero_numbers = np.zeros(10 * n)  # the wrench numbers of no wrench
         self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
         # The wrenches as numbers ([p (L, 3); [M; F] (L, 6); active (L)], flattened):
         # discrete state costs no deepcopy per update, unlike a Python object.
@@ -896,9 +1016,10 @@ class SelfCollisionWrenches(LeafSystem):
         pairs = self._cache.link_pair_distances(q, self.config.d_influence)
         if not len(pairs.distance):
             return LinkWrenches.zeros(self.body_names), math.inf, 0
-        wrenches = self_collision_wrenches(pairs, self.body_names, self.config)
-        d = float(pairs.distance.min()) if len(pairs.distance) else math.inf
-        return wrenches, d, len(pairs.distance)
+        # The compiled builder (the numpy reference: self_collision_wrenches).
+        wrenches = self.wrenches_from_state(
+            self_collision_wrench_numbers(pairs, self._num_links, self.config))
+        return wrenches, float(pairs.distance.min()), len(pairs.distance)
 
     def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self.wrenches_from_state(
@@ -916,18 +1037,20 @@ class SelfCollisionWrenches(LeafSystem):
     def query(self, x: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, list] | None:
         """The update without a context: the new ``(wrench numbers, [d, n])`` at state x
         given the held ``[d, n]``; None when nothing changes (nothing was in range
-        and the Lipschitz bound proves nothing is)."""
+        and nothing is: the Lipschitz bound proves it, or the query finds nothing)."""
         q = np.asarray(x)[:NUM_ROBOT_DOFS]
         if np.isfinite(q).all():
-            if held[1] == 0.0 and held[0] == math.inf \
-                    and not self._cache.possibly_within(q, self.config.d_influence):
-                self._cache.skipped += 1
-                return None
-            wrenches, d, n = self.calc_wrenches(q)
-        else:
-            wrenches, d, n = LinkWrenches.zeros(self.body_names), math.nan, 0
-        return (np.concatenate([wrenches.point.ravel(), wrenches.wrench.ravel(),
-                                wrenches.active]), [d, n])
+            # No Drake call at all when the bound proves nothing in range (skipped).
+            pairs, query = self._cache.pairs_within(q, self.config.d_influence)
+            if not pairs:
+                # Nothing in range: zero wrenches, [inf, 0] (what calc_wrenches gives);
+                # no change at all when that is what is held (its wrenches are zero).
+                nothing_held = held[1] == 0.0 and held[0] == math.inf
+                return None if nothing_held else (self._zero_numbers.copy(), [math.inf, 0])
+            found = self.model.link_pair_distances_of(query, pairs)
+            return (self_collision_wrench_numbers(found, self._num_links, self.config),
+                    [float(found.distance.min()), len(found.distance)])
+        return self._zero_numbers.copy(), [math.nan, 0]
 
     def wrenches_from_state(self, numbers: np.ndarray) -> LinkWrenches:
         """The :class:`LinkWrenches` of the state's wrench numbers."""
@@ -983,12 +1106,13 @@ _TICK_SLOW, _TICK_FAULT, _TICK_HOLD, _TICK_PASS = range(4)
 
 @kernel
 def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
-                     params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b):
+                     params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b, q_p, step):
     """The guard's tick (:meth:`SelfCollisionGuard._on_tick`) in the cases that need
     no distance query: a non-finite input, a hold that nothing changed, a
     command the Lipschitz bound proves safe (s = 1, nothing within the first
     query's range).  Writes ``command`` / ``status`` and returns the outcome,
-    or returns ``_TICK_SLOW`` (nothing written) when a query is needed.
+    or returns ``_TICK_SLOW`` (nothing written but ``q_p`` / ``step``, the tick's
+    set-point and step, for :func:`_guard_tick_finish`) when a query is needed.
 
     The same operations in the same order as the Python path (bit-identical).
     """
@@ -1008,8 +1132,6 @@ def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, jo
         command[2 * na:2 * na + 2] = 0.0
         status[6] += 1  # FAULT_TICKS
         return _TICK_FAULT
-    q_p = np.empty(na)
-    step = np.empty(na)
     anchored = old_command[_ANCHORED_K] >= 0.5
     recovering = old_command[_RECOVERING_K] > 0.5
     for i in range(na):
@@ -1080,6 +1202,37 @@ def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, jo
     status[4] = d_s if d_s < status[4] else status[4]
     status[5] = threshold
     return outcome
+
+
+@kernel
+def _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, threshold):
+    """The end of the guard's Python tick (:meth:`SelfCollisionGuard._tick`, after
+    :meth:`~SelfCollisionGuard.scale` decided ``(s, d_s, threshold)`` on the ``q_p`` /
+    ``step`` of :func:`_guard_tick_fast`): writes ``command`` / ``status`` in place.
+    The same operations in the same order (bit-identical)."""
+    na = NUM_ARM_JOINTS_K
+    nq = x.shape[0] // 2
+    if s == 0.0:
+        for i in range(na):
+            command[_HELD_STEP_K + i] = step[i]
+        for i in range(nq):
+            command[_HELD_Q_K + i] = x[i]
+    command[_ANCHORED_K] = 1.0
+    command[_HELD_K] = 1.0 if s == 0.0 else 0.0
+    moved = False
+    for i in range(na):
+        command[i] = q_p[i] + s * step[i]
+        command[na + i] = s * arm[na + i]
+        moved = moved or command[i] != arm[i]
+    command[2 * na] = twist[0]
+    command[2 * na + 1] = twist[1]
+    command[_RECOVERING_K] = 1.0 if moved else 0.0
+    status[0] = d_s
+    status[1] = s
+    status[2] += 1.0 if s < 1.0 else 0.0
+    status[3] += 1.0 if s == 0.0 else 0.0
+    status[4] = d_s if d_s < status[4] else status[4]
+    status[5] = threshold
 
 
 class SelfCollisionGuard(LeafSystem):
@@ -1163,6 +1316,8 @@ class SelfCollisionGuard(LeafSystem):
             config.compliance_margin, config.d_influence]
         self._q_a = np.zeros(NUM_ROBOT_DOFS)
         self._q_b = np.zeros(NUM_ROBOT_DOFS)
+        self._q_p = np.zeros(NUM_ARM_JOINTS)  # the kernel's set-point and step
+        self._step = np.zeros(NUM_ARM_JOINTS)
 
         self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
                                                                    2 * NUM_ARM_JOINTS)
@@ -1262,11 +1417,18 @@ class SelfCollisionGuard(LeafSystem):
             outcome = _guard_tick_fast(arm, twist, x, command, status, command, status,
                                        self._joint_reach, self._params, cache.d_ref,
                                        cache.q_ref, cache._levers, self._q_a, cache._mask,
-                                       measured.d_ref, measured.q_ref, self._q_b)
+                                       measured.d_ref, measured.q_ref, self._q_b,
+                                       self._q_p, self._step)
             if outcome != _TICK_SLOW:
                 if outcome == _TICK_PASS:
                     cache.skipped += 1
                 return
+            # A query is needed: the kernel's prelude (q_p, step; finite, not a
+            # hold), the Python decision, the kernel's epilogue (as _tick).
+            s, d_s, threshold = self.scale(x[:NUM_ROBOT_DOFS], self._q_p, self._step)
+            _guard_tick_finish(arm, twist, x, command, status, self._q_p, self._step,
+                               s, d_s, threshold)
+            return
         self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
 
     def _tick(self, arm, twist, x, command, status, out) -> None:
@@ -1381,6 +1543,7 @@ __all__ = [
     "LinkPairDistances", "RobotCollisionModel", "SelfCollisionConfig", "SelfCollisionGuard",
     "SelfCollisionWrenches", "closest_per_link_pair", "distance_slack", "largest_safe_scale",
     "link_hull_vertices", "link_wrenches_from_point_forces", "make_self_collision_model",
-    "pair_point_forces", "repulsion_magnitude", "self_collision_wrenches",
+    "pair_point_forces", "repulsion_magnitude", "self_collision_wrench_numbers",
+    "self_collision_wrenches",
     "validate_self_collision_config",
 ]

@@ -22,6 +22,7 @@ from drake_skin.self_collision import (
     PORT_SELF_COLLISION_STATUS,
     PORT_SELF_COLLISION_WRENCHES,
     GuardStatus,
+    LinkPairDistances,
     PairDistanceCache,
     RobotCollisionModel,
     SelfCollisionConfig,
@@ -34,6 +35,7 @@ from drake_skin.self_collision import (
     pair_approach_bound,
     pair_point_forces,
     repulsion_magnitude,
+    self_collision_wrench_numbers,
     self_collision_wrenches,
     validate_self_collision_config,
 )
@@ -657,3 +659,77 @@ def test_repulsion_does_nothing_while_the_bound_proves_nothing_near(model):
     np.testing.assert_array_equal(value.active, reference.active)
     assert value.body_names == reference.body_names
     np.testing.assert_array_equal(system.distance_output.Eval(context), [d, n])
+
+
+def test_repulsion_query_with_nothing_in_range_matches_calc_wrenches(model):
+    # At the default pose the closest pair (43 mm) is just outside the range: a
+    # fresh cache must query Drake, which finds nothing.
+    x = np.concatenate([robot_q(DEFAULT_ARM), np.zeros(NUM_ROBOT_DOFS)])
+    reference, d, n = SelfCollisionWrenches(model, CONFIG).calc_wrenches(x[:NUM_ROBOT_DOFS])
+    assert (d, n) == (math.inf, 0)
+    numbers = np.concatenate([reference.point.ravel(), reference.wrench.ravel(),
+                              reference.active])
+    system = SelfCollisionWrenches(model, CONFIG)
+    assert system.query(x, np.array([math.inf, 0.0])) is None  # zero already held
+    assert system.queries == 1
+    held_near = np.array([0.03, 1.0])  # a pair was in range: the update clears it
+    numbers_now, distance = SelfCollisionWrenches(model, CONFIG).query(x, held_near)
+    np.testing.assert_array_equal(numbers_now, numbers)
+    assert distance == [math.inf, 0]
+
+
+def _numbers(wrenches) -> np.ndarray:
+    return np.concatenate([wrenches.point.ravel(), wrenches.wrench.ravel(), wrenches.active])
+
+
+def _assert_rounding_equal(actual: np.ndarray, reference: np.ndarray) -> None:
+    # The kernel sums in pair order; numpy's matrix product (BLAS) may block the
+    # sums differently once there are many pairs: equal to rounding (1e-15 of the
+    # largest entry; bit-identical in the cases measured with few pairs).
+    np.testing.assert_array_equal(np.isnan(actual), np.isnan(reference))
+    np.testing.assert_allclose(actual, reference, rtol=0.0,
+                               atol=1e-15 * max(1.0, float(np.abs(reference).max(initial=0))))
+
+
+def _random_rotations(rng, count: int) -> np.ndarray:
+    q, _ = np.linalg.qr(rng.normal(size=(count, 3, 3)))
+    return q
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(0, 8),
+       gain=st.sampled_from([0.0, 0.5, 3.0]), special=st.booleans())
+def test_wrench_kernel_is_bit_identical_to_the_numpy_reference(seed, count, gain, special):
+    rng = np.random.default_rng(seed)
+    num_links = 12
+    link_a = rng.integers(0, num_links, count)
+    link_b = (link_a + rng.integers(1, num_links, count)) % num_links
+    distance = rng.uniform(-0.01, 0.06, count)
+    normal = rng.normal(size=(count, 3))
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    if special and count:
+        distance[0] = 0.0  # contact
+        if count > 1:
+            normal[1] = np.nan  # an undefined direction
+        if count > 2:
+            distance[2] = CONFIG.d_influence  # the edge of the zone
+        if count > 3:
+            distance[3] = 1e-13  # saturated
+            link_a[3] = link_a[0]  # two pairs on one link
+    pairs = LinkPairDistances(link_a, link_b, distance, rng.normal(size=(count, 3)) * 0.1,
+                              rng.normal(size=(count, 3)) * 0.1, normal,
+                              _random_rotations(rng, count), _random_rotations(rng, count))
+    config = SelfCollisionConfig(gain=gain)
+    names = tuple(f"link{k}" for k in range(num_links))
+    reference = _numbers(self_collision_wrenches(pairs, names, config))
+    _assert_rounding_equal(self_collision_wrench_numbers(pairs, num_links, config), reference)
+
+
+@pytest.mark.parametrize("arm", [ELBOW_FOLDED, OVER_PLATFORM, DEFAULT_ARM,
+                                 [0.0, 1.8, 0.0, 1.9, 0.0, 1.9, 0.0, 2.0]])
+def test_wrench_kernel_matches_the_numpy_reference_on_the_robot(model, arm):
+    pairs = model.link_pair_distances(model.create_context(), robot_q(arm), 0.06)
+    assert len(pairs.distance) > 0
+    reference = _numbers(self_collision_wrenches(pairs, model.body_names, CONFIG))
+    _assert_rounding_equal(
+        self_collision_wrench_numbers(pairs, len(model.body_names), CONFIG), reference)
