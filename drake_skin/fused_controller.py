@@ -236,6 +236,7 @@ class FusedController(LeafSystem):
         self._links = LinkWrenches.zeros(s.aggregator.link_names)
         self._tau = np.zeros(NUM_ROBOT_DOFS)
         self._repel_held = (None, None)
+        self._modes_held = (None, None)
 
         # -- events: the stages' initialization; per tick the stages with Python
         #    state (an unrestricted update), then those with numbers (discrete).
@@ -398,8 +399,9 @@ class FusedController(LeafSystem):
         if k % self._every_control == 0:
             # The values the stage diagram passes between these stages, computed here
             # from the states directly (no output-port calculations on the way).
-            modes_state = self._states(context).modes
-            modes = modes_state.modes.astype(float)
+            states = self._states(context)
+            modes_state = states.modes
+            modes = self._mode_values(modes_state)
             motion = s.modes.motion_contacts_of(modes_state)
             links = self._links
             s.aggregator.link_wrenches(motion, modes, old(self._latch), links)
@@ -411,7 +413,7 @@ class FusedController(LeafSystem):
             if s.repel is not None and old(self._repel_distance)[1] > 0.0:
                 wrenches.append(self._repulsion_wrenches(context))
             s.jt.joint_torques(x, wrenches, self._tau)
-            autonomy = self._states(context).autonomy.velocity
+            autonomy = states.autonomy.velocity
             if s.handover is not None:
                 autonomy = autonomy + old(self._handover_velocity)
             gripper_old = old(self._gripper)
@@ -419,8 +421,7 @@ class FusedController(LeafSystem):
                               value(self._gap), value(self._anchored), self._tau, x,
                               float(gripper_old[0]), True, 1.0, autonomy)
             # 7. The gripper behaviour (behaviour commands, then the hand-over's).
-            handover = (self._states(context).handover.command_value
-                        if s.handover is not None else None)
+            handover = states.handover.command_value if s.handover is not None else None
             gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
             if gripper is not None:
                 discrete_state.set_value(self._gripper, gripper)
@@ -436,6 +437,16 @@ class FusedController(LeafSystem):
 
     def _states(self, context: Context) -> PythonStates:
         return context.get_abstract_state(self._python).get_value()
+
+    def _mode_values(self, modes_state) -> np.ndarray:
+        """The ``skin.modes`` values (floats) of a mode state, kept while its modes
+        array (never modified in place: copy-on-write) stays the same object."""
+        source, values = self._modes_held
+        if source is not modes_state.modes:
+            values = modes_state.modes.astype(float)
+            values.setflags(write=False)
+            self._modes_held = (modes_state.modes, values)
+        return values
 
     def _calc_guarded_arm(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self.stages.guard.arm_command_of(
