@@ -11,18 +11,22 @@ state copies), which for a dozen stages is most of a 100 µs budget.
 (``SegmentMapper.update``, ``ModeManager.step``,
 ``LinkWrenchAggregator.link_wrenches`` / ``advance_latch``,
 ``JacobianTransposeTorque.joint_torques``, ``ReactiveController.tick``, ...)
-inside one periodic unrestricted update, on the same state variables, in the
-order Drake gives the stage diagram: every stage's update reads its inputs
-from the outputs of the *pre-tick* states (each stateful stage adds one tick
-of delay, as in the diagram) and direct-feedthrough stages (aggregator, Jᵀ)
-are evaluated on those.  Its outputs are therefore the stage diagram's,
-number for number (``tests/test_fused_controller.py`` checks them bit for
-bit in closed-loop runs), with the same port names.
+on the same state variables, in the order Drake gives the stage diagram: one
+periodic unrestricted update for the stages with Python-object state (mapper,
+modes, autonomy, hand-over, environment model), each reading the pre-tick
+state; then one periodic discrete update for the numeric stages (Pull latch,
+Jᵀ, P-controller, gripper, guard, repulsion), which -- as in the diagram, where
+Drake applies every unrestricted update (the plant's too) before the discrete
+ones -- see the new mode / autonomy states and the measured state after the
+plant's step.  Its outputs are therefore the stage diagram's, number for
+number (``tests/test_fused_controller.py`` checks them bit for bit in
+closed-loop runs), with the same port names; a tick costs a third less
+(``benchmarks``: ``pipeline/tick_45_pressed`` against ``..._stage_diagram``).
 
 Use the stage diagram (``controller.fused: false``) to look at or replace a
-single stage; the fused one is the default because it is the one that meets
-the control-tick budget.  Stage periods must be whole multiples of the
-shortest one (the tick); each stage runs on its own multiple.
+single stage; the fused one is the default because it is the faster.  Stage
+periods must be whole multiples of the shortest one (the tick); each stage
+runs on its own multiple.
 """
 
 from __future__ import annotations
@@ -84,10 +88,12 @@ from drake_skin.signals import (
     PORT_SKIN_CONTACTS,
     PORT_SKIN_FRAMES,
     PORT_SKIN_MODES,
+    ROBOT_INSTANCE,
     LinkWrenches,
     SkinContacts,
 )
 from drake_skin.skin_layout import SkinLayout
+from drake_skin.wrench_aggregator import LinkWrenchAggregator
 
 
 class Stages:
@@ -99,14 +105,10 @@ class Stages:
 
     def __init__(self, scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
                  collision_model=None):
-        from drake_skin.signals import ROBOT_INSTANCE
-
         period = scenario.controller.period
         avoid = scenario.self_collision
         self.mapper = SegmentMapper(layout, scenario.mapper)
         self.modes = ModeManager(layout, scenario.modes)
-        from drake_skin.wrench_aggregator import LinkWrenchAggregator
-
         self.aggregator = LinkWrenchAggregator(layout, scenario.force_laws, period=period)
         repulsion = avoid.enabled and avoid.repulsion
         guarded = avoid.enabled and avoid.guard
