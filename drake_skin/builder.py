@@ -189,16 +189,17 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
 
 
 def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
-                       duration: float = 0.4) -> float:
+                       duration: float = 0.6) -> float:
     """Runs a throw-away copy of the controller for ``duration`` s of simulated time
     with every segment pressed; returns the wall time it took.
 
     The stages' compiled kernels are compiled on their first call (then cached
     on disk, see :mod:`drake_skin.jit`): on a machine that has not run them yet
     that takes seconds, which a real-time loop must not spend in its first
-    ticks (the watchdogs would trip).  :func:`drake_skin.hardware.run_hardware`
+    ticks (the watchdogs would trip).  :func:`drake_skin.hardware.build_hardware_diagram`
     calls this before it opens the buses.
     """
+    import logging
     import time
 
     import numpy as np
@@ -212,21 +213,34 @@ def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
 
     layout = layout if layout is not None else load_layout(scenario)
 
-    class _PressedSkin(FrameSource):  # every segment pressed mid-patch, every tick
+    class _PressedSkin(FrameSource):
+        """Every segment pressed mid-patch every tick; now and then a faulty batch
+        (a repeated counter, a reading outside its patch, a silent segment) so that
+        the mapper's general path is compiled too."""
+
         def __init__(self):
             super().__init__(scenario.mapper.period)
             n = layout.num_segments
             self._codec = SkinFrameCodec(can_ids=layout.can_ids)
             self._u = bilinear(layout.voltages, np.full(n, 0.45), np.full(n, 0.55))
+            self._outside = np.clip(bilinear(layout.voltages, np.full(n, 1.6),
+                                             np.full(n, -0.7)), 0.0, 5.0)
             self._up = layout.tare + 5.0 / layout.k_press
             self._k = 0
 
         def _poll(self, context, state):
-            self._k += 1
+            k = self._k = self._k + 1
             n = layout.num_segments
-            return self._codec.encode_batch(layout.can_ids, self._u[:, 0], self._u[:, 1],
-                                            self._up, np.full(n, self._k % 16),
-                                            np.zeros(n, int), context.get_time())
+            u = self._u.copy()
+            counter = np.full(n, k % 16)
+            if k % 50 == 7:
+                counter[0] = (k - 1) % 16  # a repeated counter (DUPLICATE)
+            if k % 50 == 17:
+                u[1] = self._outside[1]  # a reading outside its patch
+            ids = layout.can_ids if k < 200 else layout.can_ids[1:]  # then one goes silent
+            m = len(ids)
+            return self._codec.encode_batch(ids, u[-m:, 0], u[-m:, 1], self._up[-m:],
+                                            counter[-m:], np.zeros(m, int), context.get_time())
 
     t0 = time.perf_counter()
     builder = DiagramBuilder()
@@ -237,8 +251,14 @@ def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     state = builder.AddSystem(ConstantVectorSource(x))
     builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
     simulator = Simulator(builder.Build())
-    simulator.Initialize()
-    simulator.AdvanceTo(duration)
+    quiet = logging.getLogger("drake_skin")  # the faults above are on purpose
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+    finally:
+        quiet.setLevel(level)
     return time.perf_counter() - t0
 
 

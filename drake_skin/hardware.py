@@ -606,11 +606,14 @@ def build_hardware_diagram(scenario: "Scenario", **station_kwargs) -> HardwareDi
     inputs, and every station and controller output (the station's ``skin.frames``
     once).
     """
-    from drake_skin.builder import build_controller, connect_closed_loop
+    from drake_skin.builder import build_controller, connect_closed_loop, warm_up_controller
     from drake_skin.modes import PORT_MODES_COMMAND
     from drake_skin.station import load_layout
 
     layout = load_layout(scenario)
+    # Compile the stages' kernels now, before any bus is open, not in the first
+    # ticks of the real-time loop (a fresh machine takes seconds).
+    log.info("controller warmed up in %.2f s", warm_up_controller(scenario, layout=layout))
     controller_system = build_controller(scenario, layout=layout)
     station = build_hardware_station(scenario, **station_kwargs)
     try:
@@ -658,11 +661,6 @@ def run_hardware(scenario: "Scenario", duration: float | None = None, *,
     duration = scenario.duration if duration is None else float(duration)
     if not duration > 0:
         raise ValueError(f"duration must be > 0, got {duration}")
-    from drake_skin.builder import warm_up_controller
-
-    # Compile the stages' kernels now, not in the first ticks of the real-time loop.
-    warmed = warm_up_controller(scenario)
-    log.info("controller warmed up in %.2f s", warmed)
     with build_hardware_diagram(scenario) as built:
         simulator = Simulator(built.diagram)
         simulator.set_target_realtime_rate(scenario.hardware.realtime_rate)
