@@ -120,25 +120,37 @@ def bench_tick_moving() -> list[Row]:
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
-    """Median controller cost per tick and the source's own encoding cost [us]."""
+    """Median controller cost per tick and the source's own encoding cost [us].
+
+    The source's ``_poll`` is timed inside the very ticks it serves and taken off
+    each sample (a separate measurement of it would carry other noise).
+    """
+    poll = source._poll
+    polled = [0.0]
+
+    def timed_poll(context, state):
+        t0 = time.perf_counter()
+        try:
+            return poll(context, state)
+        finally:
+            polled[0] += time.perf_counter() - t0
+
+    source._poll = timed_poll
     simulator = Simulator(diagram)
     simulator.Initialize()
     simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
-    samples = []
+    samples, sources = [], []
     t = simulator.get_context().get_time()
-    for _ in range(7):
+    for _ in range(9):
+        polled[0] = 0.0
         t0 = time.perf_counter()
         for _ in range(200):
             t += 1e-3
             simulator.AdvanceTo(t)
-        samples.append((time.perf_counter() - t0) / 200)
-    median_us = float(np.median(samples) * 1e6)
-    t0 = time.perf_counter()
-    ctx = source.CreateDefaultContext()
-    for _ in range(200):
-        source._poll(ctx, None)
-    source_us = (time.perf_counter() - t0) / 200 * 1e6
-    return median_us - source_us, source_us
+        samples.append((time.perf_counter() - t0 - polled[0]) / 200)
+        sources.append(polled[0] / 200)
+    del source._poll
+    return float(np.median(samples) * 1e6), float(np.median(sources) * 1e6)
 
 
 def bench_tick() -> list[Row]:

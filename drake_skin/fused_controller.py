@@ -405,10 +405,10 @@ class FusedController(LeafSystem):
             modes_state = states.modes
             modes = self._mode_values(modes_state)
             motion = s.modes.motion_contacts_of(modes_state)
+            # 5. Skin link wrenches and the Pull latch's step (one kernel).
             links = self._links
-            s.aggregator.link_wrenches(motion, modes, old(self._latch), links)
-            # 5. The Pull latch.
-            s.aggregator.advance_latch(motion, modes, value(self._latch))
+            s.aggregator.link_wrenches(motion, modes, old(self._latch), links,
+                                       next_latch=value(self._latch))
             # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's
             #    wrenches (none while no link pair is within the influence distance).
             wrenches = [links]

@@ -435,12 +435,15 @@ class LinkWrenchAggregator(LeafSystem):
                           contacts.normal, contacts.pressure, modes, latch, self.laws.p_min)
 
     def link_wrenches(self, contacts: SkinContacts, modes: np.ndarray, latch: np.ndarray,
-                      links: LinkWrenches) -> None:
+                      links: LinkWrenches, next_latch: np.ndarray | None = None) -> None:
         """Writes the per-link wrenches of these contacts, modes and latch into ``links``
-        (the output calculation without a context; ``latch`` is not changed)."""
+        (the output calculation without a context; ``latch`` is not changed).
+        ``next_latch`` (not ``latch`` itself): also receives the latch after this tick,
+        what :meth:`advance_latch` would give."""
         aggregator_tick_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
                                contacts.normal, contacts.pressure, modes, latch,
-                               self._law_rows, self._segment_link, self._scratch_latch,
+                               self._law_rows, self._segment_link,
+                               self._scratch_latch if next_latch is None else next_latch,
                                self._scratch_forces, self._scratch_mask, links.point,
                                links.wrench, links.active)
 
