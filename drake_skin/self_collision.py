@@ -1185,34 +1185,21 @@ def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, jo
         s, d_s, threshold = 1.0, math.inf, params[_P_DMIN]
     command[:] = old_command
     status[:] = old_status
-    command[_ANCHORED_K] = 1.0
-    command[_HELD_K] = 1.0 if s == 0.0 else 0.0
-    moved = False
-    for i in range(na):
-        command[i] = q_p[i] + s * step[i]
-        command[na + i] = s * arm[na + i]
-        moved = moved or command[i] != arm[i]
-    command[2 * na] = twist[0]
-    command[2 * na + 1] = twist[1]
-    command[_RECOVERING_K] = 1.0 if moved else 0.0
-    status[0] = d_s
-    status[1] = s
-    status[2] += 1.0 if s < 1.0 else 0.0
-    status[3] += 1.0 if s == 0.0 else 0.0
-    status[4] = d_s if d_s < status[4] else status[4]
-    status[5] = threshold
+    _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, threshold, False)
     return outcome
 
 
 @kernel
-def _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, threshold):
-    """The end of the guard's Python tick (:meth:`SelfCollisionGuard._tick`, after
-    :meth:`~SelfCollisionGuard.scale` decided ``(s, d_s, threshold)`` on the ``q_p`` /
-    ``step`` of :func:`_guard_tick_fast`): writes ``command`` / ``status`` in place.
-    The same operations in the same order (bit-identical)."""
+def _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, threshold,
+                       record_hold):
+    """The end of the guard's tick, after ``(s, d_s, threshold)`` is decided on the
+    ``q_p`` / ``step`` of :func:`_guard_tick_fast`, by the bound there or by
+    :meth:`~SelfCollisionGuard.scale` (``record_hold``: a hold decided by a query
+    records its step and q): writes ``command`` / ``status`` in place.  The same
+    operations in the same order as :meth:`SelfCollisionGuard._tick` (bit-identical)."""
     na = NUM_ARM_JOINTS_K
     nq = x.shape[0] // 2
-    if s == 0.0:
+    if record_hold and s == 0.0:
         for i in range(na):
             command[_HELD_STEP_K + i] = step[i]
         for i in range(nq):
@@ -1427,7 +1414,7 @@ class SelfCollisionGuard(LeafSystem):
             # hold), the Python decision, the kernel's epilogue (as _tick).
             s, d_s, threshold = self.scale(x[:NUM_ROBOT_DOFS], self._q_p, self._step)
             _guard_tick_finish(arm, twist, x, command, status, self._q_p, self._step,
-                               s, d_s, threshold)
+                               s, d_s, threshold, True)
             return
         self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
 
