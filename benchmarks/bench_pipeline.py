@@ -26,49 +26,17 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from benchmarks.runner import Row
-from drake_skin.builder import build_controller, build_diagram
-from drake_skin.can_frames import FrameList, SkinFrameCodec
-from drake_skin.can_sources import FrameSource
+from drake_skin.builder import build_diagram, controller_on_pressed_skin
+from drake_skin.can_sources import PressedSkin
 from drake_skin.scenario import load_scenario
-from drake_skin.segments import bilinear
-from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
+from drake_skin.signals import ARM_SLICE
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
 
 
-class _AllPressed(FrameSource):
-    """Every segment pressed at its patch centre, one frame each, every tick."""
-
-    def __init__(self, layout, period: float = 1e-3):
-        super().__init__(period)
-        self._codec = SkinFrameCodec(can_ids=layout.can_ids)
-        n = layout.num_segments
-        u = bilinear(layout.voltages, np.full(n, 0.45), np.full(n, 0.55))
-        self._u, self._up = u, layout.tare + 5.0 / layout.k_press
-        self._can_ids = layout.can_ids
-        self._counter = 0
-
-    def _poll(self, context, state):
-        self._counter = (self._counter + 1) % 16
-        n = len(self._can_ids)
-        return FrameList(self._codec.encode_batch(
-            self._can_ids, self._u[:, 0], self._u[:, 1], self._up, np.full(n, self._counter),
-            np.zeros(n, int), context.get_time()))
-
-
-class _AllPressedMoving(_AllPressed):
-    """Like _AllPressed, but every segment's reading moves every tick (16 positions)."""
-
-    def __init__(self, layout, period: float = 1e-3):
-        super().__init__(layout, period)
-        n = layout.num_segments
-        self._positions = [bilinear(layout.voltages, np.full(n, 0.3 + 0.02 * k),
-                                    np.full(n, 0.6 - 0.015 * k)) for k in range(16)]
-
-    def _poll(self, context, state):
-        self._u = self._positions[self._counter]
-        return super()._poll(context, state)
+#: the readings of the moving tick: 16 positions on every patch, cycled
+MOVING_READINGS = tuple((0.3 + 0.02 * k, 0.6 - 0.015 * k) for k in range(16))
 
 
 class _MovingState(LeafSystem):
@@ -97,16 +65,14 @@ class _MovingState(LeafSystem):
 
 
 def _tick_diagram(scenario, *, moving: bool = False):
+    """The controller on a PressedSkin (every segment pressed, one frame each per
+    tick); ``moving``: the readings and the arm move every tick."""
     layout = load_layout(scenario)
-    builder = DiagramBuilder()
-    controller = builder.AddSystem(build_controller(scenario, layout=layout))
-    source = builder.AddSystem(_AllPressedMoving(layout) if moving else _AllPressed(layout))
-    builder.Connect(source.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
-    q0 = initial_robot_positions(scenario)
-    state = builder.AddSystem(_MovingState(q0) if moving else ConstantVectorSource(
-        np.concatenate([q0, np.zeros(13)])))
-    builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
-    return builder.Build(), source
+    if not moving:
+        return controller_on_pressed_skin(scenario, layout=layout)
+    return controller_on_pressed_skin(
+        scenario, layout=layout, skin=PressedSkin(layout, readings=MOVING_READINGS),
+        state=_MovingState(initial_robot_positions(scenario)))
 
 
 def bench_tick_moving() -> list[Row]:

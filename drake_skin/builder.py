@@ -27,32 +27,29 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from drake_skin import robot_model
-from drake_skin.behaviours import GripperBehaviour
-from drake_skin.can_sources import FrameRecorder, LogFrameSource
-from drake_skin.controller import PORT_CONTROLLER_STATUS, ReactiveController
-from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, JacobianTransposeTorque
+from drake_skin.can_sources import FrameRecorder, LogFrameSource, PressedSkin
+from drake_skin.controller import PORT_CONTROLLER_STATUS
+from drake_skin.jacobian_torque import PORT_JOINT_TORQUES
 from drake_skin.modes import (
     PORT_BEHAVIOUR_COMMAND,
     PORT_MODES_COMMAND,
     PORT_MODES_EVENTS,
     PORT_MODES_PHASE,
-    ModeManager,
 )
 from drake_skin.monitors import add_monitors
 from drake_skin.recording import TimeSeriesLogs, add_time_series
 from drake_skin.scenario import Scenario, resolve_model_path
-from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SegmentMapper
+from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS
 from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
     PORT_ROBOT_STATE,
     PORT_SKIN_FRAMES,
-    ROBOT_INSTANCE,
 )
 from drake_skin.skin_layout import SkinLayout
 from drake_skin.station import build_station, load_layout, station_plant
-from drake_skin.wrench_aggregator import PORT_LINK_WRENCHES, LinkWrenchAggregator
+from drake_skin.wrench_aggregator import PORT_LINK_WRENCHES
 
 #: Outputs of the controller diagram besides the three commands.
 CONTROLLER_OUTPUTS = ("skin.contacts", "skin.motion_contacts", "skin.modes",
@@ -100,63 +97,52 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     numbers, less overhead); false: one LeafSystem per stage, wired as drawn
     in the module docstring.
     """
-    from drake_skin.self_collision import (
-        SelfCollisionGuard,
-        SelfCollisionWrenches,
-        make_self_collision_model,
-    )
+    from drake_skin.fused_controller import Stages
+    from drake_skin.self_collision import make_self_collision_model
 
     layout = layout if layout is not None else load_layout(scenario)
     plant = plant if plant is not None else make_controller_plant(scenario)
-    period = scenario.controller.period
     avoid = scenario.self_collision
     repulsion = avoid.enabled and avoid.repulsion
     guarded = avoid.enabled and avoid.guard
-    if fused if fused is not None else scenario.controller.fused:
-        check_phase_motions(scenario)
-        return _fused_controller(scenario, layout, plant, make_self_collision_model(
-            resolve_model_path(scenario.robot.model), avoid) if repulsion or guarded else None)
-    builder = DiagramBuilder()
-    # 1. Frames -> per-segment contacts.
-    mapper = builder.AddNamedSystem("segment_mapper", SegmentMapper(layout, scenario.mapper))
-    # 2. Modes, the alphabet and the hold-back of young presses.
-    modes = builder.AddNamedSystem("mode_manager", ModeManager(layout, scenario.modes))
-    builder.Connect(mapper.contacts_output, modes.contacts_input)
-    # 3. Force laws and per-link wrenches (eqs. 10-14).
-    aggregator = builder.AddNamedSystem(
-        "wrench_aggregator", LinkWrenchAggregator(layout, scenario.force_laws, period=period))
-    builder.Connect(modes.motion_contacts_output, aggregator.contacts_input)
-    builder.Connect(modes.modes_output, aggregator.modes_input)
-    # 3b. Self-collision: the controller's own plant + SceneGraph of the robot
-    #     (built once, shared by the repulsion and the guard), repulsive wrenches.
+    # The self-collision model: the controller's own plant + SceneGraph of the robot,
+    # built once and shared by the repulsion and the guard.
     collision_model = (make_self_collision_model(resolve_model_path(scenario.robot.model), avoid)
                        if repulsion or guarded else None)
+    if fused if fused is not None else scenario.controller.fused:
+        check_phase_motions(scenario)  # (the stage diagram's add_autonomy checks them)
+        return _fused_controller(scenario, layout, plant, collision_model)
+    stages = Stages(scenario, layout, plant, collision_model)
+    builder = DiagramBuilder()
+    # 1. Frames -> per-segment contacts.
+    mapper = builder.AddNamedSystem("segment_mapper", stages.mapper)
+    # 2. Modes, the alphabet and the hold-back of young presses.
+    modes = builder.AddNamedSystem("mode_manager", stages.modes)
+    builder.Connect(mapper.contacts_output, modes.contacts_input)
+    # 3. Force laws and per-link wrenches (eqs. 10-14).
+    aggregator = builder.AddNamedSystem("wrench_aggregator", stages.aggregator)
+    builder.Connect(modes.motion_contacts_output, aggregator.contacts_input)
+    builder.Connect(modes.modes_output, aggregator.modes_input)
+    # 3b. Self-collision: repulsive wrenches.
     extra = []
     if repulsion:
-        repel = builder.AddNamedSystem("self_collision_wrenches",
-                                       SelfCollisionWrenches(collision_model, avoid))
+        repel = builder.AddNamedSystem("self_collision_wrenches", stages.repel)
         extra.append(repel)
     # 4. Jacobian transpose (eq. 15), superposition of all wrench sources.
-    jt = builder.AddNamedSystem("jacobian_transpose", JacobianTransposeTorque(
-        plant, ROBOT_INSTANCE,
-        wrench_input_names=["skin", "self_collision"] if repulsion else ["skin"]))
+    jt = builder.AddNamedSystem("jacobian_transpose", stages.jt)
     builder.Connect(aggregator.link_wrenches_output, jt.get_wrench_input_port(0))
     if repulsion:
         builder.Connect(repel.link_wrenches_output, jt.get_wrench_input_port(1))
     # 5. The P-controller with limits, and the gripper behaviour.
-    controller = builder.AddNamedSystem(
-        "reactive_controller", ReactiveController(plant, scenario.controller,
-                                                  model_instance=ROBOT_INSTANCE))
+    controller = builder.AddNamedSystem("reactive_controller", stages.controller)
     builder.Connect(jt.joint_torques_output, controller.joint_torques_input)
-    gripper = builder.AddNamedSystem("gripper_behaviour", GripperBehaviour(
-        open_gap=scenario.controller.gripper_initial_gap, period=period))
+    gripper = builder.AddNamedSystem("gripper_behaviour", stages.gripper)
     builder.Connect(modes.behaviour_output, gripper.command_input)
     builder.Connect(gripper.request_output, controller.gripper_request_input)
     # 5b. The pre-command self-collision check between controller and station.
     arm_out, base_out = controller.arm_desired_state_output, controller.base_twist_output
     if guarded:
-        guard = builder.AddNamedSystem("self_collision_guard", SelfCollisionGuard(
-            collision_model, avoid, period=period))
+        guard = builder.AddNamedSystem("self_collision_guard", stages.guard)
         builder.Connect(arm_out, guard.arm_desired_state_input)
         builder.Connect(base_out, guard.base_twist_input)
         arm_out, base_out = guard.arm_desired_state_output, guard.base_twist_output
@@ -182,10 +168,36 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
             if port.get_name().startswith("self_collision."):
                 builder.ExportOutput(port, port.get_name())
     add_autonomy(builder, scenario, layout=layout, plant=plant, mapper=mapper, modes=modes,
-                 controller=controller, gripper=gripper)
+                 controller=controller, gripper=gripper,
+                 systems=(stages.autonomy, stages.handover, stages.environment))
     diagram = builder.Build()
     diagram.set_name("controller")
     return diagram
+
+
+def controller_on_pressed_skin(scenario: Scenario, *, layout: SkinLayout | None = None,
+                               skin=None, state=None) -> tuple[Diagram, object]:
+    """The controller fed by a synthetic skin and a measured-state source, no robot:
+    ``(diagram, skin)``.  ``skin`` default a :class:`~drake_skin.can_sources.PressedSkin`
+    (every segment pressed each tick); ``state`` default the scenario's initial
+    state, held (a system whose output port 0 is ``[q; v]``)."""
+    import numpy as np
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_skin.station import initial_robot_positions
+
+    layout = layout if layout is not None else load_layout(scenario)
+    builder = DiagramBuilder()
+    controller = builder.AddSystem(build_controller(scenario, layout=layout))
+    skin = builder.AddSystem(skin if skin is not None
+                             else PressedSkin(layout, scenario.mapper.period))
+    builder.Connect(skin.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
+    if state is None:
+        state = ConstantVectorSource(np.concatenate([initial_robot_positions(scenario),
+                                                     np.zeros(13)]))
+    builder.AddSystem(state)
+    builder.Connect(state.get_output_port(0), controller.GetInputPort(PORT_ROBOT_STATE))
+    return builder.Build(), skin
 
 
 def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
@@ -202,55 +214,14 @@ def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     import logging
     import time
 
-    import numpy as np
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.primitives import ConstantVectorSource
-
-    from drake_skin.can_frames import SkinFrameCodec
-    from drake_skin.can_sources import FrameSource
-    from drake_skin.segments import bilinear
-    from drake_skin.station import initial_robot_positions
 
     layout = layout if layout is not None else load_layout(scenario)
-
-    class _PressedSkin(FrameSource):
-        """Every segment pressed mid-patch every tick; now and then a faulty batch
-        (a repeated counter, a reading outside its patch, a silent segment) so that
-        the mapper's general path is compiled too."""
-
-        def __init__(self):
-            super().__init__(scenario.mapper.period)
-            n = layout.num_segments
-            self._codec = SkinFrameCodec(can_ids=layout.can_ids)
-            self._u = bilinear(layout.voltages, np.full(n, 0.45), np.full(n, 0.55))
-            self._outside = np.clip(bilinear(layout.voltages, np.full(n, 1.6),
-                                             np.full(n, -0.7)), 0.0, 5.0)
-            self._up = layout.tare + 5.0 / layout.k_press
-            self._k = 0
-
-        def _poll(self, context, state):
-            k = self._k = self._k + 1
-            n = layout.num_segments
-            u = self._u.copy()
-            counter = np.full(n, k % 16)
-            if k % 50 == 7:
-                counter[0] = (k - 1) % 16  # a repeated counter (DUPLICATE)
-            if k % 50 == 17:
-                u[1] = self._outside[1]  # a reading outside its patch
-            ids = layout.can_ids if k < 200 else layout.can_ids[1:]  # then one goes silent
-            m = len(ids)
-            return self._codec.encode_batch(ids, u[-m:, 0], u[-m:, 1], self._up[-m:],
-                                            counter[-m:], np.zeros(m, int), context.get_time())
-
     t0 = time.perf_counter()
-    builder = DiagramBuilder()
-    controller = builder.AddSystem(build_controller(scenario, layout=layout))
-    skin = builder.AddSystem(_PressedSkin())
-    builder.Connect(skin.frames_output, controller.GetInputPort(PORT_SKIN_FRAMES))
-    x = np.concatenate([initial_robot_positions(scenario), np.zeros(13)])
-    state = builder.AddSystem(ConstantVectorSource(x))
-    builder.Connect(state.get_output_port(), controller.GetInputPort(PORT_ROBOT_STATE))
-    simulator = Simulator(builder.Build())
+    diagram, _ = controller_on_pressed_skin(scenario, layout=layout,
+                                            skin=PressedSkin(layout, scenario.mapper.period,
+                                                             faults=True))
+    simulator = Simulator(diagram)
     quiet = logging.getLogger("drake_skin")  # the faults above are on purpose
     level = quiet.level
     quiet.setLevel(logging.ERROR)
@@ -292,7 +263,8 @@ def _fused_controller(scenario: Scenario, layout: SkinLayout, plant: MultibodyPl
 
 
 def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLayout,
-                 plant: MultibodyPlant, mapper, modes, controller, gripper) -> dict:
+                 plant: MultibodyPlant, mapper, modes, controller, gripper,
+                 systems=None) -> dict:
     """Adds the autonomy (paper 4.2-4.3) to a controller diagram being built.
 
     ``AutonomousMotion`` (the phase's motion, Obstacle Detection, Exploration)
@@ -302,20 +274,21 @@ def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLay
     ``gripper_open`` goes to the gripper behaviour's ``handover.command``.
     Exports ``autonomy.velocity`` / ``.events`` / ``.status`` /
     ``.recorded_contacts``, ``environment.model`` and ``handover.velocity`` /
-    ``.events`` / ``.status``.  Returns the added systems by name.
+    ``.events`` / ``.status``.  ``systems``: the three systems to add
+    (default :func:`~drake_skin.fused_controller.autonomy_stages` of the
+    scenario).  Returns the added systems by name.
     """
     from pydrake.systems.primitives import Adder
 
-    from drake_skin.autonomy import NUM_AUTONOMY_VELOCITY, AutonomousMotion
-    from drake_skin.environment_model import EnvironmentModelSystem
-    from drake_skin.handover import HandoverBehaviour
+    from drake_skin.autonomy import NUM_AUTONOMY_VELOCITY
+    from drake_skin.fused_controller import autonomy_stages
 
-    config = scenario.autonomy
     check_phase_motions(scenario)
+    auto_system, handover_system, environment_system = (
+        systems if systems is not None else autonomy_stages(scenario, layout, plant))
     added = {}
-    auto = added["autonomous_motion"] = builder.AddNamedSystem(
-        "autonomous_motion", AutonomousMotion(plant, layout, config,
-                                              pulse_max=scenario.modes.alphabet.pulse[1]))
+    auto = added["autonomous_motion"] = builder.AddNamedSystem("autonomous_motion",
+                                                               auto_system)
     builder.Connect(modes.motion_output, auto.motion_input)
     builder.Connect(modes.phase_output, auto.phase_input)
     builder.Connect(mapper.contacts_output, auto.contacts_input)
@@ -324,9 +297,8 @@ def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLay
     velocity = auto.velocity_output
     exported = [auto.velocity_output, auto.events_output, auto.status_output,
                 auto.recorded_contacts_output]
-    if config.handover.enabled:
-        handover = added["handover"] = builder.AddNamedSystem(
-            "handover", HandoverBehaviour(config.handover, layout, period=config.period))
+    if handover_system is not None:
+        handover = added["handover"] = builder.AddNamedSystem("handover", handover_system)
         builder.Connect(mapper.contacts_output, handover.contacts_input)
         builder.Connect(modes.behaviour_output, handover.behaviour_input)
         builder.ConnectToSame(controller.state_input, handover.state_input)
@@ -338,8 +310,8 @@ def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLay
         velocity = adder.get_output_port()
         exported += [handover.velocity_output, handover.events_output, handover.status_output]
     builder.Connect(velocity, controller.autonomy_input)
-    environment = added["environment_model"] = builder.AddNamedSystem(
-        "environment_model", EnvironmentModelSystem(config.environment))
+    environment = added["environment_model"] = builder.AddNamedSystem("environment_model",
+                                                                      environment_system)
     builder.Connect(auto.recorded_contacts_output, environment.contacts_input)
     exported.append(environment.model_output)
     for port in exported:

@@ -40,7 +40,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_skin.can_frames import FrameList
+from drake_skin.can_frames import FrameList, SkinFrameCodec
 from drake_skin.errors import BusError, ConfigError
 from drake_skin.signals import PORT_SKIN_FRAMES
 
@@ -52,6 +52,7 @@ __all__ = [
     "FrameRecorder",
     "FrameSource",
     "LogFrameSource",
+    "PressedSkin",
     "read_log",
 ]
 
@@ -313,6 +314,49 @@ def read_log(path: str | Path) -> list[can.Message]:
     except Exception as exc:
         raise ConfigError(f"cannot read CAN log: {type(exc).__name__}: {exc}",
                           where=path) from exc
+
+
+class PressedSkin(FrameSource):
+    """A synthetic skin: every segment pressed, one frame each per tick (for warm-ups
+    and benchmarks).
+
+    ``readings``: the (λ, α) every segment reports, one pair per tick, cycled
+    (default the patch centre); ``pressure`` [N] above the tare.  ``faults``:
+    now and then a faulty batch -- a repeated counter, a reading outside its
+    patch, and from tick 200 on a silent segment -- so that the mapper's general
+    path runs too.
+    """
+
+    def __init__(self, layout, period: float = DEFAULT_PERIOD, *,
+                 readings=((0.45, 0.55),), pressure: float = 5.0, faults: bool = False):
+        super().__init__(period)
+        from drake_skin.segments import bilinear
+
+        n = layout.num_segments
+        self._codec = SkinFrameCodec(can_ids=layout.can_ids)
+        self._ids = np.asarray(layout.can_ids)
+        self._u = [bilinear(layout.voltages, np.full(n, lam), np.full(n, alpha))
+                   for lam, alpha in readings]
+        self._outside = np.clip(bilinear(layout.voltages, np.full(n, 1.6), np.full(n, -0.7)),
+                                0.0, 5.0)
+        self._up = layout.tare + pressure / layout.k_press
+        self._faults = faults
+        self._k = 0
+
+    def _poll(self, context, state):
+        k = self._k = self._k + 1
+        ids, u, up = self._ids, self._u[k % len(self._u)], self._up
+        counter = np.full(len(ids), k % 16)
+        if self._faults:
+            u = u.copy()
+            if k % 50 == 7:
+                counter[0] = (k - 1) % 16  # a repeated counter (DUPLICATE)
+            if k % 50 == 17:
+                u[1] = self._outside[1]  # a reading outside its patch
+            if k >= 200:  # the first segment goes silent
+                ids, u, up, counter = ids[1:], u[1:], up[1:], counter[1:]
+        return FrameList(self._codec.encode_batch(ids, u[:, 0], u[:, 1], up, counter,
+                                                  np.zeros(len(ids), int), context.get_time()))
 
 
 class LogFrameSource(FrameSource):

@@ -96,17 +96,31 @@ from drake_skin.skin_layout import SkinLayout
 from drake_skin.wrench_aggregator import LinkWrenchAggregator
 
 
-class Stages:
-    """The stage objects of one controller (their LeafSystem parts stay unused here).
+def autonomy_stages(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant):
+    """``(AutonomousMotion, HandoverBehaviour or None, EnvironmentModelSystem)`` of a
+    scenario: the autonomy's stages (:func:`drake_skin.builder.add_autonomy`)."""
+    config = scenario.autonomy
+    return (AutonomousMotion(plant, layout, config, pulse_max=scenario.modes.alphabet.pulse[1]),
+            HandoverBehaviour(config.handover, layout, period=config.period)
+            if config.handover.enabled else None,
+            EnvironmentModelSystem(config.environment))
 
-    Built from a scenario exactly as :func:`~drake_skin.builder.build_controller`
-    builds the stage diagram, so both run the same configuration.
+
+class Stages:
+    """The stage systems of one controller, configured from a scenario.
+
+    The one place that builds them: the stage diagram of
+    :func:`~drake_skin.builder.build_controller` adds these systems, the
+    :class:`FusedController` calls their per-tick methods, so both run the same
+    configuration.  ``repel`` / ``guard`` are None without self-collision
+    repulsion / guard, ``handover`` None without the hand-over.
     """
 
     def __init__(self, scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
                  collision_model=None):
         period = scenario.controller.period
         avoid = scenario.self_collision
+        self.scenario = scenario
         self.mapper = SegmentMapper(layout, scenario.mapper)
         self.modes = ModeManager(layout, scenario.modes)
         self.aggregator = LinkWrenchAggregator(layout, scenario.force_laws, period=period)
@@ -122,28 +136,31 @@ class Stages:
                                         period=period)
         self.guard = (SelfCollisionGuard(collision_model, avoid, period=period)
                       if guarded else None)
-        config = scenario.autonomy
-        self.autonomy = AutonomousMotion(plant, layout, config,
-                                         pulse_max=scenario.modes.alphabet.pulse[1])
-        self.handover = (HandoverBehaviour(config.handover, layout, period=config.period)
-                         if config.handover.enabled else None)
-        self.environment = EnvironmentModelSystem(config.environment)
-        periods = {"controller.period": period, "mapper.period": scenario.mapper.period,
+        self.autonomy, self.handover, self.environment = autonomy_stages(scenario, layout,
+                                                                         plant)
+
+    def tick_multiples(self) -> tuple[float, dict[str, int]]:
+        """``(tick, {period name: multiple})``: the shortest stage period and each
+        period as a whole multiple of it (ConfigError naming the field otherwise)."""
+        scenario, config = self.scenario, self.scenario.autonomy
+        periods = {"controller.period": scenario.controller.period,
+                   "mapper.period": scenario.mapper.period,
                    "modes.period": self.modes.config.period,
                    "autonomy.period": self.autonomy.machine.period,
                    "autonomy.environment.update_period": config.environment.update_period}
         if self.repel is not None:
-            periods["self_collision.query_period"] = avoid.query_period
-        self.tick = min(periods.values())
-        self.every = {}
+            periods["self_collision.query_period"] = scenario.self_collision.query_period
+        tick = min(periods.values())
+        every = {}
         for name, value in periods.items():
-            multiple = round(value / self.tick)
-            if multiple < 1 or abs(multiple * self.tick - value) > 1e-9 * value:
+            multiple = round(value / tick)
+            if multiple < 1 or abs(multiple * tick - value) > 1e-9 * value:
                 raise ConfigError(
-                    f"is {value:g} s, not a whole multiple of the tick {self.tick:g} s: the "
+                    f"is {value:g} s, not a whole multiple of the tick {tick:g} s: the "
                     f"fused controller runs every stage on a multiple of the shortest period "
                     f"(set controller.fused: false to run the stage diagram)", field=name)
-            self.every[name] = multiple
+            every[name] = multiple
+        return tick, every
 
 
 class PythonStates:
@@ -192,8 +209,7 @@ class FusedController(LeafSystem):
         super().__init__()
         self.stages = s = Stages(scenario, layout, plant, collision_model)
         n = layout.num_segments
-        self._tick = s.tick
-        every = s.every
+        self._tick, every = s.tick_multiples()
         self._every_mapper = every["mapper.period"]
         self._every_modes = every["modes.period"]
         self._every_control = every["controller.period"]
@@ -540,4 +556,4 @@ class FusedController(LeafSystem):
         return context
 
 
-__all__ = ["FusedController", "PythonStates", "Stages"]
+__all__ = ["FusedController", "PythonStates", "Stages", "autonomy_stages"]
