@@ -298,7 +298,7 @@ class FusedController(LeafSystem):
             PORT_LINK_WRENCHES, LinkWrenches.zeros(s.aggregator.link_names),
             self._calc_link_wrenches,
             {self.abstract_state_ticket(self._python), self.discrete_state_ticket(self._latch)})
-        self._torques_port = self.DeclareVectorOutputPort(
+        self.DeclareVectorOutputPort(
             PORT_JOINT_TORQUES, NUM_ROBOT_DOFS, self._calc_joint_torques,
             prerequisites_of_calc=self._torque_prerequisites())
         self.DeclareStateOutputPort(PORT_CONTROLLER_STATUS, self._status)
@@ -309,7 +309,7 @@ class FusedController(LeafSystem):
             self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE, self._repel_distance)
         if s.guard is not None:
             self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS, self._guard_status)
-        self._autonomy_velocity_port = self.DeclareVectorOutputPort(
+        self.DeclareVectorOutputPort(
             "autonomy.velocity", NUM_AUTONOMY_VELOCITY, self._calc_autonomy_velocity,
             prerequisites_of_calc=ticket(self._python))
         out(PORT_AUTONOMY_EVENTS, (), self._calc_autonomy_events, ticket(self._python))
