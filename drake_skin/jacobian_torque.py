@@ -158,7 +158,7 @@ def kinematic_tree(plant: MultibodyPlant, instance: ModelInstanceIndex,
 
 
 @kernel
-def _forward_kinematics(q, ints, floats, pose):
+def forward_kinematics(q, ints, floats, pose):
     """World poses of every node: ``pose[k] = [R_WC (9, row-major), p_WC (3), a_W (3),
     p_WM (3)]`` (the joint axis in world and the joint frame's origin)."""
     for k in range(ints.shape[0]):
@@ -241,7 +241,7 @@ def _tree_jacobians(q, ints, floats, body_node, out):
     """``out[b] = J_B(Bo)`` (6, nv) of each body, expressed in B (Drake's kV rows
     ``[angular; translational]``)."""
     pose = np.empty((ints.shape[0], 18))
-    _forward_kinematics(q, ints, floats, pose)
+    forward_kinematics(q, ints, floats, pose)
     out[:] = 0.0
     col = np.empty(6)  # one column, world frame
     for b in range(body_node.shape[0]):
@@ -281,7 +281,7 @@ def _tree_torque(q, ints, floats, body_node, wrench, hit, tau):
             tau[:] = np.nan
             return
     pose = np.empty((ints.shape[0], 18))  # work arrays are the call's own (thread-safe)
-    _forward_kinematics(q, ints, floats, pose)
+    forward_kinematics(q, ints, floats, pose)
     for b in range(body_node.shape[0]):
         if not hit[b]:
             continue
@@ -336,6 +336,22 @@ def _one_source_torque(q, ints, floats, body_node, rows, point, wrench, active, 
     hit = np.zeros(body_node.shape[0], np.bool_)
     _accumulate_about_origin(rows, point, wrench, active, total, hit)
     _tree_torque(q, ints, floats, body_node, total, hit, tau)
+
+
+def tree_body_poses(tree: KinematicTree, q: np.ndarray) -> np.ndarray:
+    """World poses ``[R_WB | p_WB]`` (B, 3, 4) of the tree's bodies for the instance's ``q``.
+
+    Compiled (:func:`forward_kinematics`); a kernel that needs the poses of
+    some bodies can call :func:`forward_kinematics` itself and read rows
+    ``body_node`` of its ``pose`` (K, 18): ``[R_WC (9, row-major), p_WC (3), ...]``.
+    """
+    pose = np.empty((tree.ints.shape[0], 18))
+    forward_kinematics(np.asarray(q, float), tree.ints, tree.floats, pose)
+    rows = pose[tree.body_node]
+    out = np.empty((len(tree.body_node), 3, 4))
+    out[:, :, :3] = rows[:, :9].reshape(-1, 3, 3)
+    out[:, :, 3] = rows[:, 9:12]
+    return out
 
 
 def tree_jacobians(tree: KinematicTree, q: np.ndarray) -> np.ndarray:
@@ -536,4 +552,5 @@ class JacobianTransposeTorque(LeafSystem):
 
 
 __all__ = ["PORT_JOINT_TORQUES", "JacobianTransposeTorque", "KinematicTree", "kinematic_tree",
-           "resolve_model_instance", "torque_from_wrenches", "tree_jacobians", "tree_torque"]
+           "forward_kinematics", "resolve_model_instance", "torque_from_wrenches",
+           "tree_body_poses", "tree_jacobians", "tree_torque"]

@@ -354,6 +354,27 @@ def test_own_kinematics_match_drake_jacobians_on_the_robot(couple_fingers):
                                    torque_from_wrenches(want[hit], wrench[hit]), atol=1e-10)
 
 
+@pytest.mark.skipif(not ROBOT_SDF.exists(), reason="the robot model is not generated yet")
+def test_own_body_poses_match_drakes_on_the_robot():
+    """tree_body_poses equals EvalBodyPoseInWorld for every body at random q."""
+    from drake_skin.jacobian_torque import kinematic_tree, tree_body_poses
+    from drake_skin.robot_model import add_robot
+
+    plant = MultibodyPlant(time_step=0.0)
+    robot = add_robot(plant, couple_fingers=False)
+    plant.Finalize()
+    names = [plant.get_body(i).name() for i in plant.GetBodyIndices(robot)]
+    tree = kinematic_tree(plant, robot, names)
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(12)
+    for _ in range(25):
+        q = rng.uniform(-3.0, 3.0, plant.num_positions(robot))
+        plant.SetPositions(context, robot, q)
+        want = [plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(name, robot))
+                .GetAsMatrix34() for name in names]
+        np.testing.assert_allclose(tree_body_poses(tree, q), want, rtol=0, atol=1e-12)
+
+
 @settings(derandomize=True, max_examples=30, deadline=None)
 @given(q=arrays(float, 3, elements=st.floats(-3.0, 3.0)))
 def test_own_kinematics_match_drake_jacobians_on_the_chain(chain, q):
