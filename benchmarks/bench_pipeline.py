@@ -26,10 +26,11 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from benchmarks.runner import Row
-from drake_skin.builder import build_diagram, controller_on_pressed_skin
+from drake_skin.builder import build_controller, build_diagram, controller_on_pressed_skin
+from drake_skin.can_frames import FrameList
 from drake_skin.can_sources import PressedSkin
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import ARM_SLICE
+from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
@@ -56,12 +57,15 @@ class _MovingState(LeafSystem):
         self.DeclareVectorOutputPort("x", 26, self._calc, prerequisites_of_calc={
             self.time_ticket()})
 
-    def _calc(self, context, output):
+    def state_at(self, t: float) -> np.ndarray:
         x = np.concatenate([self._q0, np.zeros(13)])
-        angle = self._w * context.get_time() + self._phase
+        angle = self._w * t + self._phase
         x[ARM_SLICE] += self._amplitude * np.sin(angle)
         x[13 + ARM_SLICE.start:13 + ARM_SLICE.stop] = self._amplitude * self._w * np.cos(angle)
-        output.SetFromVector(x)
+        return x
+
+    def _calc(self, context, output):
+        output.SetFromVector(self.state_at(context.get_time()))
 
 
 def _tick_diagram(scenario, *, moving: bool = False):
@@ -78,11 +82,11 @@ def _tick_diagram(scenario, *, moving: bool = False):
 def bench_tick_moving() -> list[Row]:
     """The tick with nothing repeating: every reading moves every tick and every arm
     joint moves at the velocity limit (``bench_tick`` holds q and the readings still)."""
-    controller_us, source_us = _tick_us(*_tick_diagram(load_scenario(), moving=True))
+    controller_us = _fixed_tick_us(load_scenario(), moving=True)
     return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
                 f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
-                f"readings move, arm at 1 rad/s on every joint (minus the source's "
-                f"{source_us:.0f} us)")]
+                "readings move, arm at 1 rad/s on every joint (controller alone, "
+                "inputs fixed before each tick)")]
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
@@ -119,19 +123,64 @@ def _tick_us(diagram, source) -> tuple[float, float]:
     return float(np.median(samples) * 1e6), float(np.median(sources) * 1e6)
 
 
+def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
+    """Median cost of one tick of the controller diagram by itself [us].
+
+    A Simulator of ``build_controller(scenario)`` alone; before each tick its
+    ``skin.frames`` input is fixed to the next batch (every segment pressed,
+    counters counting) and, ``moving``, its measured state to the next sample
+    of :class:`_MovingState`; only ``AdvanceTo`` over the tick is timed.  So
+    nothing but the controller is measured (no source system's event, state
+    copies or output calculation).
+    """
+    layout = load_layout(scenario)
+    controller = build_controller(scenario, layout=layout)
+    skin = PressedSkin(layout, readings=MOVING_READINGS if moving else ((0.45, 0.55),))
+    motion = _MovingState(initial_robot_positions(scenario))
+    simulator = Simulator(controller)
+    context = simulator.get_mutable_context()
+    frames_port = controller.GetInputPort(PORT_SKIN_FRAMES)
+    state_port = controller.GetInputPort(PORT_ROBOT_STATE)
+    held = np.concatenate([initial_robot_positions(scenario), np.zeros(13)])
+    state_port.FixValue(context, motion.state_at(0.0) if moving else held)
+    frames_port.FixValue(context, FrameList())
+    simulator.Initialize()
+    dt = 1e-3
+    k, t = 0, 0.0
+
+    def ticks(count: int) -> float:
+        nonlocal k, t
+        total = 0.0
+        for _ in range(count):
+            frames_port.FixValue(context, skin.frames_at(k, t))
+            if moving:
+                state_port.FixValue(context, motion.state_at(t + dt))
+            t0 = time.perf_counter()
+            simulator.AdvanceTo(t + dt)
+            total += time.perf_counter() - t0
+            k, t = k + 1, t + dt
+        return total / count
+
+    ticks(300)  # past the hold-back: every segment is motion input
+    return float(np.median([ticks(200) for _ in range(9)]) * 1e6)
+
+
 def bench_tick() -> list[Row]:
-    controller_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
-    stages_us, _ = _tick_us(*_tick_diagram(load_scenario(
-        overrides="{controller: {fused: false}}")))
+    controller_us = _fixed_tick_us(load_scenario())
+    stages_us = _fixed_tick_us(load_scenario(overrides="{controller: {fused: false}}"))
+    with_source_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
         Row("pipeline/tick_45_pressed_stage_diagram", stages_us, "us", "", None,
             "the same tick with one LeafSystem per stage (controller.fused: false)"),
         Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
             controller_us <= TICK_GOAL_US,
-            f"fused controller (the default) per 1 ms tick (Simulator step minus the test "
-            f"source's {source_us:.0f} us encoding 45 frames)"),
+            "fused controller (the default) per 1 ms tick: the controller diagram alone, "
+            "its inputs fixed before each tick"),
         Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%", "<= 10 %",
             controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
+        Row("pipeline/tick_45_pressed_with_source", with_source_us, "us", "", None,
+            f"the same with a PressedSkin system feeding it (Simulator step minus the "
+            f"source's {source_us:.0f} us encoding; its event and output remain)"),
     ]
 
 

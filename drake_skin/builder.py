@@ -25,6 +25,7 @@ from pathlib import Path
 
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import Selector, SelectorParams
 
 from drake_skin import robot_model
 from drake_skin.can_sources import FrameRecorder, LogFrameSource, PressedSkin
@@ -41,6 +42,7 @@ from drake_skin.recording import TimeSeriesLogs, add_time_series
 from drake_skin.scenario import Scenario, resolve_model_path
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS
 from drake_skin.signals import (
+    NUM_ARM_JOINTS,
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
@@ -245,18 +247,43 @@ def check_phase_motions(scenario: Scenario) -> None:
                               item=f"modes.phases[{k}] ({phase.name})", field="motion")
 
 
+def _slices_selector(size: int, slices: dict[str, tuple[int, int]]) -> Selector:
+    """A C++ Selector with one input of ``size`` and an output ``name`` per
+    ``[start, stop)`` slice of it."""
+    params = SelectorParams()
+    params.inputs = [SelectorParams.InputPortParams(name="u0", size=size)]
+    params.outputs = [SelectorParams.OutputPortParams(name=name, selections=[
+        SelectorParams.OutputSelection(input_port_index=0, input_offset=k)
+        for k in range(start, stop)]) for name, (start, stop) in slices.items()]
+    return Selector(params)
+
+
 def _fused_controller(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
                       collision_model) -> Diagram:
     """The controller diagram around one FusedController, with the same exported ports."""
-    from drake_skin.fused_controller import FusedController
+    from drake_skin.fused_controller import PORT_GUARD_COMMAND_STATE, FusedController
 
     builder = DiagramBuilder()
     fused = builder.AddNamedSystem("fused_controller", FusedController(
         scenario, layout=layout, plant=plant, collision_model=collision_model))
     for i in range(fused.num_input_ports()):
         builder.ExportInput(fused.get_input_port(i), fused.get_input_port(i).get_name())
+    # A guarded controller issues the guard's commands: a C++ Selector picks them
+    # out of the guard's command state (the same values as the fused system's own
+    # arm/twist ports, without a Python calculation per tick).
+    commands = {}
+    if fused.HasOutputPort(PORT_GUARD_COMMAND_STATE):
+        state = fused.GetOutputPort(PORT_GUARD_COMMAND_STATE)
+        selector = builder.AddNamedSystem("guard_commands", _slices_selector(
+            state.size(), {PORT_ARM_DESIRED_STATE: (0, 2 * NUM_ARM_JOINTS),
+                           PORT_BASE_TWIST: (2 * NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS + 2)}))
+        builder.Connect(state, selector.get_input_port(0))
+        commands = {name: selector.GetOutputPort(name)
+                    for name in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST)}
     for i in range(fused.num_output_ports()):
-        builder.ExportOutput(fused.get_output_port(i), fused.get_output_port(i).get_name())
+        port = fused.get_output_port(i)
+        if port.get_name() != PORT_GUARD_COMMAND_STATE:
+            builder.ExportOutput(commands.get(port.get_name(), port), port.get_name())
     diagram = builder.Build()
     diagram.set_name("controller")
     return diagram

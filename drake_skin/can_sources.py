@@ -344,7 +344,11 @@ class PressedSkin(FrameSource):
         self._k = 0
 
     def _poll(self, context, state):
-        k = self._k = self._k + 1
+        self._k += 1
+        return self.frames_at(self._k, context.get_time())
+
+    def frames_at(self, k: int, t: float) -> FrameList:
+        """The batch of tick ``k`` (counters ``k % 16``, readings cycled), stamped ``t``."""
         ids, u, up = self._ids, self._u[k % len(self._u)], self._up
         counter = np.full(len(ids), k % 16)
         if self._faults:
@@ -356,7 +360,7 @@ class PressedSkin(FrameSource):
             if k >= 200:  # the first segment goes silent
                 ids, u, up, counter = ids[1:], u[1:], up[1:], counter[1:]
         return FrameList(self._codec.encode_batch(ids, u[:, 0], u[:, 1], up, counter,
-                                                  np.zeros(len(ids), int), context.get_time()))
+                                                  np.zeros(len(ids), int), t))
 
 
 class LogFrameSource(FrameSource):

@@ -95,6 +95,10 @@ from drake_skin.signals import (
 from drake_skin.skin_layout import SkinLayout
 from drake_skin.wrench_aggregator import LinkWrenchAggregator
 
+#: The guard's command state, an output of a guarded FusedController (internal:
+#: ``build_controller`` selects the arm command and the twist out of it).
+PORT_GUARD_COMMAND_STATE = "fused.guard_command"
+
 
 def autonomy_stages(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant):
     """``(AutonomousMotion, HandoverBehaviour or None, EnvironmentModelSystem)`` of a
@@ -277,6 +281,11 @@ class FusedController(LeafSystem):
             self.DeclareVectorOutputPort(
                 PORT_BASE_TWIST, 2, self._calc_guarded_twist,
                 prerequisites_of_calc={self.discrete_state_ticket(self._guard_command)})
+            #: The guard's whole command state (arm command, twist, then its own
+            #: bookkeeping): ``build_controller`` picks the two commands out of it
+            #: with a C++ Selector, so issuing them costs no Python per tick.
+            self.guard_command_output = self.DeclareStateOutputPort(
+                PORT_GUARD_COMMAND_STATE, self._guard_command)
         else:
             self.DeclareStateOutputPort(PORT_ARM_DESIRED_STATE, self._arm)
             self.DeclareStateOutputPort(PORT_BASE_TWIST, self._twist)
@@ -556,4 +565,5 @@ class FusedController(LeafSystem):
         return context
 
 
-__all__ = ["FusedController", "PythonStates", "Stages", "autonomy_stages"]
+__all__ = ["PORT_GUARD_COMMAND_STATE", "FusedController", "PythonStates", "Stages",
+           "autonomy_stages"]

@@ -400,6 +400,16 @@ def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_
     return 2 if changed else 1
 
 
+@kernel
+def stale_unchanged(t: float, stamp: np.ndarray, timeout: float, stale: np.ndarray) -> bool:
+    """Whether ``(t - stamp) > timeout`` equals ``stale`` element for element (the
+    quiet tick's check: no frame and no segment going stale), one compiled loop."""
+    for i in range(stamp.shape[0]):  # noqa: SIM110 (a compiled loop, not all())
+        if ((t - stamp[i]) > timeout) != stale[i]:
+            return False
+    return True
+
+
 @kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
 def _zero_contact(point, normal, force, lam_alpha, pressure, i):
     for d in range(3):
@@ -545,8 +555,7 @@ class SegmentMapper(LeafSystem):
         """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed)."""
         old = state.contacts
         if len(frames) == 0:
-            stale = (t - old.stamp) > self.config.stale_timeout
-            if np.array_equal(stale, old.stale):
+            if stale_unchanged(t, old.stamp, self.config.stale_timeout, old.stale):
                 return state  # nothing happened
         else:
             new_state = self._update_compiled(state, frames, t)

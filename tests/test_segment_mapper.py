@@ -9,6 +9,9 @@ from dataclasses import fields, replace
 import can
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -538,3 +541,17 @@ def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
     # A state whose contacts were replaced (not the compiled tick's blocks) still works.
     other = replace(s0, contacts=s0.contacts.copy())
     _assert_close_states([mapper.update(other, late, 0.002)], [mapper.update(s0, late, 0.002)])
+
+
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(stamp=arrays(float, 12, elements=st.one_of(
+           st.floats(-1.0, 2.0), st.sampled_from([-math.inf, math.inf, math.nan]))),
+       stale=arrays(bool, 12), t=st.floats(0.0, 3.0), timeout=st.floats(0.01, 1.0))
+def test_stale_unchanged_is_the_numpy_comparison(stamp, stale, t, timeout):
+    """The quiet tick's compiled check equals array_equal((t - stamp) > timeout, stale)."""
+    from drake_skin.segment_mapper import stale_unchanged
+
+    assert stale_unchanged(t, stamp, timeout, stale) == np.array_equal(
+        (t - stamp) > timeout, stale)
+    # and with stale set to the comparison itself it always holds
+    assert stale_unchanged(t, stamp, timeout, (t - stamp) > timeout)
