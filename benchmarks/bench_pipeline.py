@@ -110,13 +110,13 @@ def _tick_us(diagram, source) -> tuple[float, float]:
     simulator.Initialize()
     simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
     samples, sources = [], []
-    t = simulator.get_context().get_time()
+    k = round(simulator.get_context().get_time() / 1e-3) - 1  # the tick now due is next
     for _ in range(9):
         polled[0] = 0.0
         t0 = time.perf_counter()
-        for _ in range(200):
-            t += 1e-3
-            simulator.AdvanceTo(t)
+        for _ in range(200):  # each AdvanceTo ends half-way between ticks: one tick each
+            k += 1
+            simulator.AdvanceTo((k + 0.5) * 1e-3)
         samples.append((time.perf_counter() - t0 - polled[0]) / 200)
         sources.append(polled[0] / 200)
     del source._poll
@@ -146,19 +146,20 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
     frames_port.FixValue(context, FrameList())
     simulator.Initialize()
     dt = 1e-3
-    k, t = 0, 0.0
+    k = 0
 
     def ticks(count: int) -> float:
-        nonlocal k, t
+        # Each AdvanceTo ends half-way between two ticks: exactly tick k runs in it.
+        nonlocal k
         total = 0.0
         for _ in range(count):
-            frames_port.FixValue(context, skin.frames_at(k, t))
+            frames_port.FixValue(context, skin.frames_at(k, (k - 1) * dt))
             if moving:
-                state_port.FixValue(context, motion.state_at(t + dt))
+                state_port.FixValue(context, motion.state_at(k * dt))
             t0 = time.perf_counter()
-            simulator.AdvanceTo(t + dt)
+            simulator.AdvanceTo((k + 0.5) * dt)
             total += time.perf_counter() - t0
-            k, t = k + 1, t + dt
+            k += 1
         return total / count
 
     ticks(300)  # past the hold-back: every segment is motion input

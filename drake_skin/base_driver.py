@@ -34,13 +34,13 @@ def _unicycle_step(x: float, y: float, th: float, v: float, omega: float,
                    dt: float) -> tuple[float, float, float]:
     """:func:`unicycle_step` on floats (the same arithmetic)."""
     dth = omega * dt
-    if abs(dth) < 1e-9:
-        # Straight line (second-order accurate in dth).
-        mid = th + 0.5 * dth
-        return x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth
-    r = v / omega
-    return (x + r * (math.sin(th + dth) - math.sin(th)),
-            y - r * (math.cos(th + dth) - math.cos(th)), th + dth)
+    half = 0.5 * dth
+    # The chord of the arc: length v dt sin(dth/2) / (dth/2), along the mid
+    # heading.  Exact, and without the cancellation of the radius form
+    # r (sin(th + dth) - sin(th)) when dth is small but not zero.
+    chord = v * dt * (math.sin(half) / half if half != 0.0 else 1.0)
+    mid = th + half
+    return x + chord * math.cos(mid), y + chord * math.sin(mid), th + dth
 
 
 def unicycle_step(pose: np.ndarray, v: float, omega: float, dt: float) -> np.ndarray:
@@ -72,11 +72,18 @@ class UnicycleBaseDriver(LeafSystem):
     def _on_update(self, context, discrete_state):
         # ``discrete_state`` starts as a copy of the current one: read the pose from
         # it and write both groups in place (fewer calls into Drake than set_value).
-        pose = discrete_state.get_mutable_value(self._pose_index)
-        x, y, th = pose.tolist()
         v, omega = self.twist_input.Eval(context).tolist()
         if not (math.isfinite(v) and math.isfinite(omega)):
             v, omega = 0.0, 0.0
+        if v == 0.0 and omega == 0.0:
+            # Standing still: the pose stays (x + 0 = x) and the desired state is
+            # [x, y, θ, 0, 0, 0]; when its velocities are already 0 there is nothing
+            # to write (the copy is the new state).
+            desired = discrete_state.get_mutable_value(self._desired_index)
+            if desired[3] == 0.0 and desired[4] == 0.0 and desired[5] == 0.0:
+                return
+        pose = discrete_state.get_mutable_value(self._pose_index)
+        x, y, th = pose.tolist()
         x, y, th = _unicycle_step(x, y, th, v, omega, self._period)
         pose[:] = (x, y, th)
         # desired_state(x, y, th, v, omega), inline.

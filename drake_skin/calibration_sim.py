@@ -277,6 +277,7 @@ def build_calibration_sim(scenario: Scenario, *, meshcat=None) -> CalibrationSim
         plant, scene_graph, layout, scenario.sim_skin, seed=scenario.random_seed))
     builder.Connect(plant.get_contact_results_output_port(), skin.contact_input)
     builder.Connect(plant.get_body_poses_output_port(), skin.poses_input)
+    builder.Connect(plant.get_state_output_port(robot), skin.robot_state_input)  # its FK
     # 4. The online-commanded hand.
     hand = plant.GetModelInstanceByName(HAND_INSTANCE)
     driver = builder.AddNamedSystem("hand_driver", HandDriver(

@@ -58,8 +58,11 @@ __all__ = [
     "Status",
     "decode_word",
     "decode_words",
+    "encode_word",
+    "encode_words",
     "frame_index",
     "frame_word",
+    "messages_from_halves",
     "skin_dbc_text",
 ]
 
@@ -413,8 +416,25 @@ class SkinFrameCodec:
         return can.Message(timestamp=float(timestamp), arbitration_id=int(can_id),
                            is_extended_id=False, dlc=FRAME_LENGTH, data=data)
 
+    def encode_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(fields, scaling)`` of :func:`encode_word`: ``fields`` (7, 2) int64 ``[start
+        bit, mask]`` of u_x, u_y, u_p, counter, fault, saturated, idle; ``scaling`` (4, 3)
+        rows scale, offset, minimum, maximum of u_x, u_y, u_p (±inf for no limit)."""
+        tables = getattr(self, "_encode_tables_cache", None)
+        if tables is None:
+            f = [self._fields[n] for n in _REQUIRED_SIGNALS]
+            fields = np.array([[x.start, x.mask] for x in f], np.int64)
+            volt = f[:3]
+            scaling = np.array([[x.scale for x in volt], [x.offset for x in volt],
+                                [-np.inf if x.minimum is None else x.minimum for x in volt],
+                                [np.inf if x.maximum is None else x.maximum for x in volt]])
+            # Writeable (numba types read-only arguments on its slow path): never change them.
+            tables = self._encode_tables_cache = (fields, scaling)
+        return tables
+
     def encode_batch(self, can_ids, ux, uy, up, counter, status, timestamp) -> list[can.Message]:
-        """Many frames at once (numpy packing), bit-identical to :meth:`encode`.
+        """Many frames at once (compiled packing, :func:`encode_word`), bit-identical to
+        :meth:`encode`.
 
         All arguments broadcast to one length; raises ``ValueError`` like
         :meth:`encode` (unknown id, value outside the DBC range, non-finite).
@@ -425,6 +445,19 @@ class SkinFrameCodec:
             np.asarray(timestamp, float))
         if can_ids.ndim != 1:
             raise ValueError("encode_batch takes 1-D arrays")
+        fields, scaling = self.encode_tables()
+        n = len(can_ids)
+        halves = np.empty(2 * n)
+        # Broadcast views are not plain arrays to numba (read-only, maybe stride 0).
+        can_ids, ux, uy, up, counter, status = (np.array(a) for a in (can_ids, ux, uy, up,
+                                                                     counter, status))
+        if not encode_words(can_ids, ux, uy, up, counter, status, self._lut, fields, scaling,
+                            halves):
+            self._raise_encode_error(can_ids, ux, uy, up, counter, status)
+        return messages_from_halves(can_ids.tolist(), timestamp.tolist(), halves)
+
+    def _raise_encode_error(self, can_ids, ux, uy, up, counter, status) -> None:
+        """Raise the ``ValueError`` of the first check a batch fails (:meth:`encode_batch`)."""
         known = (can_ids >= 0) & (can_ids < 0x800)
         known[known] = self._lut[can_ids[known]] >= 0
         if not np.all(known):
@@ -432,24 +465,15 @@ class SkinFrameCodec:
                              f"of {self.path}")
         if np.any((counter < 0) | (counter > 15)) or np.any((status < 0) | (status > 7)):
             raise ValueError("counter must be 0..15 and status a 3-bit Status set")
-        word = np.zeros(len(can_ids), np.uint64)
         for name, value in zip(_VOLTAGE_SIGNALS, (ux, uy, up), strict=True):
             f = self._fields[name]
-            bad = ~np.isfinite(value) | (value < f.minimum) | (value > f.maximum)
+            lo = -np.inf if f.minimum is None else f.minimum
+            hi = np.inf if f.maximum is None else f.maximum
+            bad = ~np.isfinite(value) | (value < lo) | (value > hi)
             if np.any(bad):
                 raise ValueError(f"{self.path}: {name} = {value[bad][0]} is outside "
                                  f"[{f.minimum}, {f.maximum}] or not finite")
-            raw = np.round((value - f.offset) / f.scale).astype(np.uint64)
-            word |= (raw & np.uint64(f.mask)) << np.uint64(f.start)
-        for name, value in (("counter", counter), ("fault", status & 1),
-                            ("saturated", (status >> 1) & 1), ("idle", (status >> 2) & 1)):
-            f = self._fields[name]
-            word |= (value.astype(np.uint64) & np.uint64(f.mask)) << np.uint64(f.start)
-        data = word.astype("<u8").tobytes()
-        return [can.Message(timestamp=float(t), arbitration_id=int(i), is_extended_id=False,
-                            dlc=FRAME_LENGTH, data=data[8 * k:8 * k + 8])
-                for k, (i, t) in enumerate(zip(can_ids.tolist(), timestamp.tolist(),
-                                               strict=True))]
+        raise AssertionError("encode_words rejected a batch that passes every check")
 
     # ------------------------------------------------------------------ decoding
 
@@ -569,6 +593,100 @@ class SkinFrameCodec:
         return DecodedFrames(can_id=ids, index=index, ux=volts[:, 0], uy=volts[:, 1],
                              up=volts[:, 2], counter=counter, flags=flags, timestamp=ts,
                              error=error)
+
+
+# --------------------------------------------------------------------------- compiled encoding
+
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def encode_word(ux, uy, up, counter, status, fields, scaling):
+    """``(ok, word)``: one frame's 8 data bytes as a little-endian uint64, by
+    :meth:`SkinFrameCodec.encode_tables`; the arithmetic of the numpy packing
+    (``round((u - offset) / scale)``, half to even, masked and shifted).  ``ok``
+    is False for a non-finite voltage or one outside its DBC range, a counter
+    outside 0..15 or a status outside 0..7 (``word`` is then meaningless)."""
+    counter, status = np.int64(counter), np.int64(status)
+    ok = 0 <= counter <= 15 and 0 <= status <= 7
+    word = np.uint64(0)
+    for j in range(3):
+        u = ux if j == 0 else (uy if j == 1 else up)
+        if not (np.isfinite(u) and u >= scaling[2, j] and u <= scaling[3, j]):
+            ok = False
+            continue
+        raw = np.uint64(np.rint((u - scaling[1, j]) / scaling[0, j]))
+        word |= (raw & np.uint64(fields[j, 1])) << np.uint64(fields[j, 0])
+    bits = (counter, status & 1, (status >> 1) & 1, (status >> 2) & 1)
+    for j in range(4):
+        word |= (np.uint64(bits[j]) & np.uint64(fields[3 + j, 1])) << np.uint64(fields[3 + j, 0])
+    return ok, word
+
+
+@kernel
+def encode_words(can_ids, ux, uy, up, counter, status, lut, fields, scaling, halves) -> bool:
+    """Pack frames k = 0..n-1 (:func:`encode_word`) into ``halves`` (2n,) float64: the
+    low and high 32 bits of each word (``halves.astype("<u4").tobytes()`` is the data
+    bytes of the frames one after the other).  False if a frame fails a check of
+    :meth:`SkinFrameCodec.encode_batch` (an id not in ``lut``, by 11-bit id, included)."""
+    good = True
+    for k in range(can_ids.shape[0]):
+        i = can_ids[k]
+        if i < 0 or i >= 0x800 or lut[i] < 0:
+            good = False
+        ok, word = encode_word(ux[k], uy[k], up[k], counter[k], status[k], fields, scaling)
+        good = good and ok
+        halves[2 * k] = word & np.uint64(0xFFFFFFFF)
+        halves[2 * k + 1] = word >> np.uint64(32)
+    return good
+
+
+_MESSAGE = can.Message
+_new_message = can.Message.__new__
+# What can.Message.__init__ sets for a classic 8-byte data frame (python-can 4.x);
+# messages_from_halves sets the same slots directly when the class has exactly these.
+_MESSAGE_SLOTS = frozenset({
+    "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+    "channel", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator", "data", "dlc"})
+_FAST_MESSAGES = {s for s in getattr(can.Message, "__slots__", ()) if s != "__weakref__"} \
+    == _MESSAGE_SLOTS and not hasattr(can.Message, "__dict__")
+
+
+def messages_from_halves(can_ids: list, timestamps, halves: np.ndarray) -> list[can.Message]:
+    """Classic 8-byte data frames with 11-bit ids: ``can.Message`` objects identical to
+    ``can.Message(timestamp=t, arbitration_id=i, is_extended_id=False, dlc=8, data=d)``.
+
+    ``can_ids`` a list of ints; ``timestamps`` a list of floats or one float for all;
+    ``halves`` the frames' data as :func:`encode_words` writes it.  The slots are set
+    directly (what ``Message.__init__`` does, without its argument handling) when
+    python-can's ``Message`` has the expected slots, else through the constructor.
+    """
+    data = halves[:2 * len(can_ids)].astype("<u4").tobytes()
+    if not isinstance(timestamps, list):
+        timestamps = [float(timestamps)] * len(can_ids)
+    if not _FAST_MESSAGES:
+        return [_MESSAGE(timestamp=t, arbitration_id=i, is_extended_id=False,
+                         dlc=FRAME_LENGTH, data=data[8 * k:8 * k + 8])
+                for k, (i, t) in enumerate(zip(can_ids, timestamps, strict=True))]
+    out = []
+    append = out.append
+    new, cls = _new_message, _MESSAGE
+    k = 0
+    for i, t in zip(can_ids, timestamps, strict=True):
+        m = new(cls)
+        m.timestamp = t
+        m.arbitration_id = i
+        m.is_extended_id = False
+        m.is_remote_frame = False
+        m.is_error_frame = False
+        m.channel = None
+        m.is_fd = False
+        m.is_rx = True
+        m.bitrate_switch = False
+        m.error_state_indicator = False
+        m.data = bytearray(data[k:k + 8])
+        m.dlc = 8
+        append(m)
+        k += 8
+    return out
 
 
 # --------------------------------------------------------------------------- compiled decoding

@@ -659,6 +659,10 @@ class ReactiveController(LeafSystem):
                   self.joint_torques_input.Eval(context), self.state_input.Eval(context),
                   request, has_request, enable, auto)
 
+    def kernel_constants(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(joints, params)``: the constant arguments of :func:`controller_tick_kernel`."""
+        return self._joint_rows, self._params
+
     def tick(self, arm: np.ndarray, status: np.ndarray, twist: np.ndarray, gap: np.ndarray,
              anchored: np.ndarray, tau: np.ndarray, x: np.ndarray, request: float,
              has_request: bool, enable: float, auto: np.ndarray) -> None:

@@ -46,7 +46,7 @@ from drake_skin.autonomy import (
 )
 from drake_skin.behaviours import GripperBehaviour
 from drake_skin.can_frames import FrameList
-from drake_skin.controller import NUM_STATUS, ReactiveController
+from drake_skin.controller import NUM_STATUS, ReactiveController, controller_tick_kernel
 from drake_skin.environment_model import EnvironmentModelSystem
 from drake_skin.errors import ConfigError
 from drake_skin.handover import (
@@ -55,7 +55,12 @@ from drake_skin.handover import (
     PORT_HANDOVER_VELOCITY,
     HandoverBehaviour,
 )
-from drake_skin.jacobian_torque import PORT_JOINT_TORQUES, JacobianTransposeTorque
+from drake_skin.jacobian_torque import (
+    PORT_JOINT_TORQUES,
+    JacobianTransposeTorque,
+    one_source_torque,
+)
+from drake_skin.jit import kernel
 from drake_skin.modes import (
     PORT_BEHAVIOUR_COMMAND,
     PORT_MODES_COMMAND,
@@ -72,6 +77,7 @@ from drake_skin.self_collision import (
     PORT_SELF_COLLISION_WRENCHES,
     SelfCollisionGuard,
     SelfCollisionWrenches,
+    guard_tick_fast,
 )
 from drake_skin.signals import (
     NUM_ARM_JOINTS,
@@ -93,11 +99,51 @@ from drake_skin.signals import (
     SkinContacts,
 )
 from drake_skin.skin_layout import SkinLayout
-from drake_skin.wrench_aggregator import LinkWrenchAggregator
+from drake_skin.wrench_aggregator import LinkWrenchAggregator, aggregator_tick_kernel
 
 #: The guard's command state, an output of a guarded FusedController (internal:
 #: ``build_controller`` selects the arm command and the twist out of it).
 PORT_GUARD_COMMAND_STATE = "fused.guard_command"
+
+
+#: Stand-ins of the guard's arrays for numeric_tick_kernel when there is no guard
+#: (the kernel skips the guard; the types match SelfCollisionGuard.fast_constants).
+_NO_GUARD = (np.zeros(0), np.zeros(6), np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)),
+             np.zeros(0), np.zeros(0, bool), np.zeros(0), np.zeros((0, 0)), np.zeros(0),
+             np.zeros(0), np.zeros(0))
+_NO_GUARD_STATE = (np.zeros(0), np.zeros(0))
+
+
+@kernel
+def numeric_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
+                        segment_link, next_latch, forces, mask, link_point, link_wrench,
+                        link_active, nq, ints, floats, body_node, rows, tau, arm, status,
+                        twist, gap, anchored, x, request, auto, joints, params, guarded,
+                        arm_old, twist_old, guard_command, guard_status, joint_reach,
+                        guard_params, d_ref, q_ref, levers, q_a, pair_mask, d_ref_b, q_ref_b,
+                        q_b, q_p, step) -> int:
+    """The numeric stages of one control tick in one call, the kernels the stages
+    call one by one, in the same order on the same arrays: the aggregator and
+    Pull latch (:func:`~drake_skin.wrench_aggregator.aggregator_tick_kernel`),
+    Jᵀ of the skin's link wrenches alone
+    (:func:`~drake_skin.jacobian_torque.one_source_torque`), the P-controller
+    (:func:`~drake_skin.controller.controller_tick_kernel`, a gripper request
+    given, enabled) and, ``guarded``, the guard's fast path on the pre-tick
+    command (:func:`~drake_skin.self_collision.guard_tick_fast`, whose outcome
+    it returns; -1 when not guarded).
+    """
+    aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
+                           segment_link, next_latch, forces, mask, link_point, link_wrench,
+                           link_active)
+    one_source_torque(x[:nq], ints, floats, body_node, rows, link_point, link_wrench,
+                      link_active, tau)
+    controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, True, 1.0, auto,
+                           joints, params)
+    if not guarded:
+        return -1
+    return guard_tick_fast(arm_old, twist_old, x, guard_command, guard_status, guard_command,
+                           guard_status, joint_reach, guard_params, d_ref, q_ref, levers, q_a,
+                           pair_mask, d_ref_b, q_ref_b, q_b, q_p, step)
 
 
 def autonomy_stages(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant):
@@ -259,6 +305,15 @@ class FusedController(LeafSystem):
         self._tau = np.zeros(NUM_ROBOT_DOFS)
         self._repel_held = (None, None)
         self._modes_held = (None, None)
+        # The compiled arguments of numeric_tick_kernel that never change, when
+        # it can run the tick (Jᵀ by its own kinematics): aggregator, Jᵀ,
+        # controller, guard (a stand-in of the right types when there is none).
+        jt = s.jt.one_source_constants(self._links.body_names)
+        guard = (s.guard.fast_constants() if s.guard is not None and s.guard.fast_path
+                 else _NO_GUARD)
+        self._numeric = (None if jt is None else
+                         (s.aggregator.kernel_constants(), jt, s.controller.kernel_constants(),
+                          guard))
 
         # -- events: the stages' initialization; per tick the stages with Python
         #    state (an unrestricted update), then those with numbers (discrete).
@@ -430,8 +485,20 @@ class FusedController(LeafSystem):
             modes_state = states.modes
             modes = self._mode_values(modes_state)
             motion = s.modes.motion_contacts_of(modes_state)
-            # 5. Skin link wrenches and the Pull latch's step (one kernel).
             links = self._links
+            autonomy = states.autonomy.velocity
+            if s.handover is not None:
+                autonomy = autonomy + old(self._handover_velocity)
+            gripper_old = old(self._gripper)
+            guard_fast = s.guard is not None and s.guard.fast_ready()
+            if (self._numeric is not None and (s.guard is None or guard_fast)
+                    and (s.repel is None or old(self._repel_distance)[1] <= 0.0)):
+                # 5-6, 8 in one kernel (the skin's wrenches the only Jᵀ source).
+                self._numeric_tick(motion, modes, old, value, x, autonomy,
+                                   float(gripper_old[0]), guard_fast)
+                self._gripper_step(discrete_state, states, modes_state, gripper_old)
+                return self._repel_step(k, context, x, discrete_state)
+            # 5. Skin link wrenches and the Pull latch's step (one kernel).
             s.aggregator.link_wrenches(motion, modes, old(self._latch), links,
                                        next_latch=value(self._latch))
             # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's
@@ -440,23 +507,51 @@ class FusedController(LeafSystem):
             if s.repel is not None and old(self._repel_distance)[1] > 0.0:
                 wrenches.append(self._repulsion_wrenches(context))
             s.jt.joint_torques(x, wrenches, self._tau)
-            autonomy = states.autonomy.velocity
-            if s.handover is not None:
-                autonomy = autonomy + old(self._handover_velocity)
-            gripper_old = old(self._gripper)
             s.controller.tick(value(self._arm), value(self._status), value(self._twist),
                               value(self._gap), value(self._anchored), self._tau, x,
                               float(gripper_old[0]), True, 1.0, autonomy)
             # 7. The gripper behaviour (behaviour commands, then the hand-over's).
-            handover = states.handover.command_value if s.handover is not None else None
-            gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
-            if gripper is not None:
-                discrete_state.set_value(self._gripper, gripper)
+            self._gripper_step(discrete_state, states, modes_state, gripper_old)
             # 8. The self-collision guard on the controller's pre-tick command.
             if s.guard is not None:
                 s.guard.step(old(self._arm), old(self._twist), x,
                              value(self._guard_command), value(self._guard_status))
-        # 9. The repulsion's query.
+        self._repel_step(k, context, x, discrete_state)
+
+    def _numeric_tick(self, motion, modes, old, value, x, autonomy, request: float,
+                      guard_fast: bool) -> None:
+        """Steps 5, 6 and 8 of :meth:`_on_discrete` by :func:`numeric_tick_kernel`."""
+        (laws, segment_link, forces, mask), (nq, ints, floats, body_node, rows), \
+            (joints, params), guard = self._numeric
+        links = self._links
+        arm_old, twist_old = old(self._arm), old(self._twist)
+        if guard_fast:
+            command, status = value(self._guard_command), value(self._guard_status)
+        else:
+            command, status = _NO_GUARD_STATE
+        outcome = numeric_tick_kernel(
+            motion.active, motion.stale, motion.fault, motion.point, motion.normal,
+            motion.pressure, modes, old(self._latch), laws, segment_link, value(self._latch),
+            forces, mask, links.point, links.wrench, links.active, nq, ints, floats,
+            body_node, rows, self._tau, value(self._arm), value(self._status),
+            value(self._twist), value(self._gap), value(self._anchored), x, request,
+            autonomy, joints, params, guard_fast, arm_old, twist_old, command, status,
+            *guard)
+        if guard_fast:
+            self.stages.guard.after_fast(outcome, arm_old, twist_old, x, command, status)
+
+    def _gripper_step(self, discrete_state: DiscreteValues, states: PythonStates, modes_state,
+                      gripper_old: np.ndarray) -> None:
+        """Step 7: the gripper behaviour (behaviour commands, then the hand-over's)."""
+        s = self.stages
+        handover = states.handover.command_value if s.handover is not None else None
+        gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
+        if gripper is not None:
+            discrete_state.set_value(self._gripper, gripper)
+
+    def _repel_step(self, k: int, context: Context, x: np.ndarray,
+                    discrete_state: DiscreteValues) -> None:
+        """Step 9: the repulsion's query."""
         if self._every_repel and k % self._every_repel == 0:
             self._query_repulsion(context, x, discrete_state)
 

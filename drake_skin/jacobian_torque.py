@@ -330,7 +330,7 @@ def _accumulate_about_origin(rows, point, wrench, active, total, hit):
 
 
 @kernel
-def _one_source_torque(q, ints, floats, body_node, rows, point, wrench, active, tau):
+def one_source_torque(q, ints, floats, body_node, rows, point, wrench, active, tau):
     """:func:`_accumulate_about_origin` of one source, then :func:`_tree_torque`."""
     total = np.zeros((body_node.shape[0], 6))
     hit = np.zeros(body_node.shape[0], np.bool_)
@@ -496,6 +496,15 @@ class JacobianTransposeTorque(LeafSystem):
                            [port.Eval(context) for port in self.wrench_inputs],
                            output.get_mutable_value())
 
+    def one_source_constants(self, body_names: tuple[str, ...]) -> tuple | None:
+        """``(nq, ints, floats, body_node, rows)`` for :func:`one_source_torque` of a
+        wrench value with these ``body_names`` (``q = x[:nq]``); None when this
+        system uses Drake's Jacobians (a joint the kernel does not model)."""
+        tree = self._tree
+        if tree is None:
+            return None
+        return (self._nq, tree.ints, tree.floats, tree.body_node, self._rows(body_names))
+
     def joint_torques(self, x: np.ndarray, wrenches: Sequence[LinkWrenches],
                       out: np.ndarray) -> None:
         """Writes sum_b J_b(q)ᵀ W_b of every source's link wrenches at state x into out.
@@ -514,7 +523,7 @@ class JacobianTransposeTorque(LeafSystem):
             wrenches = [w for w in wrenches if w.active.any()] or wrenches[:1]
         if len(wrenches) == 1:  # the common case: one kernel call
             value = wrenches[0]
-            _one_source_torque(q, tree.ints, tree.floats, tree.body_node,
+            one_source_torque(q, tree.ints, tree.floats, tree.body_node,
                                self._rows(value.body_names), value.point, value.wrench,
                                value.active, out)
             return
@@ -552,5 +561,5 @@ class JacobianTransposeTorque(LeafSystem):
 
 
 __all__ = ["PORT_JOINT_TORQUES", "JacobianTransposeTorque", "KinematicTree", "kinematic_tree",
-           "forward_kinematics", "resolve_model_instance", "torque_from_wrenches",
-           "tree_body_poses", "tree_jacobians", "tree_torque"]
+           "forward_kinematics", "one_source_torque", "resolve_model_instance",
+           "torque_from_wrenches", "tree_body_poses", "tree_jacobians", "tree_torque"]

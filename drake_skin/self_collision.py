@@ -1100,12 +1100,12 @@ HOLD_RECHECK = 1e-4
 
 # Entries of the guard kernel's parameter vector.
 _P_DT, _P_RECOVERY, _P_GAIN, _P_DMIN, _P_MARGIN, _P_DINF = range(6)
-# Outcomes of _guard_tick_fast.
+# Outcomes of guard_tick_fast.
 _TICK_SLOW, _TICK_FAULT, _TICK_HOLD, _TICK_PASS = range(4)
 
 
 @kernel
-def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
+def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
                      params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b, q_p, step):
     """The guard's tick (:meth:`SelfCollisionGuard._on_tick`) in the cases that need
     no distance query: a non-finite input, a hold that nothing changed, a
@@ -1193,7 +1193,7 @@ def _guard_tick_fast(arm, twist, x, old_command, old_status, command, status, jo
 def _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, threshold,
                        record_hold):
     """The end of the guard's tick, after ``(s, d_s, threshold)`` is decided on the
-    ``q_p`` / ``step`` of :func:`_guard_tick_fast`, by the bound there or by
+    ``q_p`` / ``step`` of :func:`guard_tick_fast`, by the bound there or by
     :meth:`~SelfCollisionGuard.scale` (``record_hold``: a hold decided by a query
     records its step and q): writes ``command`` / ``status`` in place.  The same
     operations in the same order as :meth:`SelfCollisionGuard._tick` (bit-identical)."""
@@ -1398,28 +1398,42 @@ class SelfCollisionGuard(LeafSystem):
     def step(self, arm: np.ndarray, twist: np.ndarray, x: np.ndarray, command: np.ndarray,
              status: np.ndarray) -> None:
         """One guard tick on the ``command`` / ``status`` state vectors, in place."""
-        cache = self._cache
-        if self.fast_path and cache.enabled:
-            measured = self._cache_measured
-            outcome = _guard_tick_fast(arm, twist, x, command, status, command, status,
-                                       self._joint_reach, self._params, cache.d_ref,
-                                       cache.q_ref, cache._levers, self._q_a, cache._mask,
-                                       measured.d_ref, measured.q_ref, self._q_b,
-                                       self._q_p, self._step)
-            if outcome != _TICK_SLOW:
-                if outcome == _TICK_PASS:
-                    cache.skipped += 1
-                return
-            # A query is needed: the kernel's prelude (q_p, step; finite, not a
-            # hold), the Python decision, the kernel's epilogue (as _tick).
-            s, d_s, threshold = self.scale(x[:NUM_ROBOT_DOFS], self._q_p, self._step)
-            _guard_tick_finish(arm, twist, x, command, status, self._q_p, self._step,
-                               s, d_s, threshold, True)
+        if self.fast_ready():
+            outcome = guard_tick_fast(arm, twist, x, command, status, command, status,
+                                       *self.fast_constants())
+            self.after_fast(outcome, arm, twist, x, command, status)
             return
         self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
 
+    def fast_ready(self) -> bool:
+        """Whether :meth:`step` starts with the compiled :func:`guard_tick_fast`."""
+        return self.fast_path and self._cache.enabled
+
+    def fast_constants(self) -> tuple[np.ndarray, ...]:
+        """The arguments of :func:`guard_tick_fast` after ``(arm, twist, x,
+        old_command, old_status, command, status)``: arrays owned by the guard and
+        its caches, changed in place only (the same objects every tick)."""
+        cache, measured = self._cache, self._cache_measured
+        return (self._joint_reach, self._params, cache.d_ref, cache.q_ref, cache._levers,
+                self._q_a, cache._mask, measured.d_ref, measured.q_ref, self._q_b,
+                self._q_p, self._step)
+
+    def after_fast(self, outcome: int, arm: np.ndarray, twist: np.ndarray, x: np.ndarray,
+                   command: np.ndarray, status: np.ndarray) -> None:
+        """The rest of :meth:`step` after :func:`guard_tick_fast` returned ``outcome``
+        (the query and the epilogue when it needs one)."""
+        if outcome != _TICK_SLOW:
+            if outcome == _TICK_PASS:
+                self._cache.skipped += 1
+            return
+        # A query is needed: the kernel's prelude (q_p, step; finite, not a
+        # hold), the Python decision, the kernel's epilogue (as _tick).
+        s, d_s, threshold = self.scale(x[:NUM_ROBOT_DOFS], self._q_p, self._step)
+        _guard_tick_finish(arm, twist, x, command, status, self._q_p, self._step,
+                           s, d_s, threshold, True)
+
     def _tick(self, arm, twist, x, command, status, out) -> None:
-        """The tick in Python (the reference of :func:`_guard_tick_fast`; queries)."""
+        """The tick in Python (the reference of :func:`guard_tick_fast`; queries)."""
         c, dt = self.config, self._dt
         arm, twist, x = np.asarray(arm), np.asarray(twist), np.asarray(x)
         if not (np.isfinite(arm).all() and np.isfinite(twist).all() and np.isfinite(x).all()):
@@ -1532,5 +1546,5 @@ __all__ = [
     "link_hull_vertices", "link_wrenches_from_point_forces", "make_self_collision_model",
     "pair_point_forces", "repulsion_magnitude", "self_collision_wrench_numbers",
     "self_collision_wrenches",
-    "validate_self_collision_config",
+    "guard_tick_fast", "validate_self_collision_config",
 ]

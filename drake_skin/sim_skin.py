@@ -5,7 +5,13 @@
                           ┌───────────────┐
     sim.contact_results ─►│ SimulatedSkin ├─► skin.frames (list[can.Message])
     sim.body_poses ──────►│               ├─► sim.skin_truth (per-segment truth)
+    robot.state_measured ►│               │
                           └───────────────┘
+
+The touched segments' body poses come from the robot's own forward kinematics
+(``jacobian_torque.forward_kinematics``) of ``robot.state_measured`` when that
+input is connected (plant.get_state_output_port(robot)), else from
+``sim.body_poses`` (same poses to ~1e-12).
 
 Every tick (the control period) it finds the contacts on each segment's
 collision geometry (point contact and hydroelastic); a segment with several
@@ -17,8 +23,9 @@ noise and 12-bit ADC quantization are added.  Frames leave by the skin's
 event-driven protocol (:class:`drake_skin.skin_protocol.SkinTransmitter`):
 pressed segments at their maximum rate, idle ones as keep-alives.
 
-Cost: a tick with nothing on the skin reads the contact results and stops
-(the body poses are read only when a segment is touched); the per-segment
+Cost: the state is one discrete vector and a tick is one compiled kernel
+(:func:`skin_tick`) after reading the contact results; the outputs are built
+from the state (cached by Drake); the per-segment
 math (locating the spot, the readings) runs in compiled kernels
 (:func:`locate_touches`, :func:`readings`), tested against the numpy
 reference (``segments.locate_on_patch`` / ``contact_points``).
@@ -31,11 +38,19 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
-from drake_skin.can_frames import FrameList, SkinFrameCodec, Status
+from drake_skin.can_frames import (
+    FrameList,
+    SkinFrameCodec,
+    Status,
+    encode_word,
+    messages_from_halves,
+)
+from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree
 from drake_skin.jit import kernel
 from drake_skin.segments import DELTA_RTOL, quad_is_valid
+from drake_skin.signals import PORT_ROBOT_STATE
 from drake_skin.skin_layout import SkinLayout
-from drake_skin.skin_protocol import SkinTransmitter, TransmitConfig, transmit_due
+from drake_skin.skin_protocol import TransmitConfig, transmit_due, transmit_step
 
 V_MIN, V_MAX = 0.0, 5.0
 
@@ -79,35 +94,6 @@ class SkinTruth:
 
 NOISE_TABLE_SIZE = 1 << 16
 _SATURATED, _IDLE = int(Status.SATURATED), int(Status.IDLE)
-
-
-class _NoiseStream:
-    """Seeded standard-normal samples read in order from a fixed table (cheap to copy).
-
-    :func:`readings` reads them from ``position`` on and returns the new position.
-    """
-
-    __slots__ = ("position", "table")
-
-    def __init__(self, table: np.ndarray, position: int = 0):
-        self.table, self.position = table, position
-
-
-class _SkinState:
-    """The simulated skin's abstract state; Drake copies it twice a tick, so keep that cheap.
-
-    Copy-on-write: a stored member is never changed, the tick replaces it (the
-    transmitter and the noise position only on ticks that send), so a copy
-    shares all four members.
-    """
-
-    __slots__ = ("frames", "noise", "transmitter", "truth")
-
-    def __init__(self, transmitter, noise, frames, truth):
-        self.transmitter, self.noise, self.frames, self.truth = transmitter, noise, frames, truth
-
-    def __deepcopy__(self, memo) -> "_SkinState":
-        return _SkinState(self.transmitter, self.noise, self.frames, self.truth)
 
 
 # --------------------------------------------------------------------------- the sensor's math
@@ -369,6 +355,224 @@ def readings(idx, pressed, lam_alpha, force, idle, true_voltages, true_tare, tru
     return (position + 3 * k) % size
 
 
+# --------------------------------------------------------------------------- the tick
+#
+# The skin's whole state is one discrete vector (Drake copies numbers cheaply;
+# the outputs are built from it, cached by Drake per state):
+#
+#   [touched, noise position, frame count k, frame time, pose source, 0, 0, 0,
+#    last_sent (N), counter (N), idle (N), sent_count (N)   -- the transmitter
+#    pressed (N), force (N), point_link (3N), lam_alpha (2N) -- the truth
+#    frame can ids (N), frame data (2N: low, high 32 bits per frame)]
+#
+# and one compiled kernel, :func:`skin_tick`, does a tick's work on it: the
+# touched segments' truth (:func:`locate_touches`, the body poses by the robot's
+# forward kinematics or given), the transmit rule (``skin_protocol``), the
+# readings (:func:`readings`) and the frames' data (``can_frames.encode_word``).
+
+_TOUCHED, _NOISE, _COUNT, _TIME, _SOURCE = 0, 1, 2, 3, 4
+_HEADER = 8
+# Pose source (state slot _SOURCE): not yet known, forward kinematics of the
+# robot state input, the plant's body poses input.
+_SOURCE_UNKNOWN, _SOURCE_FK, _SOURCE_POSES = 0.0, 1.0, 2.0
+# Block offsets in units of N after the header.
+_LAST, _COUNTER, _IDLE_B, _SENT, _PRESSED, _FORCE, _POINT, _LAM, _IDS, _DATA = (
+    0, 1, 2, 3, 4, 5, 6, 9, 11, 12)
+_STATE_BLOCKS = 14
+# Float parameters (head of the packed constants).
+_P_THRESHOLD, _P_VNOISE, _P_PNOISE, _P_MIN_INTERVAL, _P_KEEPALIVE = 0, 1, 2, 3, 4
+_NUM_PARAMS = 8
+# Int header: N, fk nodes, noise table size, then offsets of the float tables
+# (_F_*) and of the int tables (_I_*).
+_F_TABLES = ("sn", "edges", "e6", "tol2", "centre", "basis", "q", "voltages", "tare", "k_press",
+             "can_ids", "dead", "fk_floats", "scaling", "noise")
+_I_TABLES = ("seg_node", "fk_ints", "fields", "id_ok")
+_I_HEAD = 3
+
+
+def pack_constants(arrays_f: dict, arrays_i: dict, params) -> tuple[np.ndarray, np.ndarray]:
+    """The constants of :func:`skin_tick` as one float64 and one int64 array (a kernel
+    call with two arguments instead of twenty): ``params`` then the ``_F_TABLES``
+    flattened; the int array holds N, the forward-kinematics node count and the
+    noise table size, the offsets of every table, then the ``_I_TABLES``."""
+    head = _I_HEAD + len(_F_TABLES) + len(_I_TABLES)
+    floats = [np.asarray(params, float).ravel()]
+    offsets_f, offsets_i, ints = [], [], []
+    at = _NUM_PARAMS
+    floats[0] = np.concatenate([floats[0], np.zeros(_NUM_PARAMS - len(floats[0]))])
+    for name in _F_TABLES:
+        a = np.asarray(arrays_f[name], float).ravel()
+        offsets_f.append(at)
+        floats.append(a)
+        at += len(a)
+    at = head
+    for name in _I_TABLES:
+        a = np.asarray(arrays_i[name], np.int64).ravel()
+        offsets_i.append(at)
+        ints.append(a)
+        at += len(a)
+    header = [len(arrays_f["tol2"]), len(np.asarray(arrays_i["fk_ints"]).reshape(-1, 4)),
+              len(arrays_f["noise"])]
+    cf = np.ascontiguousarray(np.concatenate(floats))
+    ci = np.ascontiguousarray(np.concatenate([np.array(header + offsets_f + offsets_i,
+                                                       np.int64)] + ints))
+    # Writeable on purpose: numba types read-only arrays on its slow path (~2 us each).
+    return cf, ci
+
+
+@kernel
+def _segment_tables(cf, ci) -> tuple:
+    """Views of the per-segment tables packed by :func:`pack_constants`."""
+    n = ci[0]
+    o = ci[_I_HEAD:]
+    return (cf[o[0]:o[0] + 24 * n].reshape((n, 4, 6)), cf[o[1]:o[1] + 12 * n].reshape((n, 2, 6)),
+            cf[o[2]:o[2] + 6 * n].reshape((n, 6)), cf[o[3]:o[3] + n],
+            cf[o[4]:o[4] + 3 * n].reshape((n, 3)), cf[o[5]:o[5] + 6 * n].reshape((n, 2, 3)),
+            cf[o[6]:o[6] + 8 * n].reshape((n, 4, 2)), cf[o[7]:o[7] + 8 * n].reshape((n, 4, 2)),
+            cf[o[8]:o[8] + n], cf[o[9]:o[9] + n], cf[o[10]:o[10] + n], cf[o[11]:o[11] + n])
+
+
+@kernel
+def skin_tick(x, t, n_hit, seg0, sign0, f0, p0, extra, q, work, cf, ci) -> int:
+    """One tick of the simulated skin on its state vector ``x`` (in place).
+
+    The contacts on segments: ``n_hit`` of them, the first ``(seg0, sign0, f0,
+    p0)`` (segment, sign, world force (3,), world point (3,), as
+    :func:`locate_touches` takes them), the others rows ``[segment, sign, force,
+    point]`` of ``extra``.  The touched segments' body poses: by the robot's
+    forward kinematics of ``q`` (its positions first) if the state's pose source
+    says so, else already in ``work[:12N]`` (N, 3, 4).  Writes the truth, steps
+    the transmitter, and for the segments that send the readings (noise from
+    the state's position) and their frames' data.  Returns 0, or 1 if a frame
+    fails the codec's checks (the frames' index, ux, uy, up, status and
+    counter are then in ``work``, rows after the poses, for the error).
+    """
+    n, nk = ci[0], ci[1]
+    o = ci[_I_HEAD:]
+    no = len(_F_TABLES)
+    sn, edges, e6, tol2, centre, basis, qp, tv, tare, kp, can_ids, dead = _segment_tables(cf, ci)
+    fk_floats = cf[o[12]:o[12] + 27 * nk].reshape((nk, 27))
+    scaling = cf[o[13]:o[13] + 12].reshape((4, 3))
+    noise = cf[o[14]:o[14] + ci[2]]
+    seg_node = ci[o[no]:o[no] + n]
+    fk_ints = ci[o[no + 1]:o[no + 1] + 4 * nk].reshape((nk, 4))
+    fields = ci[o[no + 2]:o[no + 2] + 14].reshape((7, 2))
+    id_ok = ci[o[no + 3]:o[no + 3] + n]
+    b = _HEADER
+    last_sent = x[b + _LAST * n:b + (_LAST + 1) * n]
+    counter = x[b + _COUNTER * n:b + (_COUNTER + 1) * n]
+    idle, sent = x[b + _IDLE_B * n:b + (_IDLE_B + 1) * n], x[b + _SENT * n:b + (_SENT + 1) * n]
+    t_pressed = x[b + _PRESSED * n:b + (_PRESSED + 1) * n]
+    t_force = x[b + _FORCE * n:b + (_FORCE + 1) * n]
+    t_point = x[b + _POINT * n:b + (_POINT + 3) * n].reshape((n, 3))
+    t_lam = x[b + _LAM * n:b + (_LAM + 2) * n].reshape((n, 2))
+    f_ids = x[b + _IDS * n:b + (_IDS + 1) * n]
+    f_data = x[b + _DATA * n:b + (_DATA + 2) * n]
+    # 1. What the skin feels.
+    if x[_TOUCHED] != 0.0:
+        for j in range(b + _PRESSED * n, b + (_LAM + 2) * n):
+            x[j] = 0.0
+        x[_TOUCHED] = 0.0
+    if n_hit > 0:
+        segment = np.empty(n_hit, np.int64)
+        sign = np.empty(n_hit)
+        force = np.empty((n_hit, 3))
+        point = np.empty((n_hit, 3))
+        segment[0], sign[0] = seg0, sign0
+        for j in range(3):
+            force[0, j], point[0, j] = f0[j], p0[j]
+        for h in range(1, n_hit):
+            segment[h], sign[h] = np.int64(extra[h - 1, 0]), extra[h - 1, 1]
+            for j in range(3):
+                force[h, j], point[h, j] = extra[h - 1, 2 + j], extra[h - 1, 5 + j]
+        X_WB = work[:12 * n].reshape((n, 3, 4))
+        if x[_SOURCE] == _SOURCE_FK:
+            pose = work[12 * n:12 * n + 18 * nk].reshape((nk, 18))
+            forward_kinematics(q, fk_ints, fk_floats, pose)
+            for h in range(n_hit):
+                i = segment[h]
+                r = seg_node[i]
+                for a in range(3):
+                    for c in range(3):
+                        X_WB[i, a, c] = pose[r, 3 * a + c]
+                    X_WB[i, a, 3] = pose[r, 9 + a]
+        if locate_touches(segment, sign, force, point, X_WB, sn, edges, e6, tol2, centre, basis,
+                          qp, cf[_P_THRESHOLD], t_force, t_point, t_lam, t_pressed):
+            x[_TOUCHED] = 1.0
+    # 2. The transmit rule (dead segments never count as pressed, never send).
+    pressed = np.empty(n, np.bool_)
+    for i in range(n):
+        pressed[i] = t_pressed[i] != 0.0 and dead[i] == 0.0
+    x[_COUNT] = 0.0
+    if not transmit_due(t, pressed, last_sent, idle, cf[_P_MIN_INTERVAL], cf[_P_KEEPALIVE]):
+        return 0
+    out = np.empty(n, np.int64)
+    k = transmit_step(t, pressed, last_sent, counter, idle, sent, cf[_P_MIN_INTERVAL],
+                      cf[_P_KEEPALIVE], out)
+    m = 0
+    for j in range(k):
+        if dead[out[j]] == 0.0:
+            out[m] = out[j]
+            m += 1
+    if m == 0:
+        return 0
+    # 3. The readings and the frames' data.
+    w = 12 * n + 18 * nk
+    idx = out[:m]
+    ux, uy, up = work[w + n:w + n + m], work[w + 2 * n:w + 2 * n + m], work[w + 3 * n:w + 3 * n + m]
+    status = np.empty(m, np.int64)
+    x[_NOISE] = readings(idx, pressed, t_lam, t_force, idle, tv, tare, kp, noise,
+                         np.int64(x[_NOISE]), cf[_P_VNOISE], cf[_P_PNOISE], ux, uy, up, status)
+    good = True
+    for j in range(m):
+        i = idx[j]
+        c = np.int64(counter[i])
+        ok, word = encode_word(ux[j], uy[j], up[j], c, status[j], fields, scaling)
+        good = good and ok and id_ok[i] != 0
+        f_ids[j] = can_ids[i]
+        f_data[2 * j] = word & np.uint64(0xFFFFFFFF)
+        f_data[2 * j + 1] = word >> np.uint64(32)
+        work[w + j] = i
+        work[w + 4 * n + j] = status[j]
+        work[w + 5 * n + j] = c
+    x[_COUNT] = m
+    x[_TIME] = t
+    return 0 if good else 1
+
+
+#: The skin's whole state vector (a C++ state output; :func:`truth_offsets` says
+#: where its truth lies), for readers that want the truth without a Python object.
+PORT_SKIN_STATE = "sim.skin_state"
+
+
+def truth_offsets(n: int) -> np.ndarray:
+    """Where the truth lies in the state vector of ``sim.skin_state`` (N segments):
+    int64 offsets of ``[pressed (N, 1.0/0.0), force (N), point_link (N x 3,
+    row-major), lam_alpha (N x 2)]``, the arrays of :class:`SkinTruth`; all zero
+    after a tick in which nothing touched the skin."""
+    b = _HEADER
+    return np.array([b + _PRESSED * n, b + _FORCE * n, b + _POINT * n, b + _LAM * n], np.int64)
+
+
+@kernel
+def truth_arrays(x, n) -> tuple:
+    """Copies of the truth in the state vector ``x``: ``(pressed, force, point_link,
+    lam_alpha)`` as :class:`SkinTruth` holds them."""
+    b = _HEADER
+    pressed = np.empty(n, np.bool_)
+    force = np.empty(n)
+    point = np.empty((n, 3))
+    lam = np.empty((n, 2))
+    for i in range(n):
+        pressed[i] = x[b + _PRESSED * n + i] != 0.0
+        force[i] = x[b + _FORCE * n + i]
+        for j in range(3):
+            point[i, j] = x[b + _POINT * n + 3 * i + j]
+        for j in range(2):
+            lam[i, j] = x[b + _LAM * n + 2 * i + j]
+    return pressed, force, point, lam
+
+
 class SimulatedSkin(LeafSystem):
     """Plant contact results in, CAN frames out (see the module docstring)."""
 
@@ -387,7 +591,7 @@ class SimulatedSkin(LeafSystem):
                                  0.0, 1.0)
         self._noise_table = np.random.default_rng(int(rng.integers(2**31))).standard_normal(
             NOISE_TABLE_SIZE)
-        # Geometry id → segment index, and each segment's body index.
+        # Geometry id (its integer value) → segment index, and each segment's body index.
         inspector = scene_graph.model_inspector()
         self._segment_of_geometry = {}
         self._body_index = np.zeros(n, int)
@@ -398,22 +602,33 @@ class SimulatedSkin(LeafSystem):
             self._body_index[i] = int(body.index())
             for gid in plant.GetCollisionGeometriesForBody(body):
                 if inspector.GetName(gid).split("::")[-1] == geometry:
-                    self._segment_of_geometry[gid] = i
+                    self._segment_of_geometry[gid.get_value()] = i
         missing = sorted(set(range(n)) - set(self._segment_of_geometry.values()))
         if missing:
             raise ValueError(f"{layout.source}: no collision geometry for segment ids "
                              f"{layout.ids[missing].tolist()}")
         self._dead = np.isin(layout.ids, config.dead_segments)
-        self._any_dead = bool(self._dead.any())
         self._transmit = TransmitConfig(min_interval=config.min_interval,
                                         keepalive_period=config.keepalive_period)
-        self._intervals = (float(self._transmit.min_interval),
-                           float(self._transmit.keepalive_period))
         self._patches = patch_tables(layout.corners, layout.normals)
-        self._X_WB = np.zeros((n, 3, 4))  # scratch: body poses of the touched segments
-        self._grow_hit_buffers(16)
         self._press_threshold = float(config.press_threshold)
         self._body_of = self._body_index.tolist()
+        # The robot's forward kinematics (None: its joints need Drake's body poses).
+        links = list(dict.fromkeys(layout.links))
+        self._tree = kinematic_tree(plant, robot, links)
+        self._num_robot_state = plant.num_positions(robot) + plant.num_velocities(robot)
+        self._pack_constants(links)
+        # The state vector (see skin_tick) and its initial value; scratch arrays.
+        self._x0 = np.zeros(_HEADER + _STATE_BLOCKS * n)
+        self._x0[_HEADER + _LAST * n:_HEADER + (_LAST + 1) * n] = -np.inf
+        self._x0[_HEADER + _COUNTER * n:_HEADER + (_COUNTER + 1) * n] = 15.0
+        self._x0[_HEADER + _IDLE_B * n:_HEADER + (_IDLE_B + 1) * n] = 1.0
+        nk = int(self._ci[1])
+        self._work = np.zeros(12 * n + 18 * nk + 6 * n)
+        self._X_WB = self._work[:12 * n].reshape(n, 3, 4)  # the given poses' rows
+        self._extra = np.zeros((4, 8))  # contacts after the first (rows grow)
+        self._zero3 = np.zeros(3)
+        self._q0 = np.zeros(max(self._num_robot_state, 1))
         # What an untouched skin feels (shared: a stored truth is never changed).
         self._untouched = self._empty_truth()
         self._no_frames = FrameList()
@@ -421,15 +636,42 @@ class SimulatedSkin(LeafSystem):
             "sim.contact_results", AbstractValue.Make(ContactResults()))
         self.poses_input = self.DeclareAbstractInputPort(
             "sim.body_poses", plant.get_body_poses_output_port().Allocate())
-        self._state = self.DeclareAbstractState(AbstractValue.Make(self._initial_state()))
+        self.robot_state_input = self.DeclareVectorInputPort(
+            PORT_ROBOT_STATE, self._num_robot_state)
+        self._xd = self.DeclareDiscreteState(self._x0)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._on_initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._on_tick)
+        ticket = {self.discrete_state_ticket(self._xd)}
         self.frames_output = self.DeclareAbstractOutputPort(
             "skin.frames", lambda: AbstractValue.Make(FrameList()), self._calc_frames,
-            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+            prerequisites_of_calc=ticket)
         self.truth_output = self.DeclareAbstractOutputPort(
             "sim.skin_truth", lambda: AbstractValue.Make(self._empty_truth()), self._calc_truth,
-            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+            prerequisites_of_calc=ticket)
+        self.state_output = self.DeclareStateOutputPort(PORT_SKIN_STATE, self._xd)
+
+    def _pack_constants(self, links: list) -> None:
+        layout, cfg, n = self._layout, self._config, self._layout.num_segments
+        sn, edges, e6, tol2, centre, basis, q = self._patches
+        tree = self._tree
+        if tree is not None:
+            fk_ints, fk_floats = tree.ints, tree.floats
+            node_of_link = dict(zip(links, tree.body_node.tolist(), strict=True))
+            seg_node = [node_of_link[link] for link in layout.links]
+        else:
+            fk_ints, fk_floats, seg_node = np.zeros((0, 4), np.int64), np.zeros((0, 27)), [0] * n
+        fields, scaling = self._codec.encode_tables()
+        can_ids = np.asarray(layout.can_ids, np.int64)
+        known = set(self._codec.can_ids)
+        id_ok = [int(i) in known for i in can_ids.tolist()]
+        self._cf, self._ci = pack_constants(
+            {"sn": sn, "edges": edges, "e6": e6, "tol2": tol2, "centre": centre, "basis": basis,
+             "q": q, "voltages": self.true_voltages, "tare": self.true_tare,
+             "k_press": self.true_k_press, "can_ids": can_ids, "dead": self._dead,
+             "fk_floats": fk_floats, "scaling": scaling, "noise": self._noise_table},
+            {"seg_node": seg_node, "fk_ints": fk_ints, "fields": fields, "id_ok": id_ok},
+            [self._press_threshold, float(cfg.voltage_noise), float(cfg.pressure_noise),
+             float(self._transmit.min_interval), float(self._transmit.keepalive_period)])
 
     # ----------------------------------------------------------------- state
 
@@ -437,121 +679,130 @@ class SimulatedSkin(LeafSystem):
         n = self._layout.num_segments
         return SkinTruth(np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)))
 
-    def _initial_state(self) -> _SkinState:
-        return _SkinState(SkinTransmitter(self._layout.num_segments, self._transmit),
-                          _NoiseStream(self._noise_table), FrameList(), self._empty_truth())
+    def _pose_source(self, context) -> float:
+        if self._tree is not None and self.robot_state_input.HasValue(context):
+            return _SOURCE_FK
+        return _SOURCE_POSES
 
     def _on_initialize(self, context, state):
-        state.get_mutable_abstract_state(self._state).set_value(self._initial_state())
+        x = state.get_mutable_discrete_state(self._xd).get_mutable_value()
+        x[:] = self._x0
+        x[_SOURCE] = self._pose_source(context)
 
     # ------------------------------------------------------------- the sensor
 
-    def feel(self, contact_results: ContactResults, poses) -> SkinTruth:
-        """Per-segment normal force and force-weighted spot (link frame) of the contacts."""
-        truth = self._sense(contact_results, lambda: poses)
-        return self._empty_truth() if truth is self._untouched else truth
-
-    def _sense(self, contact_results: ContactResults, get_poses) -> SkinTruth:
-        """:meth:`feel`, reading the body poses (``get_poses()``) only if a segment is
-        touched; ``self._untouched`` (shared) if none is."""
-        n_point = contact_results.num_point_pair_contacts()
-        n_hydro = contact_results.num_hydroelastic_contacts()
-        if n_point + n_hydro == 0:
-            return self._untouched
+    def _hits(self, contact_results: ContactResults) -> list:
+        """The contacts on segments: ``(segment, sign, world force on the B/N side,
+        world point)`` each (two for a contact between two segments)."""
+        hits = []
         seg_of = self._segment_of_geometry
-        # Each contact on a segment: (segment, sign, world force on the B/N side, point).
-        if 2 * (n_point + n_hydro) > len(self._hit_segment):
-            self._grow_hit_buffers(2 * (n_point + n_hydro))
-        segment, sign, force, point = (self._hit_segment, self._hit_sign, self._hit_force,
-                                       self._hit_point)
-        k = 0
-        bodies = set()  # the touched segments (their body poses are needed)
-        for c in range(n_point):
+        for c in range(contact_results.num_point_pair_contacts()):
             info = contact_results.point_pair_contact_info(c)
             pair = info.point_pair()
-            a, b = seg_of.get(pair.id_A), seg_of.get(pair.id_B)
+            a, b = seg_of.get(pair.id_A.get_value()), seg_of.get(pair.id_B.get_value())
             if a is None and b is None:
                 continue
             f, p = info.contact_force(), info.contact_point()
             if a is not None:
-                segment[k], sign[k], force[k], point[k] = a, -1.0, f, p
-                bodies.add(a)
-                k += 1
+                hits.append((a, -1.0, f, p))
             if b is not None:
-                segment[k], sign[k], force[k], point[k] = b, 1.0, f, p
-                bodies.add(b)
-                k += 1
-        for c in range(n_hydro):
+                hits.append((b, 1.0, f, p))
+        for c in range(contact_results.num_hydroelastic_contacts()):
             info = contact_results.hydroelastic_contact_info(c)
             surface = info.contact_surface()
-            m, n = seg_of.get(surface.id_M()), seg_of.get(surface.id_N())
+            m, n = seg_of.get(surface.id_M().get_value()), seg_of.get(surface.id_N().get_value())
             if m is None and n is None:
                 continue
             f, p = info.F_Ac_W().translational(), surface.centroid()
             if m is not None:
-                segment[k], sign[k], force[k], point[k] = m, -1.0, f, p
-                bodies.add(m)
-                k += 1
+                hits.append((m, -1.0, f, p))
             if n is not None:
-                segment[k], sign[k], force[k], point[k] = n, 1.0, f, p
-                bodies.add(n)
-                k += 1
-        if k == 0:
-            return self._untouched
-        poses = get_poses()
-        X_WB, body_of = self._X_WB, self._body_of
-        for i in bodies:
-            X_WB[i] = poses[body_of[i]].GetAsMatrix34()
-        truth = self._empty_truth()
-        touched = locate_touches(segment[:k], sign[:k], force[:k], point[:k], X_WB,
-                                 *self._patches, self._press_threshold, truth.force,
-                                 truth.point_link, truth.lam_alpha, truth.pressed)
-        return truth if touched else self._untouched
+                hits.append((n, 1.0, f, p))
+        return hits
 
-    def _grow_hit_buffers(self, size: int) -> None:
-        """Scratch arrays for the contacts on segments of one tick (rows 0..k-1 used)."""
-        self._hit_segment = np.zeros(size, np.int64)
-        self._hit_sign = np.zeros(size)
-        self._hit_force = np.zeros((size, 3))
-        self._hit_point = np.zeros((size, 3))
+    def feel(self, contact_results: ContactResults, poses) -> SkinTruth:
+        """Per-segment normal force and force-weighted spot (link frame) of the contacts."""
+        truth = self._empty_truth()
+        hits = self._hits(contact_results)
+        if not hits:
+            return truth
+        n = self._layout.num_segments
+        segment = np.array([h[0] for h in hits], np.int64)
+        X_WB = np.zeros((n, 3, 4))
+        for i in set(segment.tolist()):
+            X_WB[i] = poses[self._body_of[i]].GetAsMatrix34()
+        locate_touches(segment, np.array([h[1] for h in hits]),
+                       np.array([h[2] for h in hits], float).reshape(-1, 3),
+                       np.array([h[3] for h in hits], float).reshape(-1, 3), X_WB,
+                       *self._patches, self._press_threshold, truth.force, truth.point_link,
+                       truth.lam_alpha, truth.pressed)
+        return truth
 
     def _on_tick(self, context, state):
-        # The update's state is Drake's scratch copy of the context's: replace its
-        # members (copy-on-write, see _SkinState), never change them in place.
-        s = state.get_mutable_abstract_state(self._state).get_mutable_value()
-        t = context.get_time()
-        truth = self._sense(self.contact_input.Eval(context),
-                            lambda: self.poses_input.Eval(context))
-        pressed = truth.pressed
-        if self._any_dead:
-            pressed = pressed & ~self._dead
-        frames = self._no_frames
-        tx: SkinTransmitter = s.transmitter
-        if transmit_due(t, pressed, tx.last_sent, tx.idle, *self._intervals):
-            tx = s.transmitter = tx.copy()
-            idx = tx.step(t, pressed)
-            if self._any_dead:
-                idx = idx[~self._dead[idx]]
-            if len(idx):
-                s.noise = _NoiseStream(s.noise.table, s.noise.position)
-                frames = self._encode(idx, truth, pressed, s.noise, tx, t)
-        s.frames, s.truth = frames, truth
+        # The update's state starts as a copy of the context's: skin_tick works on it.
+        results = self.contact_input.Eval(context)
+        x = state.get_mutable_discrete_state(self._xd).get_mutable_value()
+        hits = (self._hits(results) if results.num_point_pair_contacts()
+                or results.num_hydroelastic_contacts() else None)
+        if hits:
+            seg0, sign0, f0, p0 = hits[0]
+            if len(hits) > 1:
+                self._stage_extra(hits)
+            source = x[_SOURCE]
+            if source == _SOURCE_UNKNOWN:
+                source = x[_SOURCE] = self._pose_source(context)
+            if source == _SOURCE_FK:
+                q = self.robot_state_input.Eval(context)
+            else:
+                q = self._q0
+                poses, X_WB, body_of = self.poses_input.Eval(context), self._X_WB, self._body_of
+                for h in hits:
+                    X_WB[h[0]] = poses[body_of[h[0]]].GetAsMatrix34()
+            if skin_tick(x, context.get_time(), len(hits), seg0, sign0, f0, p0, self._extra, q,
+                         self._work, self._cf, self._ci):
+                self._raise_encode_error(x)
+        elif skin_tick(x, context.get_time(), 0, 0, 0.0, self._zero3, self._zero3, self._extra,
+                       self._q0, self._work, self._cf, self._ci):
+            self._raise_encode_error(x)
 
-    def _encode(self, idx, truth, pressed, noise: _NoiseStream, transmitter, t) -> FrameList:
-        cfg = self._config
-        k = len(idx)
-        ux, uy, up, status = np.empty(k), np.empty(k), np.empty(k), np.empty(k, np.int64)
-        noise.position = readings(
-            idx, pressed, truth.lam_alpha, truth.force, transmitter.idle, self.true_voltages,
-            self.true_tare, self.true_k_press, noise.table, noise.position,
-            float(cfg.voltage_noise), float(cfg.pressure_noise), ux, uy, up, status)
-        return FrameList(self._codec.encode_batch(
-            self._layout.can_ids[idx], ux, uy, up, transmitter.counter[idx], status, t))
+    def _stage_extra(self, hits: list) -> None:
+        """Rows ``[segment, sign, force, point]`` of the contacts after the first."""
+        if len(hits) - 1 > len(self._extra):
+            self._extra = np.zeros((2 * len(hits), 8))
+        extra = self._extra
+        for r, (segment, sign, f, p) in enumerate(hits[1:]):
+            extra[r, 0], extra[r, 1] = segment, sign
+            extra[r, 2:5] = f
+            extra[r, 5:8] = p
+
+    def _raise_encode_error(self, x) -> None:
+        """The codec's ``ValueError`` for the frames skin_tick could not encode."""
+        n = self._layout.num_segments
+        k = int(x[_COUNT])
+        w = 12 * n + 18 * int(self._ci[1])
+        rows = self._work[w:w + 6 * n].reshape(6, n)[:, :k]
+        idx = rows[0].astype(np.int64)
+        self._codec.encode_batch(np.asarray(self._layout.can_ids)[idx], rows[1], rows[2],
+                                 rows[3], rows[5].astype(np.int64), rows[4].astype(np.int64),
+                                 x[_TIME])
+        raise AssertionError("skin_tick rejected frames the codec encodes")
 
     # ---------------------------------------------------------------- outputs
 
+    def frames_of_state(self, x: np.ndarray) -> FrameList:
+        """The frames of the tick whose state vector is ``x``."""
+        k = int(x[_COUNT])
+        if not k:
+            return self._no_frames
+        n = self._layout.num_segments
+        ids = x[_HEADER + _IDS * n:_HEADER + _IDS * n + k].astype(np.int64).tolist()
+        return FrameList(messages_from_halves(ids, float(x[_TIME]),
+                                              x[_HEADER + _DATA * n:_HEADER + _DATA * n + 2 * k]))
+
     def _calc_frames(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value().frames)
+        output.set_value(self.frames_of_state(context.get_discrete_state(self._xd).get_value()))
 
     def _calc_truth(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value().truth)
+        x = context.get_discrete_state(self._xd).get_value()
+        output.set_value(SkinTruth(*truth_arrays(x, self._layout.num_segments))
+                         if x[_TOUCHED] else self._untouched)

@@ -56,7 +56,7 @@ from drake_skin.signals import (
     SIM_PREFIX,
 )
 from drake_skin.sim_hand import add_hand, compile_hand_script, make_spot_resolver
-from drake_skin.sim_skin import SimulatedSkin
+from drake_skin.sim_skin import PORT_SKIN_STATE, SimulatedSkin
 from drake_skin.skin_layout import SkinLayout, load_skin_layout, validate_against_plant
 
 
@@ -193,6 +193,7 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -
         plant, scene_graph, layout, scenario.sim_skin, seed=scenario.random_seed))
     builder.Connect(plant.get_contact_results_output_port(), skin.contact_input)
     builder.Connect(plant.get_body_poses_output_port(), skin.poses_input)
+    builder.Connect(plant.get_state_output_port(robot), skin.robot_state_input)  # its FK
     # 4. The scripted hand.
     if scenario.hand.enabled:
         hand = plant.GetModelInstanceByName("hand")
@@ -214,6 +215,7 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -
     builder.ExportOutput(plant.get_state_output_port(robot), PORT_ROBOT_STATE)
     builder.ExportOutput(skin.frames_output, PORT_SKIN_FRAMES)
     builder.ExportOutput(skin.truth_output, SIM_PREFIX + "skin_truth")
+    builder.ExportOutput(skin.state_output, PORT_SKIN_STATE)
     builder.ExportOutput(plant.get_contact_results_output_port(), SIM_PREFIX + "contact_results")
     builder.ExportOutput(scene_graph.get_query_output_port(), SIM_PREFIX + "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), SIM_PREFIX + "body_poses")

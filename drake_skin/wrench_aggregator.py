@@ -434,6 +434,12 @@ class LinkWrenchAggregator(LeafSystem):
         pull_latch_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
                           contacts.normal, contacts.pressure, modes, latch, self.laws.p_min)
 
+    def kernel_constants(self) -> tuple[np.ndarray, ...]:
+        """``(laws, segment_link, forces, mask)``: the arguments of
+        :func:`aggregator_tick_kernel` that do not change from tick to tick (the
+        last two its scratch arrays), for a caller that runs the kernel itself."""
+        return (self._law_rows, self._segment_link, self._scratch_forces, self._scratch_mask)
+
     def link_wrenches(self, contacts: SkinContacts, modes: np.ndarray, latch: np.ndarray,
                       links: LinkWrenches, next_latch: np.ndarray | None = None) -> None:
         """Writes the per-link wrenches of these contacts, modes and latch into ``links``

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from drake_skin.base_driver import UnicycleBaseDriver, unicycle_step
@@ -11,6 +11,7 @@ from drake_skin.base_driver import UnicycleBaseDriver, unicycle_step
 @settings(derandomize=True, max_examples=200)
 @given(v=st.floats(-1, 1), omega=st.floats(-2, 2), th=st.floats(-3.2, 3.2),
        dt=st.floats(1e-4, 0.1))
+@example(v=1.0, omega=1.0875590736494101e-07, th=0.0, dt=0.0625)  # the radius form cancelled
 def test_step_never_moves_sideways(v, omega, th, dt):
     # The displacement is a chord of the arc: its lateral part in the mid-heading frame is 0.
     pose = np.array([0.3, -0.2, th])
@@ -46,3 +47,26 @@ def test_system_integrates_twist_and_outputs_state():
     before = driver.pose_output.Eval(context).copy()
     simulator.AdvanceTo(1.1)
     np.testing.assert_allclose(driver.pose_output.Eval(context), before)
+
+
+def test_standing_still_keeps_the_state_exactly():
+    # Zero twist after motion: the first update zeroes the desired velocities, the
+    # later ones (skipped writes) keep pose and desired state bit for bit.
+    from pydrake.systems.analysis import Simulator
+
+    driver = UnicycleBaseDriver([1.0, 2.0, 0.5], period=1e-3)
+    context = driver.CreateDefaultContext()
+    driver.twist_input.FixValue(context, [0.3, 0.4])
+    simulator = Simulator(driver, context)
+    simulator.AdvanceTo(0.05)
+    driver.twist_input.FixValue(context, [0.0, -0.0])
+    simulator.AdvanceTo(0.0515)
+    pose = driver.pose_output.Eval(context).copy()
+    desired = driver.desired_state_output.Eval(context).copy()
+    np.testing.assert_array_equal(desired, [*pose, 0.0, 0.0, 0.0])
+    simulator.AdvanceTo(0.2)
+    np.testing.assert_array_equal(driver.pose_output.Eval(context), pose)
+    np.testing.assert_array_equal(driver.desired_state_output.Eval(context), desired)
+    driver.twist_input.FixValue(context, [np.inf, 0.0])  # non-finite: as zero
+    simulator.AdvanceTo(0.3)
+    np.testing.assert_array_equal(driver.pose_output.Eval(context), pose)

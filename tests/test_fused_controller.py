@@ -69,9 +69,12 @@ def test_push_is_identical_to_the_stage_diagram():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name, duration", [("alphabet", 2.5), ("grasp_handover", 3.0),
-                                            ("obstacle", 2.0), ("pull", 1.5)])
+                                            ("obstacle", 2.0), ("pull", 1.5),
+                                            ("self_collision", 2.2)])
 def test_scenarios_are_identical_to_the_stage_diagram(name, duration):
-    """Taps and mode changes, grasp and hand-over, autonomy with obstacle stop, Pull."""
+    """Taps and mode changes, grasp and hand-over, autonomy with obstacle stop, Pull;
+    self-collision: ticks with the repulsion's wrenches (the fused controller's
+    general path) between ticks of the one-kernel numeric path."""
     fused = _assert_same(name, duration)
     assert np.isfinite(fused["trace"][:, :8]).all()
 

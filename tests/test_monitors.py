@@ -15,6 +15,7 @@ from drake_skin.monitors import (
     ContactMonitor,
     CounterMonitor,
     JointLimitMonitor,
+    MonitorSampler,
     SegmentMotionMonitor,
     TrackedSpot,
     hand_spots,
@@ -282,7 +283,216 @@ def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, 
     np.testing.assert_allclose(nrm[0], [0.0, 1.0, 0.0], atol=1e-9)
 
 
+# --------------------------------------------------------------------------- one sampler
+
+
+def _state(q=None, v=None) -> np.ndarray:
+    x = np.zeros(2 * NQ)
+    if q is not None:
+        x[:NQ] = q
+    if v is not None:
+        x[NQ:] = v
+    return x
+
+
+def test_monitor_sampler_gives_the_separate_monitors_metrics(plant, layout):
+    """Contact, joint limits and base sampled by one MonitorSampler on the same inputs
+    as each monitor on its own: the same metrics, bit for bit."""
+    n = layout.num_segments
+    i, j = layout.index_of_id(24), layout.index_of_id(3)
+    q_min, q_max, v_max = robot_joint_limits(plant)
+    k = ROBOT_JOINTS.index("arm_joint2")
+    rng = np.random.default_rng(4)
+    steps = []
+    for step in range(12):
+        q = rng.uniform(q_min, q_max)
+        q[:3] = rng.normal(size=3)
+        if step == 5:
+            q[k] = q_min[k] - 2e-3  # a position violation
+        v = rng.normal(size=NQ)
+        forces = {i: float(rng.uniform(0, 20))} if 3 <= step < 9 else {}
+        if step == 7:
+            forces[j] = 30.0
+        pressures = {s: f - 0.3 for s, f in forces.items()}
+        if step == 9:
+            pressures = {i: 1.0}  # mapped contact after the true one ended
+        steps.append((_state(q, v), _truth(n, forces), _contacts(n, pressures)))
+
+    def run(monitors, sampler=None):
+        system = sampler if sampler is not None else monitors[0]
+        sim = Simulator(system)
+        ctx = sim.get_mutable_context()
+        for step, (x, truth, contacts) in enumerate(steps):
+            ports = {"robot.state_measured": x, "sim.skin_truth": AbstractValue.Make(truth),
+                     "skin.contacts": AbstractValue.Make(contacts)}
+            for k in range(system.num_input_ports()):
+                port = system.get_input_port(k)
+                port.FixValue(ctx, ports[port.get_name()])
+            sim.AdvanceTo((step + 0.5) * 0.001)
+        return [m.metrics(ctx) for m in monitors]
+
+    def make():
+        return [ContactMonitor(layout), JointLimitMonitor.from_plant(plant), BaseMotionMonitor()]
+
+    alone = [run([m])[0] for m in make()]
+    members = make()
+    sampler = MonitorSampler(members, period=0.001)
+    assert [sampler.get_input_port(k).get_name() for k in range(sampler.num_input_ports())] \
+        == ["robot.state_measured", "sim.skin_truth", "skin.contacts"]
+    together = run(members, sampler)
+    assert together == alone
+    assert together[0]["segments"]["24"]["contact_time_s"] == pytest.approx(0.006)
+    assert together[1]["position_violations"] == 1
+    # A sampler with the robot's state only has that input.
+    base = BaseMotionMonitor()
+    only = MonitorSampler([base])
+    assert only.num_input_ports() == 1
+    assert only.get_input_port(0).get_name() == "robot.state_measured"
+
+
+def test_monitor_sampler_segment_motion_from_the_robot_state_matches_the_body_poses(
+        plant, layout):
+    """The sampled segment-motion monitor takes the link poses from q (compiled forward
+    kinematics): the metrics of the one fed Drake's body poses, to 1e-12."""
+    n = layout.num_segments
+    i = layout.index_of_id(24)
+    robot = plant.GetModelInstanceByName("robot")
+    pctx = plant.CreateDefaultContext()
+    q0 = initial_robot_positions(Scenario())
+    spots = [TrackedSpot(24), TrackedSpot(3, 0.2, 0.7)]
+    alone = SegmentMotionMonitor(plant, layout, spots)
+    member = SegmentMotionMonitor(plant, layout, spots)
+    sampler = MonitorSampler([member])
+    assert member.tree is not None
+    sims = {m: Simulator(system) for m, system in ((alone, alone), (member, sampler))}
+    rng = np.random.default_rng(7)
+    for k in range(10):
+        q = q0 + rng.normal(scale=0.05, size=NQ)
+        plant.SetPositions(pctx, robot, q)
+        truth = _truth(n, {i: 5.0} if 2 <= k < 8 else {})
+        truth.point_link[i] = contact_points(layout.corners[i], layout.normals[i], 0.3, 0.6,
+                                             layout.bulge[i])[0]
+        truth.lam_alpha[i] = 0.3, 0.6
+        poses = plant.get_body_poses_output_port().Allocate()
+        poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
+        actx, sctx = sims[alone].get_mutable_context(), sims[member].get_mutable_context()
+        alone.poses_input.FixValue(actx, poses)
+        alone.truth_input.FixValue(actx, AbstractValue.Make(truth))
+        sampler.state_input.FixValue(sctx, _state(q))
+        sampler.truth_input.FixValue(sctx, AbstractValue.Make(truth))
+        for sim in sims.values():
+            sim.AdvanceTo((k + 0.5) * 0.001)
+    want = alone.metrics(sims[alone].get_context())
+    got = member.metrics(sims[member].get_context())
+    assert want["24"]["contact_time_s"] == pytest.approx(0.006)
+    assert set(got) == set(want) == {"24", "3"}
+    for segment, metrics in want.items():
+        assert set(got[segment]) == set(metrics)
+        for name, value in metrics.items():
+            assert got[segment][name] == pytest.approx(value, rel=0, abs=1e-12), name
+
+
+def test_monitor_sampler_refuses_what_it_cannot_sample(plant, layout):
+    with pytest.raises(TypeError, match="CounterMonitor"):
+        MonitorSampler([CounterMonitor(layout.num_segments)])
+    with pytest.raises(ValueError, match="two"):
+        MonitorSampler([BaseMotionMonitor(), BaseMotionMonitor()])
+    with pytest.raises(ValueError, match="period"):
+        MonitorSampler([BaseMotionMonitor(period=0.002)], period=0.001)
+    base = BaseMotionMonitor()
+    MonitorSampler([base])
+    with pytest.raises(ValueError, match="sampled already"):
+        MonitorSampler([base])
+
+
+def test_monitor_sampler_equals_the_separate_monitors_on_a_closed_loop_run(monkeypatch):
+    """The Push closed loop with the standard monitors (one sampler) and, beside them,
+    each monitor on its own: the same metrics (segment motion to 1e-12: the sampler's
+    link poses are the compiled kinematics', the separate monitor's Drake's)."""
+    import drake_skin.builder as builder_module
+    from drake_skin.monitors import add_monitors
+
+    separate = {}
+
+    def with_separate(builder, *, station, controller, plant, layout, scenario):
+        added = add_monitors(builder, station=station, controller=controller, plant=plant,
+                             layout=layout, scenario=scenario)
+        period = scenario.controller.period
+        separate.update(
+            contact=ContactMonitor(layout, period=period),
+            joint_limits=JointLimitMonitor.from_plant(plant, period=period),
+            base=BaseMotionMonitor(period=period),
+            segment_motion=SegmentMotionMonitor(plant, layout, hand_spots(scenario.hand),
+                                                period=period))
+        for name, monitor in separate.items():
+            builder.AddNamedSystem(f"separate_{name}", monitor)
+            for k in range(monitor.num_input_ports()):
+                port = monitor.get_input_port(k)
+                source = controller if port.get_name().startswith("skin.") else station
+                builder.Connect(source.GetOutputPort(port.get_name()), port)
+        return added
+
+    monkeypatch.setattr(builder_module, "add_monitors", with_separate)
+    built = builder_module.build_diagram(load_scenario("push"))
+    names = [s.get_name() for s in built.diagram.GetSystems()]
+    assert "monitor_sampler" in names and "monitor_contact" not in names
+    sampler = built.diagram.GetSubsystemByName("monitor_sampler")
+    assert sampler.HasInputPort("sim.skin_state")  # the truth as numbers, no SkinTruth
+    assert not sampler.HasInputPort("sim.skin_truth")
+    assert isinstance(built.monitors["segment_motion"], SegmentMotionMonitor)
+    sim = Simulator(built.diagram)
+    sim.AdvanceTo(0.85)  # the hand pushes segment 24 from about 0.74 s on
+    got = built.collect_metrics(sim.get_context())
+    want = {name: m.metrics(sim.get_context()) for name, m in separate.items()}
+    assert list(got) == ["contact", "joint_limits", "base", "counters", "segment_motion"]
+    assert got["contact"]["segments"]["24"]["contact_time_s"] > 0.05
+    for name in ("contact", "joint_limits", "base"):
+        assert got[name] == want[name], name
+    motion, expected = got["segment_motion"]["24"], want["segment_motion"]["24"]
+    assert motion["contact_time_s"] == expected["contact_time_s"]
+    for name, value in expected.items():
+        assert motion[name] == pytest.approx(value, rel=0, abs=1e-12), name
+
+
 # --------------------------------------------------------------------------- wiring
+
+
+def test_add_monitors_leaves_out_what_a_station_without_sim_ports_cannot_feed(plant, layout):
+    """A hardware-like station (robot state only): joint limits and base in the sampler,
+    the counters on their own, no contact or segment motion."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+    from drake_skin.monitors import add_monitors
+
+    def exporting(ports: dict):
+        b = DiagramBuilder()
+        for name, value in ports.items():
+            source = b.AddSystem(ConstantVectorSource(value) if isinstance(value, np.ndarray)
+                                 else ConstantValueSource(AbstractValue.Make(value)))
+            b.ExportOutput(source.get_output_port(), name)
+        return b.Build()
+
+    n = layout.num_segments
+    builder = DiagramBuilder()
+    station = builder.AddSystem(exporting({"robot.state_measured": _state(
+        initial_robot_positions(Scenario()))}))
+    controller = builder.AddSystem(exporting({
+        "skin.contacts": SkinContacts.zeros(n), "skin.diagnostics": SkinDiagnostics.zeros(n),
+        "controller.status": np.zeros(NUM_STATUS)}))
+    added = add_monitors(builder, station=station, controller=controller, plant=plant,
+                         layout=layout, scenario=load_scenario("push"))
+    assert list(added) == ["joint_limits", "base", "counters"]
+    diagram = builder.Build()
+    sampler = added["base"]._sampler
+    assert sampler.get_name() == "monitor_sampler" and sampler.num_input_ports() == 1
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.0095)
+    metrics = {name: m.metrics(m.GetMyContextFromRoot(sim.get_context()))
+               for name, m in added.items()}
+    assert metrics["joint_limits"]["samples"] == 10
+    assert metrics["base"]["path_length_m"] == 0.0
+    assert metrics["counters"]["skin_faults"]["total"] == 0
 
 
 def test_build_diagram_wires_the_monitors_and_run_scenario_writes_them(tmp_path):

@@ -6,6 +6,8 @@ segment mapper (calibration) → contact point and force.
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
@@ -217,3 +219,215 @@ def test_untouched_skin_shares_one_truth_and_feel_returns_a_fresh_one():
     skin = build_station(load_scenario()).GetSubsystemByName("sim_skin")
     a, b = skin.feel(ContactResults(), None), skin.feel(ContactResults(), None)
     assert a is not b and not a.pressed.any() and not a.force.any()
+
+
+# --------------------------------------------------------------------------- the tick on its state
+
+
+class _Tap:
+    """A test system: records the skin's inputs as its tick sees them (an unrestricted
+    update at the tick, reading the pre-tick context) and its outputs after the tick."""
+
+    def __new__(cls, period, poses_model):
+        from pydrake.common.value import AbstractValue
+        from pydrake.multibody.plant import ContactResults
+        from pydrake.systems.framework import LeafSystem
+
+        from drake_skin.can_frames import FrameList
+        from drake_skin.sim_skin import SkinTruth
+
+        class Tap(LeafSystem):
+            def __init__(self):
+                super().__init__()
+                self.inputs, self.outputs = [], []
+                self.contacts = self.DeclareAbstractInputPort(
+                    "contacts", AbstractValue.Make(ContactResults()))
+                self.poses = self.DeclareAbstractInputPort("poses", poses_model)
+                self.state = self.DeclareVectorInputPort("state", 26)
+                self.frames = self.DeclareAbstractInputPort("frames",
+                                                            AbstractValue.Make(FrameList()))
+                self.truth = self.DeclareAbstractInputPort(
+                    "truth", AbstractValue.Make(SkinTruth(*([np.zeros(0)] * 4))))
+                self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._before)
+                self.DeclarePeriodicPublishEvent(period, 0.0, self._after)
+
+            def _before(self, context, state):
+                import copy
+                self.inputs.append((context.get_time(), copy.copy(self.contacts.Eval(context)),
+                                    list(self.poses.Eval(context)),
+                                    np.array(self.state.Eval(context))))
+
+            def _after(self, context):
+                self.outputs.append((context.get_time(), list(self.frames.Eval(context)),
+                                     self.truth.Eval(context)))
+
+        return Tap()
+
+
+@pytest.fixture(scope="module")
+def pressed_run():
+    """A press on segment 21 with a dead segment: the station's skin against the old
+    tick (feel, SkinTransmitter, readings, cantools encode), tick by tick."""
+    from drake_skin.signals import PORT_ROBOT_STATE, SIM_PREFIX
+
+    scenario = load_scenario(overrides="""{
+        hand: {enabled: true, script: [
+            {action: approach, segment: 21, lam: 0.4, alpha: 0.6, duration: 0.2},
+            {action: press, depth: 0.003, duration: 0.1},
+            {action: hold, duration: 0.15}]},
+        sim_skin: {k_press_spread: 0.1, tare_spread: 0.05, dead_segments: [5]}}""")
+    builder = DiagramBuilder()
+    station = builder.AddSystem(build_station(scenario))
+    q0 = initial_robot_positions(scenario)
+    for port, value in ((PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
+                        (PORT_BASE_TWIST, np.zeros(2)), (PORT_GRIPPER_COMMAND, [0.06])):
+        source = builder.AddSystem(ConstantVectorSource(value))
+        builder.Connect(source.get_output_port(), station.GetInputPort(port))
+    skin = station.GetSubsystemByName("sim_skin")
+    tap = builder.AddSystem(_Tap(scenario.sim_skin.period, skin.poses_input.Allocate()))
+    for port, name in ((tap.contacts, SIM_PREFIX + "contact_results"),
+                       (tap.poses, SIM_PREFIX + "body_poses"), (tap.state, PORT_ROBOT_STATE),
+                       (tap.frames, PORT_SKIN_FRAMES), (tap.truth, SIM_PREFIX + "skin_truth")):
+        builder.Connect(station.GetOutputPort(name), port)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.42)
+    return skin, tap
+
+
+def test_tick_matches_the_old_tick_frame_for_frame(pressed_run):
+    from drake_skin.sim_skin import readings
+    from drake_skin.skin_protocol import SkinTransmitter
+
+    skin, tap = pressed_run
+    # A publish at t comes before the updates at t (the end of the step to t): the
+    # outputs of tick k are published at tick k + 1.
+    assert len(tap.outputs) == len(tap.inputs) + 1
+    codec, cfg, n = skin._codec, skin._config, skin._layout.num_segments
+    dead = np.isin(skin._layout.ids, cfg.dead_segments)
+    tx = SkinTransmitter(n, skin._transmit)
+    position, sent, touched = 0, 0, 0
+    pairs = zip(tap.inputs, tap.outputs[1:], strict=True)
+    for (t, contacts, poses, _), (t_out, frames, got) in pairs:
+        assert t_out == pytest.approx(t + cfg.period, abs=1e-9)
+        truth = skin.feel(contacts, poses)
+        pressed = truth.pressed & ~dead
+        idx = tx.step(t, pressed)
+        idx = idx[~dead[idx]]
+        expected = []
+        if len(idx):
+            k = len(idx)
+            ux, uy, up, status = np.empty(k), np.empty(k), np.empty(k), np.empty(k, np.int64)
+            position = readings(idx, pressed, truth.lam_alpha, truth.force, tx.idle,
+                                skin.true_voltages, skin.true_tare, skin.true_k_press,
+                                skin._noise_table, position, cfg.voltage_noise,
+                                cfg.pressure_noise, ux, uy, up, status)
+            expected = [codec.encode(*a, t) for a in zip(np.asarray(skin._layout.can_ids)[idx],
+                                                          ux, uy, up, tx.counter[idx], status,
+                                                          strict=True)]
+        assert [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in frames] == \
+            [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in expected]
+        # The station's skin takes the link poses from its own forward kinematics of
+        # the robot state, the old tick from Drake's body poses: the same to ~1e-16.
+        np.testing.assert_array_equal(got.pressed, truth.pressed)
+        for a, b in ((got.pressed, truth.pressed), (got.force, truth.force),
+                     (got.point_link, truth.point_link), (got.lam_alpha, truth.lam_alpha)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+            assert a.dtype == b.dtype
+        sent += len(frames)
+        touched += bool(truth.pressed.any())
+    assert touched > 50 and sent > 4 * n  # the press and several keep-alive bursts
+
+
+def test_frames_are_plain_can_messages(pressed_run):
+    import can
+
+    skin, tap = pressed_run
+    frames = next(f for _, f, _ in tap.outputs if len(f) > 1)
+    for m in frames:
+        reference = skin._codec.encode(m.arbitration_id, 1.0, 1.0, 1.0, 0, 0, m.timestamp)
+        assert type(m) is can.Message and type(m.data) is bytearray
+        slots = [s for s in can.Message.__slots__ if s not in ("__weakref__", "data")]
+        assert {s: getattr(m, s) for s in slots} == {s: getattr(reference, s) for s in slots}
+
+
+def test_forward_kinematics_poses_match_the_body_poses(pressed_run):
+    """The tick by the robot state (compiled FK) feels what it feels by the plant's poses."""
+    from drake_skin.sim_skin import SkinTruth, truth_arrays
+
+    skin, tap = pressed_run
+    assert skin._tree is not None
+    checked = 0
+    for t, contacts, poses, q in tap.inputs[::7]:
+        truths = []
+        for use_fk in (False, True):
+            context = skin.CreateDefaultContext()
+            context.SetTime(t)
+            skin.contact_input.FixValue(context, contacts)
+            skin.poses_input.FixValue(context, poses)
+            if use_fk:
+                skin.robot_state_input.FixValue(context, q)
+            state = context.get_mutable_state()
+            skin._on_initialize(context, state)
+            skin._on_tick(context, state)
+            x = context.get_discrete_state(skin._xd).get_value()
+            truths.append(SkinTruth(*truth_arrays(x, skin._layout.num_segments)))
+        a, b = truths
+        np.testing.assert_array_equal(a.pressed, b.pressed)
+        np.testing.assert_allclose(a.force, b.force, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(a.point_link, b.point_link, atol=1e-12)
+        np.testing.assert_allclose(a.lam_alpha, b.lam_alpha, atol=1e-10)
+        checked += bool(a.pressed.any())
+    assert checked > 3
+
+
+@settings(max_examples=60)
+@given(st.data())
+def test_encode_batch_is_cantools_byte_for_byte(data):
+    """The compiled packing and the direct can.Message construction against cantools
+    and can.Message(...): every slot equal, ADC half-way codes included."""
+    import can
+
+    from drake_skin.can_frames import VOLTS_PER_LSB, SkinFrameCodec
+
+    codec = _codec()
+    k = data.draw(st.integers(1, 45))
+    volts = st.one_of(st.floats(0.0, 5.0),
+                      st.integers(0, 4094).map(lambda c: (c + 0.5) * VOLTS_PER_LSB))
+    arr = lambda s: np.array(data.draw(st.lists(s, min_size=k, max_size=k)))  # noqa: E731
+    ids = arr(st.sampled_from(codec.can_ids))
+    ux, uy, up = arr(volts), arr(volts), arr(volts)
+    counter, status = arr(st.integers(0, 15)), arr(st.integers(0, 7))
+    t = data.draw(st.floats(0.0, 1e3))
+    got = codec.encode_batch(ids, ux, uy, up, counter, status, t)
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    for m, args in zip(got, zip(ids, ux, uy, up, counter, status, strict=True), strict=True):
+        ref = codec.encode(*args, t)
+        assert type(m) is can.Message
+        for s in slots:
+            assert getattr(m, s) == getattr(ref, s) and type(getattr(m, s)) is type(
+                getattr(ref, s)), s
+    assert isinstance(codec, SkinFrameCodec)
+
+
+def test_encode_batch_raises_as_before():
+    codec = _codec()
+    ok = dict(ux=[1.0], uy=[1.0], up=[1.0], counter=[0], status=[0], timestamp=0.0)
+    with pytest.raises(ValueError, match="not a skin segment"):
+        codec.encode_batch([0x7FF], **ok)
+    with pytest.raises(ValueError, match="counter must be"):
+        codec.encode_batch([codec.can_ids[0]], **{**ok, "counter": [16]})
+    with pytest.raises(ValueError, match="u_y = nan"):
+        codec.encode_batch([codec.can_ids[0]], **{**ok, "uy": [np.nan]})
+    with pytest.raises(ValueError, match="u_p = 5.1"):
+        codec.encode_batch([codec.can_ids[0]], **{**ok, "up": [5.1]})
+
+
+_CODEC = []
+
+
+def _codec():
+    from drake_skin.can_frames import SkinFrameCodec
+
+    if not _CODEC:
+        _CODEC.append(SkinFrameCodec())
+    return _CODEC[0]
