@@ -30,7 +30,14 @@ from drake_skin.builder import build_controller, build_diagram, controller_on_pr
 from drake_skin.can_frames import FrameList
 from drake_skin.can_sources import PressedSkin
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
+from drake_skin.signals import (
+    ARM_SLICE,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_GRIPPER_COMMAND,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_FRAMES,
+)
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
@@ -221,12 +228,33 @@ def _wall(diagram, duration: float) -> float:
     return time.perf_counter() - t0
 
 
+def _station_alone(scenario):
+    """The simulated station (plant, simulated skin, base driver, hand) with the
+    robot held by constant commands: the plant alone plus what simulates the robot."""
+    from drake_skin.station import build_station
+
+    builder = DiagramBuilder()
+    station = builder.AddSystem(build_station(scenario))
+    q0 = initial_robot_positions(scenario)
+    for port, value in ((PORT_BASE_TWIST, np.zeros(2)),
+                        (PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
+                        (PORT_GRIPPER_COMMAND, [scenario.robot.gripper_opening])):
+        source = builder.AddSystem(ConstantVectorSource(value))
+        builder.Connect(source.get_output_port(), station.GetInputPort(port))
+    return builder.Build()
+
+
 def bench_closed_loop() -> list[Row]:
     scenario = load_scenario("push")
     duration = min(scenario.duration, 3.0)
     full = min(_wall(build_diagram(scenario).diagram, duration) for _ in range(2))
     plant = min(_wall(_plant_alone(scenario), duration) for _ in range(2))
     ratio = full / plant
+    # Where the rest goes: the station without a controller, the loop without monitors.
+    station = min(_wall(_station_alone(scenario), duration) for _ in range(2))
+    bare = min(_wall(build_diagram(scenario, monitors=False).diagram, duration)
+               for _ in range(2))
+    per_ms = 1e3 / duration  # [s per run] -> [us per ms of simulated time]
     return [
         Row("closed_loop/push_real_time_factor", duration / full, "x realtime", "", None,
             f"{duration:g} s of the push scenario, whole diagram, best of 2"),
@@ -234,6 +262,14 @@ def bench_closed_loop() -> list[Row]:
             None, "same model, hand and contacts, robot held, no skin/controller"),
         Row("closed_loop/ratio_to_plant", ratio, "x", "<= 1.5", ratio <= 1.5,
             "wall time of the whole diagram / the plant alone"),
+        Row("closed_loop/plant_us_per_ms", plant * per_ms, "us", "", None,
+            "the plant alone per 1 ms of simulated time"),
+        Row("closed_loop/station_extra_us_per_ms", (station - plant) * per_ms, "us", "", None,
+            "+ simulated skin and base driver (robot held, no controller)"),
+        Row("closed_loop/controller_extra_us_per_ms", (bare - station) * per_ms, "us", "", None,
+            "+ the controller closing the loop (no monitors)"),
+        Row("closed_loop/monitors_extra_us_per_ms", (full - bare) * per_ms, "us", "", None,
+            "+ the outcome monitors (the whole diagram)"),
     ]
 
 

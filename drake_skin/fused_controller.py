@@ -20,8 +20,13 @@ Drake applies every unrestricted update (the plant's too) before the discrete
 ones -- see the new mode / autonomy states and the measured state after the
 plant's step.  Its outputs are therefore the stage diagram's, number for
 number (``tests/test_fused_controller.py`` checks them bit for bit in
-closed-loop runs), with the same port names; a tick costs a third less
+closed-loop runs), with the same port names; a tick costs less than half
 (``benchmarks``: ``pipeline/tick_45_pressed`` against ``..._stage_diagram``).
+When Jᵀ has its own kinematics and the skin's wrenches are its only source
+(no repulsion in range), :func:`numeric_tick_kernel` runs the aggregator, Jᵀ,
+the P-controller and the guard's fast path in one compiled call (the same
+kernels in the same order); a guarded controller's commands leave through a
+C++ Selector on the guard's command state (``build_controller``).
 
 Use the stage diagram (``controller.fused: false``) to look at or replace a
 single stage; the fused one is the default because it is the faster.  Stage
