@@ -244,31 +244,43 @@ def _station_alone(scenario):
     return builder.Build()
 
 
-def bench_closed_loop() -> list[Row]:
+def bench_closed_loop(rounds: int = 3) -> list[Row]:
+    """Each round runs the plant alone, the station, the loop without monitors and
+    the whole diagram back to back; the rows are medians over the rounds (of the
+    per-round ratio, so that a machine that slows down between rounds does not
+    count as a cost)."""
     scenario = load_scenario("push")
     duration = min(scenario.duration, 3.0)
-    full = min(_wall(build_diagram(scenario).diagram, duration) for _ in range(2))
-    plant = min(_wall(_plant_alone(scenario), duration) for _ in range(2))
-    ratio = full / plant
-    # Where the rest goes: the station without a controller, the loop without monitors.
-    station = min(_wall(_station_alone(scenario), duration) for _ in range(2))
-    bare = min(_wall(build_diagram(scenario, monitors=False).diagram, duration)
-               for _ in range(2))
+    builds = {"plant": lambda: _plant_alone(scenario), "station": lambda: _station_alone(scenario),
+              "bare": lambda: build_diagram(scenario, monitors=False).diagram,
+              "full": lambda: build_diagram(scenario).diagram}
+    walls = {name: [] for name in builds}
+    for _ in range(rounds):
+        for name, build in builds.items():
+            walls[name].append(_wall(build(), duration))
+    w = {name: np.array(v) for name, v in walls.items()}
+    ratio = float(np.median(w["full"] / w["plant"]))
     per_ms = 1e3 / duration  # [s per run] -> [us per ms of simulated time]
+
+    def extra(a: str, b: str) -> float:
+        return float(np.median(w[a] - w[b]) * per_ms)
+
     return [
-        Row("closed_loop/push_real_time_factor", duration / full, "x realtime", "", None,
-            f"{duration:g} s of the push scenario, whole diagram, best of 2"),
-        Row("closed_loop/plant_alone_real_time_factor", duration / plant, "x realtime", "",
-            None, "same model, hand and contacts, robot held, no skin/controller"),
+        Row("closed_loop/push_real_time_factor", float(np.median(duration / w["full"])),
+            "x realtime", "", None,
+            f"{duration:g} s of the push scenario, whole diagram, median of {rounds} rounds"),
+        Row("closed_loop/plant_alone_real_time_factor", float(np.median(duration / w["plant"])),
+            "x realtime", "", None,
+            "same model, hand and contacts, robot held, no skin/controller"),
         Row("closed_loop/ratio_to_plant", ratio, "x", "<= 1.5", ratio <= 1.5,
-            "wall time of the whole diagram / the plant alone"),
-        Row("closed_loop/plant_us_per_ms", plant * per_ms, "us", "", None,
+            "wall time of the whole diagram / the plant alone (median of the rounds' ratios)"),
+        Row("closed_loop/plant_us_per_ms", float(np.median(w["plant"]) * per_ms), "us", "", None,
             "the plant alone per 1 ms of simulated time"),
-        Row("closed_loop/station_extra_us_per_ms", (station - plant) * per_ms, "us", "", None,
+        Row("closed_loop/station_extra_us_per_ms", extra("station", "plant"), "us", "", None,
             "+ simulated skin and base driver (robot held, no controller)"),
-        Row("closed_loop/controller_extra_us_per_ms", (bare - station) * per_ms, "us", "", None,
+        Row("closed_loop/controller_extra_us_per_ms", extra("bare", "station"), "us", "", None,
             "+ the controller closing the loop (no monitors)"),
-        Row("closed_loop/monitors_extra_us_per_ms", (full - bare) * per_ms, "us", "", None,
+        Row("closed_loop/monitors_extra_us_per_ms", extra("full", "bare"), "us", "", None,
             "+ the outcome monitors (the whole diagram)"),
     ]
 
