@@ -17,9 +17,8 @@ the tracking error small).
        [v, ω] ───────►│                      ├─► base.pose_reference [x y θ]
                       └──────────────────────┘
 
-Both outputs are discrete state groups (the update writes the desired state
-``[x, y, θ, v cos θ, v sin θ, ω]`` and the pose), so Drake serves them without
-calling back into Python.
+The desired state is ``[x, y, θ, v cos θ, v sin θ, ω]`` after the tick's step;
+the system is made of Drake's C++ primitives (no Python per tick).
 """
 
 from __future__ import annotations
@@ -27,7 +26,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.symbolic import MakeVectorVariable, cos, if_then_else, logical_and, sin
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, SymbolicVectorSystem
 
 
 def _unicycle_step(x: float, y: float, th: float, v: float, omega: float,
@@ -49,43 +50,40 @@ def unicycle_step(pose: np.ndarray, v: float, omega: float, dt: float) -> np.nda
     return np.array(_unicycle_step(x, y, th, float(v), float(omega), float(dt)))
 
 
-def desired_state(x: float, y: float, th: float, v: float, omega: float) -> list[float]:
-    """The platform's desired state ``[x, y, θ, ẋ, ẏ, θ̇]`` for pose and twist."""
-    return [x, y, th, v * math.cos(th), v * math.sin(th), omega]
+class UnicycleBaseDriver(Diagram):
+    """Integrates the commanded twist into the platform's desired state.
 
-
-class UnicycleBaseDriver(LeafSystem):
-    """Integrates the commanded twist into the platform's desired state."""
+    Built of Drake's C++ systems, so a tick costs no Python: a discrete-time
+    :class:`~pydrake.systems.primitives.SymbolicVectorSystem` whose state is the
+    motion since ``initial_pose`` and the desired velocities, ``s = [x - x0,
+    y - y0, θ - θ0, ẋ, ẏ, θ̇]``, stepped by :func:`unicycle_step`'s chord rule
+    (a non-finite twist counts as zero), and a Demultiplexer for the pose.
+    """
 
     def __init__(self, initial_pose: np.ndarray, period: float):
         super().__init__()
-        self._period = float(period)
-        x, y, th = (float(a) for a in initial_pose)
-        self._desired_index = self.DeclareDiscreteState(desired_state(x, y, th, 0.0, 0.0))
-        self._pose_index = self.DeclareDiscreteState([x, y, th])
-        self.twist_input = self.DeclareVectorInputPort("base.twist_command", 2)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._on_update)
-        self.desired_state_output = self.DeclareStateOutputPort(
-            "base.desired_state", self._desired_index)
-        self.pose_output = self.DeclareStateOutputPort("base.pose_reference", self._pose_index)
-
-    def _on_update(self, context, discrete_state):
-        # ``discrete_state`` starts as a copy of the current one: read the pose from
-        # it and write both groups in place (fewer calls into Drake than set_value).
-        v, omega = self.twist_input.Eval(context).tolist()
-        if not (math.isfinite(v) and math.isfinite(omega)):
-            v, omega = 0.0, 0.0
-        if v == 0.0 and omega == 0.0:
-            # Standing still: the pose stays (x + 0 = x) and the desired state is
-            # [x, y, θ, 0, 0, 0]; when its velocities are already 0 there is nothing
-            # to write (the copy is the new state).
-            desired = discrete_state.get_mutable_value(self._desired_index)
-            if desired[3] == 0.0 and desired[4] == 0.0 and desired[5] == 0.0:
-                return
-        pose = discrete_state.get_mutable_value(self._pose_index)
-        x, y, th = pose.tolist()
-        x, y, th = _unicycle_step(x, y, th, v, omega, self._period)
-        pose[:] = (x, y, th)
-        # desired_state(x, y, th, v, omega), inline.
-        discrete_state.get_mutable_value(self._desired_index)[:] = (
-            x, y, th, v * math.cos(th), v * math.sin(th), omega)
+        self._period = dt = float(period)
+        x0, y0, th0 = (float(a) for a in initial_pose)
+        s, u = MakeVectorVariable(6, "s"), MakeVectorVariable(2, "u")
+        finite = logical_and(abs(u[0]) < math.inf, abs(u[1]) < math.inf)
+        v, omega = if_then_else(finite, u[0], 0.0), if_then_else(finite, u[1], 0.0)
+        th = th0 + s[2]
+        half = 0.5 * (omega * dt)
+        chord = v * dt * if_then_else(half == 0.0, 1.0, sin(half) / half)
+        mid, th_new = th + half, th + omega * dt
+        step = SymbolicVectorSystem(
+            state=s, input=u, time_period=dt,
+            dynamics=[s[0] + chord * cos(mid), s[1] + chord * sin(mid), s[2] + omega * dt,
+                      v * cos(th_new), v * sin(th_new), omega],
+            output=[x0 + s[0], y0 + s[1], th0 + s[2], s[3], s[4], s[5]])
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("unicycle", step)
+        split = builder.AddNamedSystem("pose", Demultiplexer([3, 3]))
+        builder.Connect(step.get_output_port(), split.get_input_port())
+        builder.ExportInput(step.get_input_port(), "base.twist_command")
+        builder.ExportOutput(step.get_output_port(), "base.desired_state")
+        builder.ExportOutput(split.get_output_port(0), "base.pose_reference")
+        builder.BuildInto(self)
+        self.twist_input = self.GetInputPort("base.twist_command")
+        self.desired_state_output = self.GetOutputPort("base.desired_state")
+        self.pose_output = self.GetOutputPort("base.pose_reference")

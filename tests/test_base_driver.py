@@ -70,3 +70,28 @@ def test_standing_still_keeps_the_state_exactly():
     driver.twist_input.FixValue(context, [np.inf, 0.0])  # non-finite: as zero
     simulator.AdvanceTo(0.3)
     np.testing.assert_array_equal(driver.pose_output.Eval(context), pose)
+
+
+def test_system_follows_unicycle_step_tick_by_tick():
+    """The C++ driver's pose and desired state after each tick equal the pure
+    unicycle_step of that tick's twist (to rounding), turning, straight and still."""
+    from pydrake.systems.analysis import Simulator
+
+    rng = np.random.default_rng(3)
+    dt = 1e-3
+    driver = UnicycleBaseDriver([0.4, -1.2, 2.9], period=dt)
+    context = driver.CreateDefaultContext()
+    fixed = driver.twist_input.FixValue(context, [0.0, 0.0])
+    simulator = Simulator(driver, context)
+    pose = np.array([0.4, -1.2, 2.9])
+    for k in range(300):
+        twist = rng.uniform([-0.5, -2.0], [0.5, 2.0]) * (k % 3 != 0)
+        if k % 7 == 0:
+            twist[1] = 0.0  # straight
+        fixed.GetMutableData().set_value(twist)
+        simulator.AdvanceTo((k + 0.5) * dt)  # exactly the tick at k dt
+        pose = unicycle_step(pose, twist[0], twist[1], dt)
+        np.testing.assert_allclose(driver.pose_output.Eval(context), pose, rtol=0, atol=1e-12)
+        want = [*pose, twist[0] * np.cos(pose[2]), twist[0] * np.sin(pose[2]), twist[1]]
+        np.testing.assert_allclose(driver.desired_state_output.Eval(context), want, rtol=0,
+                                   atol=1e-12)
