@@ -30,14 +30,7 @@ from drake_skin.builder import build_controller, build_diagram, controller_on_pr
 from drake_skin.can_frames import FrameList
 from drake_skin.can_sources import PressedSkin
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import (
-    ARM_SLICE,
-    PORT_ARM_DESIRED_STATE,
-    PORT_BASE_TWIST,
-    PORT_GRIPPER_COMMAND,
-    PORT_ROBOT_STATE,
-    PORT_SKIN_FRAMES,
-)
+from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
@@ -231,16 +224,10 @@ def _wall(diagram, duration: float) -> float:
 def _station_alone(scenario):
     """The simulated station (plant, simulated skin, base driver, hand) with the
     robot held by constant commands: the plant alone plus what simulates the robot."""
-    from drake_skin.station import build_station
+    from drake_skin.station import build_station, hold_robot
 
     builder = DiagramBuilder()
-    station = builder.AddSystem(build_station(scenario))
-    q0 = initial_robot_positions(scenario)
-    for port, value in ((PORT_BASE_TWIST, np.zeros(2)),
-                        (PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
-                        (PORT_GRIPPER_COMMAND, [scenario.robot.gripper_opening])):
-        source = builder.AddSystem(ConstantVectorSource(value))
-        builder.Connect(source.get_output_port(), station.GetInputPort(port))
+    hold_robot(builder, builder.AddSystem(build_station(scenario)), scenario)
     return builder.Build()
 
 

@@ -44,6 +44,7 @@ from drake_skin.errors import ConfigError
 from drake_skin.scenario import BoxObstacle, Scenario, resolve_model_path
 from drake_skin.signals import (
     ARM_JOINTS,
+    ARM_SLICE,
     BASE_JOINTS,
     FINGER_JOINTS,
     PORT_ARM_DESIRED_STATE,
@@ -224,6 +225,19 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None) -
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
+
+
+def hold_robot(builder: DiagramBuilder, station: Diagram, scenario: Scenario,
+               gripper: float | None = None) -> None:
+    """Feed ``station`` (already in ``builder``) constant commands: the arm held at
+    the scenario's initial positions, the base at rest, the gripper at
+    ``gripper`` (default the scenario's opening) -- a station without a controller."""
+    q0 = initial_robot_positions(scenario)
+    gap = scenario.robot.gripper_opening if gripper is None else gripper
+    for port, value in ((PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
+                        (PORT_BASE_TWIST, np.zeros(2)), (PORT_GRIPPER_COMMAND, [gap])):
+        source = builder.AddSystem(ConstantVectorSource(value))
+        builder.Connect(source.get_output_port(), station.GetInputPort(port))
 
 
 def station_plant(station: Diagram) -> MultibodyPlant:

@@ -51,7 +51,7 @@ def test_system_integrates_twist_and_outputs_state():
 
 def test_standing_still_keeps_the_state_exactly():
     # Zero twist after motion: the first update zeroes the desired velocities, the
-    # later ones (skipped writes) keep pose and desired state bit for bit.
+    # later ones keep pose and desired state bit for bit.
     from pydrake.systems.analysis import Simulator
 
     driver = UnicycleBaseDriver([1.0, 2.0, 0.5], period=1e-3)

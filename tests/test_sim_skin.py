@@ -10,21 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_skin.scenario import load_scenario
 from drake_skin.segment_mapper import SegmentMapper
 from drake_skin.segments import contact_points
-from drake_skin.signals import (
-    ARM_SLICE,
-    PORT_ARM_DESIRED_STATE,
-    PORT_BASE_TWIST,
-    PORT_GRIPPER_COMMAND,
-    PORT_SKIN_FRAMES,
-)
+from drake_skin.signals import PORT_SKIN_FRAMES
 from drake_skin.sim_skin import SimSkinConfig, distort_quads
 from drake_skin.skin_layout import SkinLayout
-from drake_skin.station import build_station, initial_robot_positions, load_layout
+from drake_skin.station import build_station, hold_robot, load_layout
 
 SPOT = (0.4, 0.6)
 
@@ -39,11 +32,7 @@ def _press(segment_id: int, distortion: float, *, true_calibration: bool):
         sim_skin: {{quad_distortion: {distortion}}}}}""")
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario))
-    q0 = initial_robot_positions(scenario)
-    for port, value in ((PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
-                        (PORT_BASE_TWIST, np.zeros(2)), (PORT_GRIPPER_COMMAND, [0.06])):
-        source = builder.AddSystem(ConstantVectorSource(value))
-        builder.Connect(source.get_output_port(), station.GetInputPort(port))
+    hold_robot(builder, station, scenario, gripper=0.06)
     layout = load_layout(scenario)
     skin = station.GetSubsystemByName("sim_skin")
     if true_calibration:  # the mapper knows the skin's true voltage quads
@@ -278,11 +267,7 @@ def pressed_run():
         sim_skin: {k_press_spread: 0.1, tare_spread: 0.05, dead_segments: [5]}}""")
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario))
-    q0 = initial_robot_positions(scenario)
-    for port, value in ((PORT_ARM_DESIRED_STATE, np.concatenate([q0[ARM_SLICE], np.zeros(8)])),
-                        (PORT_BASE_TWIST, np.zeros(2)), (PORT_GRIPPER_COMMAND, [0.06])):
-        source = builder.AddSystem(ConstantVectorSource(value))
-        builder.Connect(source.get_output_port(), station.GetInputPort(port))
+    hold_robot(builder, station, scenario, gripper=0.06)
     skin = station.GetSubsystemByName("sim_skin")
     tap = builder.AddSystem(_Tap(scenario.sim_skin.period, skin.poses_input.Allocate()))
     for port, name in ((tap.contacts, SIM_PREFIX + "contact_results"),
