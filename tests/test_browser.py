@@ -61,9 +61,18 @@ def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
     """Chromium's screenshot of ``html`` (opened from disk) as an (H, W, 3) float array."""
     import matplotlib.image
 
-    result = subprocess.run(
-        [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={png}",
-         html.resolve().as_uri()], capture_output=True, text=True, timeout=90, check=False)
+    # Software WebGL on a loaded 2-core machine can stall a start-up: one more try,
+    # with a fresh profile and more time, before the test fails.
+    for attempt, timeout in enumerate((90, 240)):
+        try:
+            result = subprocess.run(
+                [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}-{attempt}",
+                 f"--screenshot={png}", html.resolve().as_uri()],
+                capture_output=True, text=True, timeout=timeout, check=False)
+            break
+        except subprocess.TimeoutExpired:
+            if attempt:
+                raise
     assert result.returncode == 0 and png.exists(), result.stderr[-2000:]
     return matplotlib.image.imread(str(png))[..., :3]
 
