@@ -42,7 +42,6 @@ from drake_skin.recording import TimeSeriesLogs, add_time_series
 from drake_skin.scenario import Scenario, resolve_model_path
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS
 from drake_skin.signals import (
-    NUM_ARM_JOINTS,
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
@@ -261,29 +260,25 @@ def _slices_selector(size: int, slices: dict[str, tuple[int, int]]) -> Selector:
 def _fused_controller(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
                       collision_model) -> Diagram:
     """The controller diagram around one FusedController, with the same exported ports."""
-    from drake_skin.fused_controller import PORT_GUARD_COMMAND_STATE, FusedController
+    from drake_skin.fused_controller import PORT_NUMBERS, FusedController
 
     builder = DiagramBuilder()
     fused = builder.AddNamedSystem("fused_controller", FusedController(
         scenario, layout=layout, plant=plant, collision_model=collision_model))
     for i in range(fused.num_input_ports()):
         builder.ExportInput(fused.get_input_port(i), fused.get_input_port(i).get_name())
-    # A guarded controller issues the guard's commands: a C++ Selector picks them
-    # out of the guard's command state (the same values as the fused system's own
-    # arm/twist ports, without a Python calculation per tick).
-    commands = {}
-    if fused.HasOutputPort(PORT_GUARD_COMMAND_STATE):
-        state = fused.GetOutputPort(PORT_GUARD_COMMAND_STATE)
-        selector = builder.AddNamedSystem("guard_commands", _slices_selector(
-            state.size(), {PORT_ARM_DESIRED_STATE: (0, 2 * NUM_ARM_JOINTS),
-                           PORT_BASE_TWIST: (2 * NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS + 2)}))
-        builder.Connect(state, selector.get_input_port(0))
-        commands = {name: selector.GetOutputPort(name)
-                    for name in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST)}
+    # The commands and the status ports are slices of the fused system's numbers: a
+    # C++ Selector serves them (the same values as its own ports, without a Python
+    # calculation per tick).
+    numbers = fused.GetOutputPort(PORT_NUMBERS)
+    selector = builder.AddNamedSystem("numbers", _slices_selector(numbers.size(),
+                                                                  fused.number_slices()))
+    builder.Connect(numbers, selector.get_input_port(0))
     for i in range(fused.num_output_ports()):
-        port = fused.get_output_port(i)
-        if port.get_name() != PORT_GUARD_COMMAND_STATE:
-            builder.ExportOutput(commands.get(port.get_name(), port), port.get_name())
+        name = fused.get_output_port(i).get_name()
+        if name != PORT_NUMBERS:
+            builder.ExportOutput(selector.GetOutputPort(name) if selector.HasOutputPort(name)
+                                 else fused.get_output_port(i), name)
     diagram = builder.Build()
     diagram.set_name("controller")
     return diagram

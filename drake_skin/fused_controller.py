@@ -85,7 +85,6 @@ from drake_skin.self_collision import (
     guard_tick_fast,
 )
 from drake_skin.signals import (
-    NUM_ARM_JOINTS,
     NUM_ROBOT_DOFS,
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
@@ -106,9 +105,10 @@ from drake_skin.signals import (
 from drake_skin.skin_layout import SkinLayout
 from drake_skin.wrench_aggregator import LinkWrenchAggregator, aggregator_tick_kernel
 
-#: The guard's command state, an output of a guarded FusedController (internal:
-#: ``build_controller`` selects the arm command and the twist out of it).
-PORT_GUARD_COMMAND_STATE = "fused.guard_command"
+#: The numeric stages' variables, one vector (a state output of FusedController;
+#: ``build_controller`` selects the command and status ports out of it in C++,
+#: see :meth:`FusedController.number_slices`).
+PORT_NUMBERS = "fused.numbers"
 
 
 #: Stand-ins of the guard's arrays for numeric_tick_kernel when there is no guard
@@ -116,17 +116,14 @@ PORT_GUARD_COMMAND_STATE = "fused.guard_command"
 _NO_GUARD = (np.zeros(0), np.zeros(6), np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)),
              np.zeros(0), np.zeros(0, bool), np.zeros(0), np.zeros((0, 0)), np.zeros(0),
              np.zeros(0), np.zeros(0))
-_NO_GUARD_STATE = (np.zeros(0), np.zeros(0))
 
 
 @kernel
-def numeric_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
-                        segment_link, next_latch, forces, mask, link_point, link_wrench,
-                        link_active, nq, ints, floats, body_node, rows, tau, arm, status,
-                        twist, gap, anchored, x, request, auto, joints, params, guarded,
-                        arm_old, twist_old, guard_command, guard_status, joint_reach,
-                        guard_params, d_ref, q_ref, levers, q_a, pair_mask, d_ref_b, q_ref_b,
-                        q_b, q_p, step) -> int:
+def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, point, normal,
+                        pressure, modes, laws, segment_link, forces, mask, link_point,
+                        link_wrench, link_active, nq, ints, floats, body_node, rows, tau, x,
+                        request, auto, joints, params, joint_reach, guard_params, d_ref, q_ref,
+                        levers, q_a, pair_mask, d_ref_b, q_ref_b, q_b, q_p, step) -> int:
     """The numeric stages of one control tick in one call, the kernels the stages
     call one by one, in the same order on the same arrays: the aggregator and
     Pull latch (:func:`~drake_skin.wrench_aggregator.aggregator_tick_kernel`),
@@ -135,19 +132,25 @@ def numeric_tick_kernel(active, stale, fault, point, normal, pressure, modes, la
     (:func:`~drake_skin.controller.controller_tick_kernel`, a gripper request
     given, enabled) and, ``guarded``, the guard's fast path on the pre-tick
     command (:func:`~drake_skin.self_collision.guard_tick_fast`, whose outcome
-    it returns; -1 when not guarded).
+    it returns; -1 when not guarded).  The stages' variables are slices of the
+    numbers ``before`` the tick and ``after`` it (written), at ``offsets``:
+    [start, stop) of latch, arm, status, twist, gap, anchored, guard command,
+    guard status.
     """
-    aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
-                           segment_link, next_latch, forces, mask, link_point, link_wrench,
-                           link_active)
+    o = offsets
+    aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
+                           before[o[0]:o[1]], laws, segment_link, after[o[0]:o[1]], forces,
+                           mask, link_point, link_wrench, link_active)
     one_source_torque(x[:nq], ints, floats, body_node, rows, link_point, link_wrench,
                       link_active, tau)
-    controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, True, 1.0, auto,
-                           joints, params)
+    controller_tick_kernel(after[o[2]:o[3]], after[o[4]:o[5]], after[o[6]:o[7]],
+                           after[o[8]:o[9]], after[o[10]:o[11]], tau, x, request, True, 1.0,
+                           auto, joints, params)
     if not guarded:
         return -1
-    return guard_tick_fast(arm_old, twist_old, x, guard_command, guard_status, guard_command,
-                           guard_status, joint_reach, guard_params, d_ref, q_ref, levers, q_a,
+    command, status = after[o[12]:o[13]], after[o[14]:o[15]]
+    return guard_tick_fast(before[o[2]:o[3]], before[o[6]:o[7]], x, command, status, command,
+                           status, joint_reach, guard_params, d_ref, q_ref, levers, q_a,
                            pair_mask, d_ref_b, q_ref_b, q_b, q_p, step)
 
 
@@ -288,18 +291,33 @@ class FusedController(LeafSystem):
         self._python = abstract(AbstractValue.Make(PythonStates(
             s.mapper.initial_state(), s.modes.machine.initial_state(),
             s.autonomy.machine.initial_state(), handover, s.environment.initial_state())))
-        self._latch = discrete(2 * n)
+        # The numeric stages' own variables in one vector (one accessor call a tick
+        # reads or writes them all): the Pull latch, the controller's groups, the
+        # gripper behaviour's, the guard's; ``self._at[name]`` their slices.
         c = s.controller
-        initial = c.command_groups(c.initial_value())
-        self._arm, self._twist, self._gap, self._anchored = (discrete(v) for v in initial)
-        self._status = discrete(NUM_STATUS)
-        self._gripper = discrete(s.gripper.initial_value())
+        arm, twist, gap, anchored = c.command_groups(c.initial_value())
+        parts = {"latch": np.zeros(2 * n), "arm": arm, "twist": twist, "gap": gap,
+                 "anchored": anchored, "status": np.zeros(NUM_STATUS),
+                 "gripper": s.gripper.initial_value()}
+        if s.guard is not None:
+            parts.update(guard_command=np.zeros(s.guard.num_command),
+                         guard_status=s.guard.initial_status())
+        self._at, start = {}, 0
+        for name, part in parts.items():
+            size = len(np.ravel(part))
+            self._at[name] = slice(start, start + size)
+            start += size
+        self._numbers = discrete(np.concatenate([np.ravel(p).astype(float)
+                                                 for p in parts.values()]))
+        #: [start, stop) of latch, arm, status, twist, gap, anchored, guard command,
+        #: guard status in the numbers (numeric_tick_kernel's offsets; 0, 0 if absent)
+        self._offsets = np.array([b for name in ("latch", "arm", "status", "twist", "gap",
+                                                 "anchored", "guard_command", "guard_status")
+                                  for b in ((self._at[name].start, self._at[name].stop)
+                                            if name in self._at else (0, 0))], np.int64)
         if s.repel is not None:
             self._repel_wrench = discrete(s.repel.num_state)
             self._repel_distance = discrete(np.array([math.inf, 0.0]))
-        if s.guard is not None:
-            self._guard_command = discrete(s.guard.num_command)
-            self._guard_status = discrete(s.guard.initial_status())
         if s.handover is not None:
             self._handover_velocity = discrete(handover.velocity)
             self._handover_status = discrete(s.handover.status_of(handover))
@@ -334,22 +352,12 @@ class FusedController(LeafSystem):
             return self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(model), calc,
                                                   prerequisites_of_calc=prerequisites)
 
-        if s.guard is not None:
-            self.DeclareVectorOutputPort(
-                PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_guarded_arm,
-                prerequisites_of_calc={self.discrete_state_ticket(self._guard_command)})
-            self.DeclareVectorOutputPort(
-                PORT_BASE_TWIST, 2, self._calc_guarded_twist,
-                prerequisites_of_calc={self.discrete_state_ticket(self._guard_command)})
-            #: The guard's whole command state (arm command, twist, then its own
-            #: bookkeeping): ``build_controller`` picks the two commands out of it
-            #: with a C++ Selector, so issuing them costs no Python per tick.
-            self.guard_command_output = self.DeclareStateOutputPort(
-                PORT_GUARD_COMMAND_STATE, self._guard_command)
-        else:
-            self.DeclareStateOutputPort(PORT_ARM_DESIRED_STATE, self._arm)
-            self.DeclareStateOutputPort(PORT_BASE_TWIST, self._twist)
-        self.DeclareStateOutputPort(PORT_GRIPPER_COMMAND, self._gap)
+        # The command and status ports are slices of the numbers (a guarded
+        # controller issues the guard's commands); build_controller serves them
+        # from PORT_NUMBERS through a C++ Selector (number_slices).
+        self._slices = self._number_slices()
+        for name in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND):
+            self._slice_output(name)
         self._contacts_port = out(PORT_SKIN_CONTACTS, SkinContacts.zeros(n), self._calc_contacts,
                                   ticket(self._python))
         out(PORT_SKIN_DIAGNOSTICS, SkinDiagnostics.zeros(n), self._calc_diagnostics,
@@ -366,18 +374,18 @@ class FusedController(LeafSystem):
         self._link_wrenches_port = out(
             PORT_LINK_WRENCHES, LinkWrenches.zeros(s.aggregator.link_names),
             self._calc_link_wrenches,
-            {self.abstract_state_ticket(self._python), self.discrete_state_ticket(self._latch)})
+            {self.abstract_state_ticket(self._python), self.discrete_state_ticket(self._numbers)})
         self.DeclareVectorOutputPort(
             PORT_JOINT_TORQUES, NUM_ROBOT_DOFS, self._calc_joint_torques,
             prerequisites_of_calc=self._torque_prerequisites())
-        self.DeclareStateOutputPort(PORT_CONTROLLER_STATUS, self._status)
+        self._slice_output(PORT_CONTROLLER_STATUS)
         if s.repel is not None:
             self._repel_port = out(
                 PORT_SELF_COLLISION_WRENCHES, LinkWrenches.zeros(s.repel.body_names),
                 self._calc_repel_wrenches, {self.discrete_state_ticket(self._repel_wrench)})
             self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE, self._repel_distance)
         if s.guard is not None:
-            self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS, self._guard_status)
+            self._slice_output(PORT_SELF_COLLISION_STATUS)
         self.DeclareVectorOutputPort(
             "autonomy.velocity", NUM_AUTONOMY_VELOCITY, self._calc_autonomy_velocity,
             prerequisites_of_calc=ticket(self._python))
@@ -391,10 +399,38 @@ class FusedController(LeafSystem):
             self.DeclareStateOutputPort(PORT_HANDOVER_VELOCITY, self._handover_velocity)
             out(PORT_HANDOVER_EVENTS, (), self._calc_handover_events, ticket(self._python))
             self.DeclareStateOutputPort(PORT_HANDOVER_STATUS, self._handover_status)
+        self.numbers_output = self.DeclareStateOutputPort(PORT_NUMBERS, self._numbers)
+
+    def _number_slices(self) -> dict[str, slice]:
+        at, guard = self._at, self.stages.guard
+        slices = {PORT_ARM_DESIRED_STATE: at["arm"], PORT_BASE_TWIST: at["twist"],
+                  PORT_GRIPPER_COMMAND: at["gap"], PORT_CONTROLLER_STATUS: at["status"]}
+        if guard is not None:
+            index = np.arange(at["guard_command"].start, at["guard_command"].stop)
+            for name, part in ((PORT_ARM_DESIRED_STATE, guard.arm_command_of(index)),
+                               (PORT_BASE_TWIST, guard.twist_command_of(index))):
+                slices[name] = slice(int(part[0]), int(part[-1]) + 1)
+            slices[PORT_SELF_COLLISION_STATUS] = at["guard_status"]
+        return slices
+
+    def number_slices(self) -> dict[str, tuple[int, int]]:
+        """``{port name: (start, stop)}``: the output ports that are a slice of
+        ``PORT_NUMBERS`` (the commands, the controller's and the guard's status)."""
+        return {name: (part.start, part.stop) for name, part in self._slices.items()}
+
+    def _slice_output(self, name: str) -> None:
+        part = self._slices[name]
+
+        def calc(context: Context, output: BasicVector) -> None:
+            output.SetFromVector(context.get_discrete_state(self._numbers).value()[part])
+
+        self.DeclareVectorOutputPort(name, part.stop - part.start, calc,
+                                     prerequisites_of_calc={
+                                         self.discrete_state_ticket(self._numbers)})
 
     def _torque_prerequisites(self) -> set:
         tickets = {self.abstract_state_ticket(self._python),
-                   self.discrete_state_ticket(self._latch),
+                   self.discrete_state_ticket(self._numbers),
                    self.input_port_ticket(self.state_input.get_index())}
         if self.stages.repel is not None:
             tickets.add(self.discrete_state_ticket(self._repel_wrench))
@@ -406,15 +442,16 @@ class FusedController(LeafSystem):
         """The stages' initialization events: controller, guard, repulsion."""
         s = self.stages
         x = self.state_input.Eval(context)
+        numbers, at = discrete_state.get_mutable_value(self._numbers), self._at
         command = s.controller.initial_command(x)
         if command is not None:
-            for index, part in zip((self._arm, self._twist, self._gap, self._anchored),
-                                   s.controller.command_groups(command), strict=True):
-                discrete_state.set_value(index, part)
+            for name, part in zip(("arm", "twist", "gap", "anchored"),
+                                  s.controller.command_groups(command), strict=True):
+                numbers[at[name]] = part
         if s.guard is not None:
             guard = s.guard.initial_command(x)
             if guard is not None:
-                discrete_state.set_value(self._guard_command, guard)
+                numbers[at["guard_command"]] = guard
         if s.repel is not None:
             self._query_repulsion(context, x, discrete_state)
 
@@ -481,9 +518,11 @@ class FusedController(LeafSystem):
         s = self.stages
         k = int(round(context.get_time() / self._tick))
         x = self.state_input.Eval(context)
-        value = discrete_state.get_mutable_value  # starts as a copy of the current state
-        old = context.get_discrete_state().get_value  # the pre-update values
         if k % self._every_control == 0:
+            # The pre-update numbers and the update's (it starts as a copy of them).
+            before = context.get_discrete_state(self._numbers).value()
+            after = discrete_state.get_mutable_value(self._numbers)
+            at = self._at
             # The values the stage diagram passes between these stages, computed here
             # from the states directly (no output-port calculations on the way).
             states = self._states(context)
@@ -493,66 +532,55 @@ class FusedController(LeafSystem):
             links = self._links
             autonomy = states.autonomy.velocity
             if s.handover is not None:
-                autonomy = autonomy + old(self._handover_velocity)
-            gripper_old = old(self._gripper)
+                autonomy = autonomy + context.get_discrete_state(
+                    self._handover_velocity).value()
+            gripper_old = before[at["gripper"]]
             guard_fast = s.guard is not None and s.guard.fast_ready()
-            if (self._numeric is not None and (s.guard is None or guard_fast)
-                    and (s.repel is None or old(self._repel_distance)[1] <= 0.0)):
+            repelled = s.repel is not None and context.get_discrete_state(
+                self._repel_distance).value()[1] > 0.0
+            if self._numeric is not None and (s.guard is None or guard_fast) and not repelled:
                 # 5-6, 8 in one kernel (the skin's wrenches the only Jᵀ source).
-                self._numeric_tick(motion, modes, old, value, x, autonomy,
+                self._numeric_tick(motion, modes, before, after, x, autonomy,
                                    float(gripper_old[0]), guard_fast)
-                self._gripper_step(discrete_state, states, modes_state, gripper_old)
-                return self._repel_step(k, context, x, discrete_state)
-            # 5. Skin link wrenches and the Pull latch's step (one kernel).
-            s.aggregator.link_wrenches(motion, modes, old(self._latch), links,
-                                       next_latch=value(self._latch))
-            # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's
-            #    wrenches (none while no link pair is within the influence distance).
-            wrenches = [links]
-            if s.repel is not None and old(self._repel_distance)[1] > 0.0:
-                wrenches.append(self._repulsion_wrenches(context))
-            s.jt.joint_torques(x, wrenches, self._tau)
-            s.controller.tick(value(self._arm), value(self._status), value(self._twist),
-                              value(self._gap), value(self._anchored), self._tau, x,
-                              float(gripper_old[0]), True, 1.0, autonomy)
+            else:
+                # 5. Skin link wrenches and the Pull latch's step (one kernel).
+                s.aggregator.link_wrenches(motion, modes, before[at["latch"]], links,
+                                           next_latch=after[at["latch"]])
+                # 6. The P-controller on Jᵀ (eq. 15) of the skin's and the repulsion's
+                #    wrenches (none while no link pair is within the influence distance).
+                wrenches = [links]
+                if repelled:
+                    wrenches.append(self._repulsion_wrenches(context))
+                s.jt.joint_torques(x, wrenches, self._tau)
+                s.controller.tick(after[at["arm"]], after[at["status"]], after[at["twist"]],
+                                  after[at["gap"]], after[at["anchored"]], self._tau, x,
+                                  float(gripper_old[0]), True, 1.0, autonomy)
+                # 8. The self-collision guard on the controller's pre-tick command.
+                if s.guard is not None:
+                    s.guard.step(before[at["arm"]], before[at["twist"]], x,
+                                 after[at["guard_command"]], after[at["guard_status"]])
             # 7. The gripper behaviour (behaviour commands, then the hand-over's).
-            self._gripper_step(discrete_state, states, modes_state, gripper_old)
-            # 8. The self-collision guard on the controller's pre-tick command.
-            if s.guard is not None:
-                s.guard.step(old(self._arm), old(self._twist), x,
-                             value(self._guard_command), value(self._guard_status))
+            handover = states.handover.command_value if s.handover is not None else None
+            gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
+            if gripper is not None:
+                after[at["gripper"]] = gripper
         self._repel_step(k, context, x, discrete_state)
 
-    def _numeric_tick(self, motion, modes, old, value, x, autonomy, request: float,
-                      guard_fast: bool) -> None:
+    def _numeric_tick(self, motion, modes, before: np.ndarray, after: np.ndarray,
+                      x: np.ndarray, autonomy, request: float, guard_fast: bool) -> None:
         """Steps 5, 6 and 8 of :meth:`_on_discrete` by :func:`numeric_tick_kernel`."""
         (laws, segment_link, forces, mask), (nq, ints, floats, body_node, rows), \
             (joints, params), guard = self._numeric
         links = self._links
-        arm_old, twist_old = old(self._arm), old(self._twist)
-        if guard_fast:
-            command, status = value(self._guard_command), value(self._guard_status)
-        else:
-            command, status = _NO_GUARD_STATE
         outcome = numeric_tick_kernel(
-            motion.active, motion.stale, motion.fault, motion.point, motion.normal,
-            motion.pressure, modes, old(self._latch), laws, segment_link, value(self._latch),
-            forces, mask, links.point, links.wrench, links.active, nq, ints, floats,
-            body_node, rows, self._tau, value(self._arm), value(self._status),
-            value(self._twist), value(self._gap), value(self._anchored), x, request,
-            autonomy, joints, params, guard_fast, arm_old, twist_old, command, status,
-            *guard)
+            before, after, self._offsets, guard_fast, motion.active, motion.stale,
+            motion.fault, motion.point, motion.normal, motion.pressure, modes, laws,
+            segment_link, forces, mask, links.point, links.wrench, links.active, nq, ints,
+            floats, body_node, rows, self._tau, x, request, autonomy, joints, params, *guard)
         if guard_fast:
-            self.stages.guard.after_fast(outcome, arm_old, twist_old, x, command, status)
-
-    def _gripper_step(self, discrete_state: DiscreteValues, states: PythonStates, modes_state,
-                      gripper_old: np.ndarray) -> None:
-        """Step 7: the gripper behaviour (behaviour commands, then the hand-over's)."""
-        s = self.stages
-        handover = states.handover.command_value if s.handover is not None else None
-        gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
-        if gripper is not None:
-            discrete_state.set_value(self._gripper, gripper)
+            at = self._at
+            self.stages.guard.after_fast(outcome, before[at["arm"]], before[at["twist"]], x,
+                                         after[at["guard_command"]], after[at["guard_status"]])
 
     def _repel_step(self, k: int, context: Context, x: np.ndarray,
                     discrete_state: DiscreteValues) -> None:
@@ -574,14 +602,6 @@ class FusedController(LeafSystem):
             values.setflags(write=False)
             self._modes_held = (modes_state.modes, values)
         return values
-
-    def _calc_guarded_arm(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.stages.guard.arm_command_of(
-            context.get_discrete_state(self._guard_command).value()))
-
-    def _calc_guarded_twist(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self.stages.guard.twist_command_of(
-            context.get_discrete_state(self._guard_command).value()))
 
     def _calc_contacts(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._states(context).mapper.contacts)
@@ -611,7 +631,8 @@ class FusedController(LeafSystem):
     def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
         self.stages.aggregator.link_wrenches(
             self._motion_port.Eval(context), self._modes_port.Eval(context),
-            context.get_discrete_state(self._latch).value(), output.get_mutable_value())
+            context.get_discrete_state(self._numbers).value()[self._at["latch"]],
+            output.get_mutable_value())
 
     def _calc_joint_torques(self, context: Context, output: BasicVector) -> None:
         wrenches = [self._link_wrenches_port.Eval(context)]
@@ -665,5 +686,5 @@ class FusedController(LeafSystem):
         return context
 
 
-__all__ = ["PORT_GUARD_COMMAND_STATE", "FusedController", "PythonStates", "Stages",
+__all__ = ["PORT_NUMBERS", "FusedController", "PythonStates", "Stages",
            "autonomy_stages"]
