@@ -1305,6 +1305,11 @@ class SelfCollisionGuard(LeafSystem):
         self._q_b = np.zeros(NUM_ROBOT_DOFS)
         self._q_p = np.zeros(NUM_ARM_JOINTS)  # the kernel's set-point and step
         self._step = np.zeros(NUM_ARM_JOINTS)
+        # guard_tick_fast's arrays (changed in place only): one tuple for every tick.
+        cache, measured = self._cache, self._cache_measured
+        self._fast_constants = (self._joint_reach, self._params, cache.d_ref, cache.q_ref,
+                                cache._levers, self._q_a, cache._mask, measured.d_ref,
+                                measured.q_ref, self._q_b, self._q_p, self._step)
 
         self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
                                                                    2 * NUM_ARM_JOINTS)
@@ -1413,10 +1418,7 @@ class SelfCollisionGuard(LeafSystem):
         """The arguments of :func:`guard_tick_fast` after ``(arm, twist, x,
         old_command, old_status, command, status)``: arrays owned by the guard and
         its caches, changed in place only (the same objects every tick)."""
-        cache, measured = self._cache, self._cache_measured
-        return (self._joint_reach, self._params, cache.d_ref, cache.q_ref, cache._levers,
-                self._q_a, cache._mask, measured.d_ref, measured.q_ref, self._q_b,
-                self._q_p, self._step)
+        return self._fast_constants
 
     def after_fast(self, outcome: int, arm: np.ndarray, twist: np.ndarray, x: np.ndarray,
                    command: np.ndarray, status: np.ndarray) -> None:
