@@ -602,7 +602,11 @@ class TapRecognizer:
                 return []  # steady, and the same contacts: nothing can change
         pressed = ~np.isnan(self._press)
         if not (self._taps or np.count_nonzero(active) or np.count_nonzero(pressed)):
-            return []  # idle: nothing pressed, nothing open
+            # Idle: nothing pressed, nothing open; so steady with no usable contacts
+            # (no press is young), until one comes.
+            if self._is_steady(pressed):
+                self._steady_on = np.zeros(n, bool)
+            return []
         if unusable is not None:
             for i in np.flatnonzero(pressed & unusable):
                 self._end_press(int(i))

@@ -473,6 +473,22 @@ def test_a_sustained_press_takes_the_steady_fast_path():
     assert recognizer.motion_mask.tolist() == [False, False, True, False, False, False]
 
 
+def test_an_idle_recognizer_takes_the_steady_fast_path():
+    """Nothing pressed: steady from the first tick, so a mode machine's quiet tick
+    applies; a press ends it, and after its release the idle skin is steady again."""
+    recognizer = TapRecognizer(AlphabetConfig(), LINKS)
+    none = np.zeros(len(LINKS), bool)
+    recognizer.update(0.0, none)
+    assert recognizer.steady_with(none, none, none)
+    press = none.copy()
+    press[1] = True
+    assert not recognizer.steady_with(press, none, none)
+    for k in range(1, 60):  # a 10 ms press (chatter: shorter than a pulse), then idle
+        recognizer.update(k * DT, press if k < 11 else none)
+        assert (recognizer._steady_on is not None) == (k >= 11), k
+    assert recognizer.steady_with(none, none, none)
+
+
 def test_a_second_press_on_a_link_being_guided_is_motion_at_once():
     links = ["platform", "platform", "arm_link5"]
     recognizer = TapRecognizer(AlphabetConfig(), links)
