@@ -30,7 +30,7 @@ from drake_skin.builder import build_controller, build_diagram, controller_on_pr
 from drake_skin.can_frames import FrameList
 from drake_skin.can_sources import PressedSkin
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import ARM_SLICE, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
+from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS, PORT_ROBOT_STATE, PORT_SKIN_FRAMES
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
@@ -185,9 +185,43 @@ def bench_tick() -> list[Row]:
     ]
 
 
-def _plant_alone(scenario):
+class _IdlePythonSystem(LeafSystem):
+    """A Python system that reads the robot state and counts, once a tick, by the
+    events given: what pydrake charges a Python stage before it does any work."""
+
+    def __init__(self, period: float, *, unrestricted: bool, discrete: bool):
+        super().__init__()
+        self._count = self.DeclareDiscreteState(1)
+        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
+        if unrestricted:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._on_unrestricted)
+        if discrete:
+            self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_discrete)
+
+    def _on_unrestricted(self, context, state):
+        self.state_input.Eval(context)
+        state.get_mutable_discrete_state(self._count).get_mutable_value()[0] += 1.0
+
+    def _on_discrete(self, context, discrete_state):
+        self.state_input.Eval(context)
+        discrete_state.get_mutable_value(self._count)[0] += 1.0
+
+
+#: The loop's Python systems by their per-tick events (unrestricted, discrete):
+#: the fused controller, the simulated skin, the monitors' sampler.
+_LOOP_PYTHON_EVENTS = ((True, True), (True, False), (False, True))
+
+
+def _plant_alone(scenario, *, idle_python: bool = False):
+    """The plant alone; ``idle_python``: with an idle stand-in for each of the
+    loop's Python systems (``_LOOP_PYTHON_EVENTS``) reading the robot state."""
     builder = DiagramBuilder()
     plant, _, robot = add_robot_and_scene(builder, scenario)
+    if idle_python:
+        for unrestricted, discrete in _LOOP_PYTHON_EVENTS:
+            idle = builder.AddSystem(_IdlePythonSystem(
+                scenario.controller.period, unrestricted=unrestricted, discrete=discrete))
+            builder.Connect(plant.get_state_output_port(robot), idle.state_input)
     q0 = initial_robot_positions(scenario)
     from drake_skin.station import ActuatorCommandMux
 
@@ -232,13 +266,16 @@ def _station_alone(scenario):
 
 
 def bench_closed_loop(rounds: int = 3) -> list[Row]:
-    """Each round runs the plant alone, the station, the loop without monitors and
-    the whole diagram back to back; the rows are medians over the rounds (of the
+    """Each round runs the plant alone, the plant with idle Python stand-ins for
+    the loop's Python systems, the station, the loop without monitors and the
+    whole diagram back to back; the rows are medians over the rounds (of the
     per-round ratio, so that a machine that slows down between rounds does not
     count as a cost)."""
     scenario = load_scenario("push")
     duration = min(scenario.duration, 3.0)
-    builds = {"plant": lambda: _plant_alone(scenario), "station": lambda: _station_alone(scenario),
+    builds = {"plant": lambda: _plant_alone(scenario),
+              "idle": lambda: _plant_alone(scenario, idle_python=True),
+              "station": lambda: _station_alone(scenario),
               "bare": lambda: build_diagram(scenario, monitors=False).diagram,
               "full": lambda: build_diagram(scenario).diagram}
     walls = {name: [] for name in builds}
@@ -263,6 +300,9 @@ def bench_closed_loop(rounds: int = 3) -> list[Row]:
             "wall time of the whole diagram / the plant alone (median of the rounds' ratios)"),
         Row("closed_loop/plant_us_per_ms", float(np.median(w["plant"]) * per_ms), "us", "", None,
             "the plant alone per 1 ms of simulated time"),
+        Row("closed_loop/idle_python_ratio", float(np.median(w["idle"] / w["plant"])), "x", "",
+            None, "the plant with 3 Python systems that only read the state, by the loop's "
+            "4 events a tick: pydrake's cost before any work"),
         Row("closed_loop/station_extra_us_per_ms", extra("station", "plant"), "us", "", None,
             "+ simulated skin and base driver (robot held, no controller)"),
         Row("closed_loop/controller_extra_us_per_ms", extra("bare", "station"), "us", "", None,
