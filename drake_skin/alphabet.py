@@ -527,9 +527,11 @@ class TapRecognizer:
         self._symbols: list[Symbol] = []
         self._rejections: list[Rejection] = []
         # The last update's usable contact mask (replaced, never mutated) when it left the
-        # recognizer steady: no open sequence, no young press, no dropout.  The same
-        # mask again then changes nothing but the time (see _is_steady).
+        # recognizer steady: no open sequence, no dropout.  The same mask again then
+        # changes nothing but the time (see _is_steady) until the oldest young press
+        # (started at _steady_young; NaN: none) becomes sustained.
         self._steady_on: np.ndarray | None = None
+        self._steady_young = math.nan
 
     def copy(self) -> "TapRecognizer":
         other = object.__new__(TapRecognizer)
@@ -597,7 +599,7 @@ class TapRecognizer:
         if steady_on is not None:
             self._steady_on = None
             usable = active if unusable is None else active & ~unusable
-            if np.array_equal(usable, steady_on):
+            if np.array_equal(usable, steady_on) and not self._young_sustains(t):
                 self._steady_on = steady_on
                 return []  # steady, and the same contacts: nothing can change
         pressed = ~np.isnan(self._press)
@@ -605,7 +607,7 @@ class TapRecognizer:
             # Idle: nothing pressed, nothing open; so steady with no usable contacts
             # (no press is young), until one comes.
             if self._is_steady(pressed):
-                self._steady_on = np.zeros(n, bool)
+                self._steady_on, self._steady_young = np.zeros(n, bool), math.nan
             return []
         if unusable is not None:
             for i in np.flatnonzero(pressed & unusable):
@@ -645,27 +647,38 @@ class TapRecognizer:
             self._close(t)
         if self._is_steady(young):
             self._steady_on = active.copy()  # (the unusable ones removed above)
+            self._steady_young = (float(self._press[young].min()) if np.count_nonzero(young)
+                                  else math.nan)
         return self._symbols
 
-    def steady_with(self, active: np.ndarray, stale: np.ndarray, fault: np.ndarray) -> bool:
-        """Would :meth:`update` with these (N,) bool masks only advance the time?
+    def steady_with(self, active: np.ndarray, stale: np.ndarray, fault: np.ndarray,
+                    t: float = math.inf) -> bool:
+        """Would :meth:`update` at time ``t`` with these (N,) bool masks only advance
+        the time?
 
-        True when the recognizer is steady (see :meth:`_is_steady`) and the usable
-        contacts ``active & ~stale & ~fault`` are those it became steady with.
+        True when the recognizer is steady (see :meth:`_is_steady`), the usable
+        contacts ``active & ~stale & ~fault`` are those it became steady with, and
+        no young press becomes sustained at ``t`` (without ``t``: none is young).
         """
         steady_on = self._steady_on
-        return steady_on is not None and usable_equals(active, stale, fault, steady_on)
+        return (steady_on is not None and not self._young_sustains(t)
+                and usable_equals(active, stale, fault, steady_on))
+
+    def _young_sustains(self, t: float) -> bool:
+        """Does the oldest young press of the steady state become sustained at ``t``?
+        (The same test as :meth:`update`'s; the oldest press has the largest age.)"""
+        return t - self._steady_young > self.alphabet.pulse.hi + EPS
 
     def _is_steady(self, young: np.ndarray) -> bool:
-        """Nothing in the recognizer can change while the usable contacts stay as they are.
+        """Nothing in the recognizer can change while the usable contacts stay as they
+        are, until a young press (shorter than a pulse) becomes sustained.
 
-        With no open sequence, no press shorter than a pulse (so none can become
-        sustained, nor a tap) and no dropout of a sustained press (so no debounce
+        With no open sequence and no dropout of a sustained press (so no debounce
         can expire), an update with the same usable mask ends no press, starts
-        none and decides nothing: it only advances the time.
+        none and decides nothing: it only advances the time, until the oldest
+        young press passes the pulse's length (see :meth:`_young_sustains`).
         """
-        return (not self._taps and not np.count_nonzero(young)
-                and not np.count_nonzero(~np.isnan(self._gap)))
+        return not self._taps and not np.count_nonzero(~np.isnan(self._gap))
 
     def _end_press(self, i: int) -> tuple[float, bool]:
         start, sustained = float(self._press[i]), bool(self._sustained[i])

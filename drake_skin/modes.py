@@ -470,8 +470,9 @@ class ModeMachine:
         """Can nothing but the motion contacts change in the tick at time ``t``?
 
         True when no phase starts or ends, the commands equal the last tick's,
-        and the recognizer is steady with these contacts (no open sequence, no
-        young press, no dropout, the same usable contacts): then modes, events,
+        and the recognizer is steady with these contacts at ``t`` (no open
+        sequence, no dropout, the same usable contacts, no young press becoming
+        sustained): then modes, events,
         behaviours and the hold-back's pass mask stay as they are, and
         :meth:`pass_on` gives the new motion contacts.  (The recognizer is then
         not advanced at all: it would only have taken the time.)
@@ -490,7 +491,8 @@ class ModeMachine:
                     return False
             except Exception:  # no usable ==: _apply_commands treats it as new
                 return False
-        return state.recognizer.steady_with(contacts.active, contacts.stale, contacts.fault)
+        return state.recognizer.steady_with(contacts.active, contacts.stale, contacts.fault,
+                                            t)
 
     def pass_on(self, state: ModeState, contacts: SkinContacts) -> None:
         """Set ``state.motion``: ``contacts`` held back by ``state.passed``."""

@@ -461,21 +461,36 @@ def test_the_steady_fast_path_changes_nothing(presses, dropouts):
     assert full._steady_on is None
 
 
-def test_a_sustained_press_takes_the_steady_fast_path():
+def test_a_held_press_takes_the_steady_fast_path_but_at_its_start_and_when_sustained():
+    """Held still, a press is steady from its first tick: young until the 0.25 s
+    pulse has passed (the tick it becomes sustained takes the full path), then
+    sustained.  The fast path's ticks are those that never reach _is_steady."""
     recognizer = TapRecognizer(AlphabetConfig(), LINKS)
+    full_path = []
+    is_steady = recognizer._is_steady
+    recognizer._is_steady = lambda young: full_path.append(k) or is_steady(young)
     active = np.zeros(len(LINKS), bool)
     active[2] = True
-    steady = []
+    motion = []
     for k in range(600):
         recognizer.update(k * DT, active)
-        steady.append(recognizer._steady_on is not None)
-    assert not any(steady[:251]) and all(steady[252:])  # sustained after the 0.25 s pulse
+        assert recognizer.steady_with(active, ~active & False, ~active & False, k * DT)
+        motion.append(bool(recognizer.motion_mask[2]))
+    assert full_path == [0, 251]  # the press starts; it passes the pulse (0.251 s > 0.25 s)
+    assert not any(motion[:251]) and all(motion[251:])
     assert recognizer.motion_mask.tolist() == [False, False, True, False, False, False]
+    # Asked about the sustaining tick before it, the recognizer is not steady then.
+    young = TapRecognizer(AlphabetConfig(), LINKS)
+    young.update(0.0, active)
+    quiet = np.zeros(len(LINKS), bool)
+    assert young.steady_with(active, quiet, quiet, 0.25)
+    assert not young.steady_with(active, quiet, quiet, 0.251)
+    assert not young.steady_with(active, quiet, quiet)  # no time given: a young press counts
 
 
 def test_an_idle_recognizer_takes_the_steady_fast_path():
     """Nothing pressed: steady from the first tick, so a mode machine's quiet tick
-    applies; a press ends it, and after its release the idle skin is steady again."""
+    applies; a new press is a change (one full update), and so is its release."""
     recognizer = TapRecognizer(AlphabetConfig(), LINKS)
     none = np.zeros(len(LINKS), bool)
     recognizer.update(0.0, none)
@@ -483,9 +498,13 @@ def test_an_idle_recognizer_takes_the_steady_fast_path():
     press = none.copy()
     press[1] = True
     assert not recognizer.steady_with(press, none, none)
+    full_path = []
+    is_steady = recognizer._is_steady
+    recognizer._is_steady = lambda young: full_path.append(k) or is_steady(young)
     for k in range(1, 60):  # a 10 ms press (chatter: shorter than a pulse), then idle
         recognizer.update(k * DT, press if k < 11 else none)
-        assert (recognizer._steady_on is not None) == (k >= 11), k
+        assert recognizer._steady_on is not None, k
+    assert full_path == [1, 11]
     assert recognizer.steady_with(none, none, none)
 
 

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -506,6 +508,34 @@ def test_a_quiet_tick_gives_the_full_update_s_result():
     # A press released, a command, or a phase start is not quiet.
     assert not machine.quiet(state, 0.4, contacts_at(0.4, presses[1:], layout))
     assert not machine.quiet(state, 0.4, contacts, [SetMode(Mode.PULL, segments="all")])
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.tuples(st.sampled_from(IDS), st.integers(0, 1200), st.integers(5, 700)),
+                max_size=6))
+def test_quiet_ticks_change_nothing_the_full_path_would(presses):
+    """A machine that takes its quiet path and one that never does agree at every
+    tick on modes, events, behaviours and motion contacts: taps, chatter, young
+    and sustained presses (in ms) on the segments of several links."""
+    layout = make_layout()
+    machine = ModeMachine(layout)
+    always_full = ModeMachine(layout)
+    always_full.quiet = lambda *args, **kwargs: False
+    fast, full = machine.initial_state(), always_full.initial_state()
+    full.recognizer._is_steady = lambda young: False  # nor its recognizer's (copies keep it)
+    spans = [(seg, a * 1e-3, (a + d) * 1e-3) for seg, a, d in presses]
+    for k in range(2000):
+        t = k * DT
+        contacts = contacts_at(t, spans, layout)
+        for array in contacts.__dict__.values():
+            array.setflags(write=False)  # like the mapper's outputs
+        fast = machine.step(fast, t, contacts)
+        full = always_full.step(full, t, contacts)
+        assert fast.modes.tolist() == full.modes.tolist(), t
+        assert fast.events == full.events, t
+        assert fast.behaviours == full.behaviours, t
+        for name, array in fast.motion.__dict__.items():
+            np.testing.assert_array_equal(array, getattr(full.motion, name), err_msg=f"{t}")
 
 
 def test_the_outputs_follow_the_state_through_discrete_mirrors():
