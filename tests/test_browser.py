@@ -190,7 +190,7 @@ def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
         try:
             png.write_bytes(screenshot_once(html, Path(f"{profile}-{attempt}"), timeout))
             break
-        except TimeoutError:
+        except (TimeoutError, RuntimeError):  # a step that never finished, or a crash
             if attempt:
                 raise
     return matplotlib.image.imread(str(png))[..., :3]
