@@ -472,10 +472,9 @@ class ModeMachine:
         True when no phase starts or ends, the commands equal the last tick's,
         and the recognizer is steady with these contacts at ``t`` (no open
         sequence, no dropout, the same usable contacts, no young press becoming
-        sustained): then modes, events,
-        behaviours and the hold-back's pass mask stay as they are, and
-        :meth:`pass_on` gives the new motion contacts.  (The recognizer is then
-        not advanced at all: it would only have taken the time.)
+        sustained): then modes, events, behaviours and the hold-back's pass mask
+        stay as they are, and :meth:`pass_on` gives the new motion contacts.  (The
+        recognizer is then not advanced at all: it would only have taken the time.)
         """
         if state.passed is None:
             return False
