@@ -31,13 +31,18 @@ def test_full_circle_returns_home():
     assert pose[2] == pytest.approx(2 * np.pi)
 
 
-def test_system_integrates_twist_and_outputs_state():
+def driven(twist):
+    """A driver at pose (1, 2, 0.5) with ``twist`` fixed on its input, and its simulator."""
     from pydrake.systems.analysis import Simulator
 
     driver = UnicycleBaseDriver([1.0, 2.0, 0.5], period=1e-3)
     context = driver.CreateDefaultContext()
-    driver.twist_input.FixValue(context, [0.2, 0.0])
-    simulator = Simulator(driver, context)
+    driver.twist_input.FixValue(context, twist)
+    return driver, context, Simulator(driver, context)
+
+
+def test_system_integrates_twist_and_outputs_state():
+    driver, context, simulator = driven([0.2, 0.0])
     simulator.AdvanceTo(1.0)
     out = driver.desired_state_output.Eval(context)
     np.testing.assert_allclose(out[:2], [1.0 + 0.2 * np.cos(0.5), 2.0 + 0.2 * np.sin(0.5)],
@@ -52,12 +57,7 @@ def test_system_integrates_twist_and_outputs_state():
 def test_standing_still_keeps_the_state_exactly():
     # Zero twist after motion: the first update zeroes the desired velocities, the
     # later ones keep pose and desired state bit for bit.
-    from pydrake.systems.analysis import Simulator
-
-    driver = UnicycleBaseDriver([1.0, 2.0, 0.5], period=1e-3)
-    context = driver.CreateDefaultContext()
-    driver.twist_input.FixValue(context, [0.3, 0.4])
-    simulator = Simulator(driver, context)
+    driver, context, simulator = driven([0.3, 0.4])
     simulator.AdvanceTo(0.05)
     driver.twist_input.FixValue(context, [0.0, -0.0])
     simulator.AdvanceTo(0.0515)
