@@ -338,12 +338,22 @@ def one_source_torque(q, ints, floats, body_node, rows, point, wrench, active, t
     _tree_torque(q, ints, floats, body_node, total, hit, tau)
 
 
+@kernel
+def pose_matrix(row, out):
+    """``out`` (3, 4) = ``[R_WC | p_WC]`` of a :func:`forward_kinematics` pose row."""
+    for a in range(3):
+        for c in range(3):
+            out[a, c] = row[3 * a + c]
+        out[a, 3] = row[9 + a]
+
+
 def tree_body_poses(tree: KinematicTree, q: np.ndarray) -> np.ndarray:
     """World poses ``[R_WB | p_WB]`` (B, 3, 4) of the tree's bodies for the instance's ``q``.
 
     Compiled (:func:`forward_kinematics`); a kernel that needs the poses of
     some bodies can call :func:`forward_kinematics` itself and read rows
-    ``body_node`` of its ``pose`` (K, 18): ``[R_WC (9, row-major), p_WC (3), ...]``.
+    ``body_node`` of its ``pose`` (K, 18): ``[R_WC (9, row-major), p_WC (3), ...]``
+    (:func:`pose_matrix` makes one such row a 3 x 4 matrix).
     """
     pose = np.empty((tree.ints.shape[0], 18))
     forward_kinematics(np.asarray(q, float), tree.ints, tree.floats, pose)
@@ -561,5 +571,5 @@ class JacobianTransposeTorque(LeafSystem):
 
 
 __all__ = ["PORT_JOINT_TORQUES", "JacobianTransposeTorque", "KinematicTree", "kinematic_tree",
-           "forward_kinematics", "one_source_torque", "resolve_model_instance",
+           "forward_kinematics", "one_source_torque", "pose_matrix", "resolve_model_instance",
            "torque_from_wrenches", "tree_body_poses", "tree_jacobians", "tree_torque"]

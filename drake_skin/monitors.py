@@ -78,7 +78,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, Discrete
 
 from drake_skin.can_frames import FaultKind
 from drake_skin.controller import NUM_STATUS, Status
-from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree
+from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree, pose_matrix
 from drake_skin.jit import kernel
 from drake_skin.segment_mapper import PORT_SKIN_DIAGNOSTICS, SkinDiagnostics
 from drake_skin.segments import contact_points
@@ -795,11 +795,7 @@ def monitors_sample(x: np.ndarray, t: float, state: np.ndarray, force: np.ndarra
         X_WB = np.empty((k, 3, 4))
         body_node = ints[_I_BODY_NODE]
         for j in range(k):
-            g = pose[ints[body_node + j]]
-            for a in range(3):
-                for b in range(3):
-                    X_WB[j, a, b] = g[3 * a + b]
-                X_WB[j, a, 3] = g[9 + a]
+            pose_matrix(pose[ints[body_node + j]], X_WB[j])
         c_B, n_B, normals = ints[_I_C_B], ints[_I_N_B], ints[_I_CORNER_NORMALS]
         segment = ints[_I_SEGMENT_INDEX]
         segment_motion_sample(

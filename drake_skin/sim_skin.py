@@ -45,7 +45,7 @@ from drake_skin.can_frames import (
     encode_word,
     messages_from_halves,
 )
-from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree
+from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree, pose_matrix
 from drake_skin.jit import kernel
 from drake_skin.segments import DELTA_RTOL, quad_is_valid
 from drake_skin.signals import PORT_ROBOT_STATE
@@ -490,12 +490,7 @@ def skin_tick(x, t, n_hit, seg0, sign0, f0, p0, extra, q, work, cf, ci) -> int:
             pose = work[12 * n:12 * n + 18 * nk].reshape((nk, 18))
             forward_kinematics(q, fk_ints, fk_floats, pose)
             for h in range(n_hit):
-                i = segment[h]
-                r = seg_node[i]
-                for a in range(3):
-                    for c in range(3):
-                        X_WB[i, a, c] = pose[r, 3 * a + c]
-                    X_WB[i, a, 3] = pose[r, 9 + a]
+                pose_matrix(pose[seg_node[segment[h]]], X_WB[segment[h]])
         if locate_touches(segment, sign, force, point, X_WB, sn, edges, e6, tol2, centre, basis,
                           qp, cf[_P_THRESHOLD], t_force, t_point, t_lam, t_pressed):
             x[_TOUCHED] = 1.0
