@@ -34,6 +34,8 @@ from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS, PORT_ROBOT_STATE, PORT
 from drake_skin.station import add_robot_and_scene, initial_robot_positions, load_layout
 
 TICK_GOAL_US = 100.0
+#: [us] the reactive back half's share of the tick (under a third of the tick goal)
+BACK_HALF_GOAL_US = 30.0
 
 
 #: the readings of the moving tick: 16 positions on every patch, cycled
@@ -81,12 +83,38 @@ def _tick_diagram(scenario, *, moving: bool = False):
 
 def bench_tick_moving() -> list[Row]:
     """The tick with nothing repeating: every reading moves every tick and every arm
-    joint moves at the velocity limit (``bench_tick`` holds q and the readings still)."""
-    controller_us = _fixed_tick_us(load_scenario(), moving=True)
+    joint moves at the velocity limit (``bench_tick`` holds q and the readings still);
+    and the reactive back half's share of it."""
+    inner: list[float] = []
+    controller_us = _fixed_tick_us(load_scenario(), moving=True, back_half=inner)
+    back_half_us = float(np.median(inner) * 1e6)
     return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
                 f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
                 "readings move, arm at 1 rad/s on every joint (controller alone, "
-                "inputs fixed before each tick)")]
+                "inputs fixed before each tick)"),
+            Row("pipeline/back_half_in_tick", back_half_us, "us",
+                f"<= {BACK_HALF_GOAL_US:g} us", back_half_us <= BACK_HALF_GOAL_US,
+                "aggregator + Jᵀ + P-controller + guard (one kernel) and the gripper "
+                "behaviour, inside the moving tick (the stage systems: reactive/*)")]
+
+
+def _time_back_half(controller, spent: list[float]):
+    """Wrap the fused controller's reactive back half (its numeric kernel's call
+    and the gripper behaviour) so each call adds its wall time to ``spent[0]``."""
+    fused = controller.GetSubsystemByName("fused_controller")
+    gripper = fused.stages.gripper
+
+    def timed(fn):
+        def call(*args):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args)
+            finally:
+                spent[0] += time.perf_counter() - t0
+        return call
+
+    fused._numeric_tick = timed(fused._numeric_tick)
+    gripper.apply = timed(gripper.apply)
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
@@ -123,7 +151,8 @@ def _tick_us(diagram, source) -> tuple[float, float]:
     return float(np.median(samples) * 1e6), float(np.median(sources) * 1e6)
 
 
-def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
+def _fixed_tick_us(scenario, *, moving: bool = False,
+                   back_half: list[float] | None = None) -> float:
     """Median cost of one tick of the controller diagram by itself [us].
 
     A Simulator of ``build_controller(scenario)`` alone; before each tick its
@@ -131,10 +160,14 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
     counters counting) and, ``moving``, its measured state to the next sample
     of :class:`_MovingState`; only ``AdvanceTo`` over the tick is timed.  So
     nothing but the controller is measured (no source system's event, state
-    copies or output calculation).
+    copies or output calculation).  ``back_half``: a list that receives each
+    sample's time per tick in the reactive back half (:func:`_time_back_half`).
     """
     layout = load_layout(scenario)
     controller = build_controller(scenario, layout=layout)
+    spent = [0.0]
+    if back_half is not None:
+        _time_back_half(controller, spent)
     skin = PressedSkin(layout, readings=MOVING_READINGS if moving else ((0.45, 0.55),))
     motion = _MovingState(initial_robot_positions(scenario))
     simulator = Simulator(controller)
@@ -152,6 +185,7 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
         # Each AdvanceTo ends half-way between two ticks: exactly tick k runs in it.
         nonlocal k
         total = 0.0
+        spent[0] = 0.0
         for _ in range(count):
             frames_port.FixValue(context, skin.frames_at(k, (k - 1) * dt))
             if moving:
@@ -160,9 +194,13 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
             simulator.AdvanceTo((k + 0.5) * dt)
             total += time.perf_counter() - t0
             k += 1
+        if back_half is not None:
+            back_half.append(spent[0] / count)
         return total / count
 
     ticks(300)  # past the hold-back: every segment is motion input
+    if back_half is not None:
+        back_half.clear()
     return float(np.median([ticks(200) for _ in range(9)]) * 1e6)
 
 

@@ -30,7 +30,6 @@ from drake_skin.wrench_aggregator import ForceLawConfig, LinkWrenchAggregator
 
 NUMBER = 200  # ticks per sample
 TICK_GOAL_US = 300.0  # the whole back half in under 30 % of the 1 ms control period
-STAGES_GOAL_US = 30.0  # the four stages' own cost (the speed goal's share)
 
 
 def _robot() -> tuple[MultibodyPlant, object]:
@@ -163,8 +162,9 @@ def bench_reactive() -> list[Row]:
     rows.append(Row("reactive/gripper_behaviour", t_grip * 1e6, "us",
                     note="update + output, nothing new"))
     total = t_agg + t_jt + t_ctrl + t_grip
-    rows.append(Row("reactive/sum_of_stages", total * 1e6, "us", f"<= {STAGES_GOAL_US:g} us",
-                    total * 1e6 <= STAGES_GOAL_US, note="the four rows above"))
+    rows.append(Row("reactive/sum_of_stages", total * 1e6, "us",
+                    note="the four rows above (stage systems, controller.fused: false; "
+                         "the default's: pipeline/back_half_in_tick)"))
 
     # The three wired as one diagram, stepped one 1 ms tick at a time.
     builder = DiagramBuilder()

@@ -13,7 +13,9 @@ The measured q alternates by 1e-6 rad each call so no cached pose is reused
 (the Lipschitz bound of ``PairDistanceCache`` still skips the query when
 nothing can be in range: that is the point).  ``tick_*`` add the repulsion's
 periodic update (scaled to one 1 ms tick: it runs every ``query_period``) and
-the guard's.
+the guard's; ``tick_far`` is the far tick's work as the fused controller (the
+default) does it, ``tick_far_stage_systems`` the same through the stage
+diagram's two systems (their pydrake update calls included).
 The guard is timed by its periodic discrete update (``EvalUniquePeriodicDiscreteUpdate``):
 a safe command far from everything (one query), and a command into the
 platform that it must scale (bisection, about 2 (steps + 2) queries).
@@ -132,10 +134,43 @@ def bench_self_collision() -> list[Row]:
                         note=f"s = {update[1]:.3f}, {guard.queries - before} queries per tick, "
                              f"predicted d = {update[0]:.4f} m"))
     far_tick = times["update_far"] + times["pass_far"]
-    rows.append(Row("self_collision/tick_far", far_tick * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
-                    far_tick * 1e6 <= TICK_GOAL_US,
-                    note="repulsion update per tick + guard update, nothing near "
-                         "(the common case)"))
+    rows.append(Row("self_collision/tick_far_stage_systems", far_tick * 1e6, "us",
+                    note="repulsion update per tick + guard update, nothing near, as the "
+                         "stage diagram's systems (controller.fused: false)"))
+
+    # The same work as the fused controller (the default) does it: the guard's
+    # step on its state arrays (compiled; a pass needs no query) every tick and
+    # the repulsion's query every query_period, without a system's update call.
+    fused = {}
+    guard = SelfCollisionGuard(model, config, period=1e-3)
+    repel = SelfCollisionWrenches(model, config)
+    q = _q(FAR_ARM)
+    arm = np.concatenate([q[3:11], np.zeros(NUM_ARM_JOINTS)])
+    arm[1] += 0.2e-3
+    arm[NUM_ARM_JOINTS + 1] = 0.2
+    twist = np.zeros(2)
+    states = [np.concatenate([x, np.zeros(NUM_ROBOT_DOFS)]) for x in _alternating(q)]
+    command, status = guard.initial_command(states[0]), guard.initial_status()
+    held = np.array([np.inf, 0.0])
+
+    def guard_step():
+        flip[0] ^= 1
+        guard.step(arm, twist, states[flip[0]], command.copy(), status.copy())
+
+    def repel_query():
+        flip[0] ^= 1
+        return repel.query(states[flip[0]], held)
+
+    guard_step()
+    repel_query()
+    fused["guard"] = median_time(guard_step, number=NUMBER)
+    fused["repel"] = median_time(repel_query, number=NUMBER) * 1e-3 / config.query_period
+    fused_tick = fused["guard"] + fused["repel"]
+    rows.append(Row("self_collision/tick_far", fused_tick * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
+                    fused_tick * 1e6 <= TICK_GOAL_US,
+                    note=f"guard step {fused['guard'] * 1e6:.1f} us + repulsion query per "
+                         f"tick {fused['repel'] * 1e6:.1f} us, nothing near (the common "
+                         f"case), as the fused controller (the default) runs them"))
     near_tick = times["update_near"] + times["scale_near"]
     rows.append(Row("self_collision/tick_scaling", near_tick * 1e6, "us",
                     note="repulsion + guard while the guard scales a command"))

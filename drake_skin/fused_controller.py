@@ -115,7 +115,11 @@ PORT_NUMBERS = "fused.numbers"
 #: (the kernel skips the guard; the types match SelfCollisionGuard.fast_constants).
 _NO_GUARD = (np.zeros(0), np.zeros(6), np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)),
              np.zeros(0), np.zeros(0, bool), np.zeros(0), np.zeros((0, 0)), np.zeros(0),
-             np.zeros(0), np.zeros(0))
+             np.zeros(0), np.zeros(0),
+             (np.zeros((0, 4), np.int64), np.zeros((0, 27)), np.zeros((0, 18)),
+              np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)),
+              np.zeros((0, 2), np.int64)),
+             np.zeros((0, 3)), np.zeros((0, 3)))
 
 
 @kernel
@@ -123,7 +127,8 @@ def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, p
                         pressure, modes, laws, segment_link, forces, mask, link_point,
                         link_wrench, link_active, nq, ints, floats, body_node, rows, tau, x,
                         request, auto, joints, params, joint_reach, guard_params, d_ref, q_ref,
-                        levers, q_a, pair_mask, d_ref_b, q_ref_b, q_b, q_p, step) -> int:
+                        levers, q_a, pair_mask, d_ref_b, q_ref_b, q_b, q_p, step, shapes,
+                        n_ref, n_ref_b) -> int:
     """The numeric stages of one control tick in one call, the kernels the stages
     call one by one, in the same order on the same arrays: the aggregator and
     Pull latch (:func:`~drake_skin.wrench_aggregator.aggregator_tick_kernel`),
@@ -151,7 +156,8 @@ def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, p
     command, status = after[o[12]:o[13]], after[o[14]:o[15]]
     return guard_tick_fast(before[o[2]:o[3]], before[o[6]:o[7]], x, command, status, command,
                            status, joint_reach, guard_params, d_ref, q_ref, levers, q_a,
-                           pair_mask, d_ref_b, q_ref_b, q_b, q_p, step)
+                           pair_mask, d_ref_b, q_ref_b, q_b, q_p, step, shapes, n_ref,
+                           n_ref_b)
 
 
 def autonomy_stages(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant):

@@ -81,7 +81,12 @@ it holds.  Both go through a :class:`PairDistanceCache`: a per-link-pair
 Lipschitz bound (:meth:`RobotCollisionModel.link_levers`) proves most queries'
 answers from the last one, so with nothing near neither asks Drake at all
 (repulsion + guard about 10-17 µs per tick instead of about 95 µs), and near a
-collision only the pairs that could be in range are queried.  Closed loop, CPU
+collision only the pairs that could be in range are queried.  Where that bound
+runs out (the arm moving: far pairs are trusted only up to 10 cm), a compiled
+separating-axis bound on the link hulls at q (:func:`_separation_bound`, the
+links' poses by :func:`~drake_skin.jacobian_torque.forward_kinematics`) keeps
+a pair out of a query: with every arm joint swinging at 1 rad/s the moving
+control tick went from about 150 µs to 80 µs.  Closed loop, CPU
 time of a whole simulation with and without self-collision avoidance (measured
 before the cache): +12 % on ``push``, +17 % on ``self_collision``.
 """
@@ -122,6 +127,7 @@ from pydrake.systems.framework import (
 
 from drake_skin import robot_model
 from drake_skin.errors import ConfigError
+from drake_skin.jacobian_torque import forward_kinematics, kinematic_tree
 from drake_skin.jit import kernel
 from drake_skin.signals import (
     ARM_JOINTS,
@@ -334,19 +340,108 @@ def pair_approach_bound(levers: np.ndarray, q_ref: np.ndarray, q: np.ndarray) ->
 
 
 @kernel
-def _pairs_possibly_within(d_ref, q_ref, levers, q, limit, out):
+def _pairs_possibly_within(d_ref, q_ref, levers, q, limit, out, shapes, n_ref):
     """:func:`pair_approach_bound` as a mask: ``out[p]`` when ``d_ref[p] - bound[p]``
     (less Drake's relative error on ``d_ref``) is not above ``limit`` (NaN counts
-    as within).  Returns the count."""
+    as within) and neither is the pair's :func:`_separation_bound` at ``q`` (with
+    ``shapes``, :attr:`RobotCollisionModel.pair_shapes`, not empty; ``n_ref`` the
+    pairs' last normals).  A separation bound that clears the pair becomes its
+    reference (``d_ref``, ``q_ref``: a lower bound at q, as a query's distance is).
+    Returns the count."""
+    ints, floats, pose, link_node, vertices, start, centroid, pair_links = shapes
     count = 0
+    posed = False
     for p in range(d_ref.shape[0]):
         b = d_ref[p] - DISTANCE_RELATIVE_TOLERANCE * abs(d_ref[p])
         for j in range(q.shape[0]):
             b -= levers[p, j] * abs(q[j] - q_ref[p, j])
         hit = not (b > limit)
+        if hit and link_node.shape[0] > 0:
+            if not posed:  # the links' poses at q, once a call
+                forward_kinematics(q, ints, floats, pose)
+                posed = True
+            bound = _separation_bound(pose, link_node, vertices, start, centroid,
+                                      pair_links[p, 0], pair_links[p, 1], n_ref[p])
+            if bound > limit:
+                hit = False
+                d_ref[p] = bound
+                q_ref[p] = q
         out[p] = hit
         count += hit
     return count
+
+
+@kernel
+def _projection_range(row, n0, n1, n2, vertices, begin, end):
+    """``(min, max)`` of ``n . p_W`` over the vertices ``[begin, end)`` (body frame)
+    of the body at pose ``row`` (:func:`forward_kinematics`'s layout)."""
+    # n . (R p + t) = (R^T n) . p + n . t
+    m0 = row[0] * n0 + row[3] * n1 + row[6] * n2
+    m1 = row[1] * n0 + row[4] * n1 + row[7] * n2
+    m2 = row[2] * n0 + row[5] * n1 + row[8] * n2
+    offset = row[9] * n0 + row[10] * n1 + row[11] * n2
+    lo, hi = math.inf, -math.inf
+    for k in range(begin, end):
+        v = m0 * vertices[k, 0] + m1 * vertices[k, 1] + m2 * vertices[k, 2]
+        lo = min(lo, v)
+        hi = max(hi, v)
+    return lo + offset, hi + offset
+
+
+@kernel
+def _gap_along(pose, link_node, vertices, start, a, b, n0, n1, n2):
+    """The gap between the hulls of links a and b along the world direction n
+    (unit; either sign): a lower bound of their distance (separating axis)."""
+    lo_a, hi_a = _projection_range(pose[link_node[a]], n0, n1, n2, vertices, start[a],
+                                   start[a + 1])
+    lo_b, hi_b = _projection_range(pose[link_node[b]], n0, n1, n2, vertices, start[b],
+                                   start[b + 1])
+    return max(lo_a - hi_b, lo_b - hi_a)
+
+
+@kernel
+def _separation_bound(pose, link_node, vertices, start, centroid, a, b, normal_a):
+    """A lower bound [m] of the distance between the hulls of links a and b (every
+    geometry of a link lies in its hull) at the poses ``pose``: the larger gap of
+    their vertices along two directions, the line between their centroids and
+    ``normal_a`` (the pair's last closest-point normal, in a's frame; NaN: none).
+    Any direction gives a bound; these two are tight for far and for near pairs."""
+    ra, rb = pose[link_node[a]], pose[link_node[b]]
+    ca, cb = centroid[a], centroid[b]
+    c0 = (ra[9] + ra[0] * ca[0] + ra[1] * ca[1] + ra[2] * ca[2]) - (
+        rb[9] + rb[0] * cb[0] + rb[1] * cb[1] + rb[2] * cb[2])
+    c1 = (ra[10] + ra[3] * ca[0] + ra[4] * ca[1] + ra[5] * ca[2]) - (
+        rb[10] + rb[3] * cb[0] + rb[4] * cb[1] + rb[5] * cb[2])
+    c2 = (ra[11] + ra[6] * ca[0] + ra[7] * ca[1] + ra[8] * ca[2]) - (
+        rb[11] + rb[6] * cb[0] + rb[7] * cb[1] + rb[8] * cb[2])
+    norm = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    best = -math.inf
+    if norm > 1e-9:
+        best = _gap_along(pose, link_node, vertices, start, a, b, c0 / norm, c1 / norm,
+                          c2 / norm)
+    if math.isfinite(normal_a[0]):  # R_WA n_A
+        n0 = ra[0] * normal_a[0] + ra[1] * normal_a[1] + ra[2] * normal_a[2]
+        n1 = ra[3] * normal_a[0] + ra[4] * normal_a[1] + ra[5] * normal_a[2]
+        n2 = ra[6] * normal_a[0] + ra[7] * normal_a[1] + ra[8] * normal_a[2]
+        best = max(best, _gap_along(pose, link_node, vertices, start, a, b, n0, n1, n2))
+    return best
+
+
+@kernel
+def _store_normals(q, shapes, pairs, normals, n_ref):
+    """``n_ref[pairs[i]]`` = ``normals[i]`` (world, unit) in the frame of the pair's
+    first link at q (NaN when not finite or not unit)."""
+    ints, floats, pose, link_node, vertices, start, centroid, pair_links = shapes
+    if link_node.shape[0] == 0:
+        return
+    forward_kinematics(q, ints, floats, pose)
+    for i in range(pairs.shape[0]):
+        p = pairs[i]
+        n = normals[i]
+        r = pose[link_node[pair_links[p, 0]]]
+        ok = abs(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] - 1.0) <= 1e-6  # NaN: not ok
+        for j in range(3):  # R_WA^T n_W
+            n_ref[p, j] = (r[j] * n[0] + r[3 + j] * n[1] + r[6 + j] * n[2]) if ok else math.nan
 
 
 @kernel
@@ -518,6 +613,9 @@ class RobotCollisionModel:
         self.joint_reach = self._joint_reach()
         self._vertices_of_link = self._link_vertices(by_link, inspector)
         self._init_pairs()
+        #: the compiled separation bound's model arrays (:func:`_separation_bound`):
+        #: ``(ints, floats, pose, link_node, vertices, start, centroid, pair_links)``
+        self.pair_shapes = self._pair_shapes()
 
     def _joint_reach(self) -> np.ndarray:
         """(8,) for each arm joint, the radius [m] around its origin that holds every
@@ -572,6 +670,42 @@ class RobotCollisionModel:
                 self.pair_levers[k, j] = levers[a, j]
             for j in only_b:
                 self.pair_levers[k, j] = levers[b, j]
+
+    def _pair_shapes(self) -> tuple:
+        """The links' kinematic tree (:func:`~drake_skin.jacobian_torque.kinematic_tree`)
+        with a pose work array, each link's node, hull vertices (body frame, link k's
+        rows ``start[k]:start[k + 1]``) and centroid, and each pair's two links.
+        The tree arrays are empty (no separation bound) when a joint on the way is
+        not one the compiled kinematics knows."""
+        tree = kinematic_tree(self.plant, self.instance, self.body_names)
+        vertices = self._vertices_of_link
+        start = np.concatenate([[0], np.cumsum([len(v) for v in vertices])]).astype(np.int64)
+        centroid = np.array([v.mean(axis=0) for v in vertices], float).reshape(-1, 3)
+        if tree is None:
+            ints, floats, node = np.zeros((0, 4), np.int64), np.zeros((0, 27)), \
+                np.zeros(0, np.int64)
+        else:
+            ints, floats, node = tree.ints, tree.floats, tree.body_node
+        return (ints, floats, np.zeros((len(ints), 18)), node,
+                np.ascontiguousarray(np.vstack(vertices), dtype=float), start, centroid,
+                np.ascontiguousarray(self.pair_links, dtype=np.int64))
+
+    def separation_bounds(self, q: np.ndarray, normals: np.ndarray | None = None
+                          ) -> np.ndarray:
+        """(P,) the compiled lower bound of every considered pair's distance at the
+        robot's positions q (:func:`_separation_bound`; ``normals`` (P, 3) each
+        pair's normal in its first link's frame, as :attr:`PairDistanceCache.n_ref`,
+        None: the centroid line alone); -inf without the compiled kinematics."""
+        ints, floats, pose, node, vertices, start, centroid, pair_links = self.pair_shapes
+        out = np.full(len(pair_links), -math.inf)
+        if len(node):
+            forward_kinematics(np.asarray(q, dtype=float), ints, floats, pose)
+            if normals is None:
+                normals = np.full((len(pair_links), 3), math.nan)
+            for k, (a, b) in enumerate(pair_links):
+                out[k] = _separation_bound(pose, node, vertices, start, centroid, a, b,
+                                           np.ascontiguousarray(normals[k], dtype=float))
+        return out
 
     def _joint_paths(self) -> list[set[int]]:
         """Per link, the positions (indices into q) of the joints between the world and it."""
@@ -709,10 +843,12 @@ class PairDistanceCache:
     For every considered geometry pair it keeps a lower bound of its distance
     (``d_ref``, exact from its last query) and the positions it held then
     (``q_ref``).  A query for the pairs within ``max_distance`` at ``q`` asks
-    Drake only about the pairs that :func:`pair_approach_bound` cannot keep
-    beyond ``max_distance + BOUND_TOLERANCE``: none (no Drake call at all: the
-    answer is "nothing in range"), a few (one ``ComputeSignedDistancePairClosestPoints``
-    each), or many (one pairwise query to ``max(max_distance, reference_range)``,
+    Drake only about the pairs that neither :func:`pair_approach_bound` nor the
+    separation bound at q (:func:`_separation_bound`, along the pair's last
+    normal ``n_ref`` and its centroid line; it then becomes the pair's
+    reference) can keep beyond ``max_distance + BOUND_TOLERANCE``: none (no
+    Drake call at all: the answer is "nothing in range"), a few (one
+    ``ComputeSignedDistancePairClosestPoints`` each), or many (one pairwise query to ``max(max_distance, reference_range)``,
     refreshing every pair's bound).  The answers are those of a pairwise query
     with ``max_distance``: the same pairs, the same numbers.
 
@@ -732,6 +868,10 @@ class PairDistanceCache:
         self.q_ref = np.zeros((n, model.num_positions))
         self._levers = np.ascontiguousarray(model.pair_levers, dtype=float)
         self._mask = np.zeros(n, dtype=np.bool_)
+        #: (P, 3) each pair's last closest-point normal in its first link's frame
+        #: (NaN: none yet), a direction of the separation bound
+        self.n_ref = np.full((n, 3), math.nan)
+        self._shapes = model.pair_shapes
         self._q_set = np.full(model.num_positions, math.nan)
         self._query_object = None
         # The subsystem contexts and the port, looked up once (as model._query does).
@@ -761,8 +901,10 @@ class PairDistanceCache:
         """False when the bound proves no pair within ``max_distance`` at ``q``."""
         if not self.enabled:
             return True
-        return _pairs_possibly_within(self.d_ref, self.q_ref, self._levers, q,
-                                      max_distance + BOUND_TOLERANCE, self._mask) > 0
+        return _pairs_possibly_within(self.d_ref, self.q_ref, self._levers,
+                                      np.asarray(q, dtype=float),
+                                      max_distance + BOUND_TOLERANCE, self._mask,
+                                      self._shapes, self.n_ref) > 0
 
     def pairs_within(self, q: np.ndarray, max_distance: float) -> tuple[list, object]:
         """Drake's ``SignedDistancePair`` of every geometry pair within ``max_distance``
@@ -774,7 +916,8 @@ class PairDistanceCache:
             query = self.set_positions(q)
             return query.ComputeSignedDistancePairwiseClosestPoints(max_distance), query
         count = _pairs_possibly_within(self.d_ref, self.q_ref, self._levers, q,
-                                       max_distance + BOUND_TOLERANCE, self._mask)
+                                       max_distance + BOUND_TOLERANCE, self._mask,
+                                       self._shapes, self.n_ref)
         if count == 0:
             self.skipped += 1
             return [], None
@@ -785,23 +928,32 @@ class PairDistanceCache:
             pairs, d_ref, q_ref, reference_range = self._pairs, self.d_ref, self.q_ref, \
                 self.reference_range
             pair_distance = query.ComputeSignedDistancePairClosestPoints
-            for k in np.flatnonzero(self._mask).tolist():
+            queried = np.flatnonzero(self._mask)
+            normals = np.empty((len(queried), 3))
+            for i, k in enumerate(queried.tolist()):
                 r = pair_distance(*pairs[k])
                 distance = r.distance
                 # Trusted only up to the reference range (far, near-degenerate
                 # pairs can come out several cm too large).
                 d_ref[k] = min(distance, reference_range)
                 q_ref[k] = q
+                normals[i] = r.nhat_BA_W
                 if distance <= max_distance:
                     found.append(r)
+            _store_normals(q, self._shapes, queried, normals, self.n_ref)
             return found, query
         reach = max(max_distance, self.reference_range)
         everything = query.ComputeSignedDistancePairwiseClosestPoints(reach)
         self.d_ref[:] = reach  # not reported: farther than the range
         self.q_ref[:] = q
         pair_of = self._pair_of
-        for r in everything:
-            self.d_ref[pair_of[(r.id_A, r.id_B)]] = r.distance
+        queried = np.empty(len(everything), np.int64)
+        normals = np.empty((len(everything), 3))
+        for i, r in enumerate(everything):
+            queried[i] = k = pair_of[(r.id_A, r.id_B)]
+            self.d_ref[k] = r.distance
+            normals[i] = r.nhat_BA_W
+        _store_normals(q, self._shapes, queried, normals, self.n_ref)
         if reach == max_distance:
             return everything, query
         return [r for r in everything if r.distance <= max_distance], query
@@ -1106,7 +1258,8 @@ _TICK_SLOW, _TICK_FAULT, _TICK_HOLD, _TICK_PASS = range(4)
 
 @kernel
 def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
-                     params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b, q_p, step):
+                     params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b, q_p, step,
+                     shapes, n_ref, n_ref_b):
     """The guard's tick (:meth:`SelfCollisionGuard._on_tick`) in the cases that need
     no distance query: a non-finite input, a hold that nothing changed, a
     command the Lipschitz bound proves safe (s = 1, nothing within the first
@@ -1166,20 +1319,20 @@ def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joi
         if slack < params[_P_DINF]:
             # (b) cannot come below d_min if (a) keeps d_set + the slack.
             if _pairs_possibly_within(d_ref, q_ref, levers, q_a, d_set + slack
-                                      + BOUND_TOLERANCE, mask) > 0:
+                                      + BOUND_TOLERANCE, mask, shapes, n_ref) > 0:
                 return _TICK_SLOW
         else:
             # A tracking error too large for the slack: (a) and (b) each checked
             # to d_set, (b) by the measured path's own bounds.
             if _pairs_possibly_within(d_ref, q_ref, levers, q_a, d_set + BOUND_TOLERANCE,
-                                      mask) > 0:
+                                      mask, shapes, n_ref) > 0:
                 return _TICK_SLOW
             for i in range(nq):
                 q_b[i] = x[i]
             for i in range(na):
                 q_b[3 + i] = x[3 + i] + gain * step[i]
             if _pairs_possibly_within(d_ref_b, q_ref_b, levers, q_b, d_set + BOUND_TOLERANCE,
-                                      mask) > 0:
+                                      mask, shapes, n_ref_b) > 0:
                 return _TICK_SLOW
         outcome = _TICK_PASS
         s, d_s, threshold = 1.0, math.inf, params[_P_DMIN]
@@ -1309,7 +1462,8 @@ class SelfCollisionGuard(LeafSystem):
         cache, measured = self._cache, self._cache_measured
         self._fast_constants = (self._joint_reach, self._params, cache.d_ref, cache.q_ref,
                                 cache._levers, self._q_a, cache._mask, measured.d_ref,
-                                measured.q_ref, self._q_b, self._q_p, self._step)
+                                measured.q_ref, self._q_b, self._q_p, self._step,
+                                model.pair_shapes, cache.n_ref, measured.n_ref)
 
         self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
                                                                    2 * NUM_ARM_JOINTS)

@@ -602,6 +602,83 @@ def test_far_from_everything_the_cache_skips_the_query(model):
     assert cache.queries == 1 and cache.skipped == 20
 
 
+def _drake_distances(model, context, q) -> np.ndarray:
+    query = model._query(context, q)
+    return np.array([query.ComputeSignedDistancePairClosestPoints(*p).distance
+                     for p in model.geometry_pairs])
+
+
+@pytest.fixture(scope="module")
+def detailed_model() -> RobotCollisionModel:
+    return RobotCollisionModel(ignored_pairs=CONFIG.ignored_pairs, link_hulls=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arm=_ARM_POSE, finger=st.floats(0.0, 0.05), base=st.floats(-3.0, 3.0),
+       direction=_STEP, size=st.sampled_from([0.0, 1e-3, 1e-2, 0.1]))
+def test_separation_bound_never_exceeds_the_distance(model, arm, finger, base, direction,
+                                                     size):
+    # With the centroid line alone, and with the normals of a query at a pose
+    # ``size`` away (the cache's situation): a lower bound of Drake's distance.
+    q0 = robot_q(arm, finger)
+    q0[2] = base
+    q1 = q0 + size * np.asarray(direction)
+    q1[11:] = np.clip(q1[11:], 0.0, 0.05)
+    cache = PairDistanceCache(model)
+    cache.min_distance(q0, math.inf)  # one pairwise query: every pair's normal
+    assert np.isfinite(cache.n_ref).all()
+    d1 = _drake_distances(model, cache.context, q1)
+    assert np.all(model.separation_bounds(q1) <= d1 + 1e-9)
+    with_normals = model.separation_bounds(q1, cache.n_ref)
+    assert np.all(with_normals <= d1 + 1e-9)
+    if size == 0.0:
+        # The normal of the very pose gives the distance itself, where Drake's
+        # distance is exact (below 5 cm; DISTANCE_RELATIVE_TOLERANCE).
+        near = (d1 > 0) & (d1 < 0.05)
+        np.testing.assert_allclose(with_normals[near], d1[near], atol=1e-6)
+
+
+def test_separation_bound_holds_for_the_detailed_geometry(detailed_model):
+    # Each geometry lies in its link's hull: the link pair's bound holds for
+    # every geometry pair of the two links.
+    rng = np.random.default_rng(3)
+    context = detailed_model.create_context()
+    for arm in (DEFAULT_ARM, ELBOW_FOLDED, OVER_PLATFORM, *rng.uniform(-1.9, 1.9, (5, 8))):
+        q = robot_q(arm)
+        assert np.all(detailed_model.separation_bounds(q)
+                      <= _drake_distances(detailed_model, context, q) + 1e-9)
+
+
+def test_separation_bound_is_tight_for_far_pairs(model):
+    context = model.create_context()
+    ratios = []
+    for arm in (DEFAULT_ARM, ELBOW_FOLDED, OVER_PLATFORM, [0.0] * 8):
+        q = robot_q(arm)
+        d = _drake_distances(model, context, q)
+        far = d > 0.1
+        ratios.extend(model.separation_bounds(q)[far] / d[far])
+    # The centroid line is nearly the separating direction for most far pairs
+    # (a few, e.g. a link over the platform's corner, get a loose bound).
+    assert np.median(ratios) > 0.95 and np.percentile(ratios, 10) > 0.8
+
+
+def test_a_swinging_arm_queries_drake_only_for_the_pairs_near_the_range(model):
+    # The arm swings 0.05 rad on every joint about the default pose (closest
+    # pair 43 mm): the Lipschitz bound alone loses the far pairs (trusted up to
+    # 10 cm) every few steps; the separation bound keeps them without a query.
+    cache = PairDistanceCache(model)
+    context = model.create_context()
+    q0 = robot_q(DEFAULT_ARM)
+    phase = np.linspace(0.0, np.pi, NUM_ARM_JOINTS)
+    for k in range(300):
+        q = q0.copy()
+        q[ARM_SLICE] += 0.05 * np.sin(0.02 * k + phase)
+        for reach in (0.021, 0.04):
+            assert cache.min_distance(q, reach) == model.min_distance(context, q, reach)
+    assert cache.queries <= 30, cache.queries
+    assert cache.skipped >= 570
+
+
 @settings(max_examples=15, deadline=None)
 @given(start=st.sampled_from([DEFAULT_ARM, [0.0, 0.6, 0.0, 1.8, 0.0, 0.6, 0.0, 0.0],
                               OVER_PLATFORM]),
