@@ -83,6 +83,7 @@ from drake_skin.self_collision import (
     SelfCollisionGuard,
     SelfCollisionWrenches,
     guard_tick_fast,
+    no_pair_shapes,
 )
 from drake_skin.signals import (
     NUM_ROBOT_DOFS,
@@ -115,11 +116,7 @@ PORT_NUMBERS = "fused.numbers"
 #: (the kernel skips the guard; the types match SelfCollisionGuard.fast_constants).
 _NO_GUARD = (np.zeros(0), np.zeros(6), np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)),
              np.zeros(0), np.zeros(0, bool), np.zeros(0), np.zeros((0, 0)), np.zeros(0),
-             np.zeros(0), np.zeros(0),
-             (np.zeros((0, 4), np.int64), np.zeros((0, 27)), np.zeros((0, 18)),
-              np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)),
-              np.zeros((0, 2), np.int64)),
-             np.zeros((0, 3)), np.zeros((0, 3)))
+             np.zeros(0), np.zeros(0), no_pair_shapes(), np.zeros((0, 3)), np.zeros((0, 3)))
 
 
 @kernel

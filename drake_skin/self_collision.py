@@ -339,6 +339,14 @@ def pair_approach_bound(levers: np.ndarray, q_ref: np.ndarray, q: np.ndarray) ->
     return (levers * np.abs(np.asarray(q, dtype=float)[None, :] - q_ref)).sum(axis=1)
 
 
+def no_pair_shapes() -> tuple:
+    """:attr:`RobotCollisionModel.pair_shapes` of no links and no pairs (no
+    separation bound; a stand-in of the right types for the kernels)."""
+    return (np.zeros((0, 4), np.int64), np.zeros((0, 27)), np.zeros((0, 18)),
+            np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)),
+            np.zeros((0, 2), np.int64))
+
+
 @kernel
 def _pairs_possibly_within(d_ref, q_ref, levers, q, limit, out, shapes, n_ref):
     """:func:`pair_approach_bound` as a mask: ``out[p]`` when ``d_ref[p] - bound[p]``
@@ -682,8 +690,7 @@ class RobotCollisionModel:
         start = np.concatenate([[0], np.cumsum([len(v) for v in vertices])]).astype(np.int64)
         centroid = np.array([v.mean(axis=0) for v in vertices], float).reshape(-1, 3)
         if tree is None:
-            ints, floats, node = np.zeros((0, 4), np.int64), np.zeros((0, 27)), \
-                np.zeros(0, np.int64)
+            ints, floats, _, node = no_pair_shapes()[:4]
         else:
             ints, floats, node = tree.ints, tree.floats, tree.body_node
         return (ints, floats, np.zeros((len(ints), 18)), node,
@@ -848,9 +855,10 @@ class PairDistanceCache:
     normal ``n_ref`` and its centroid line; it then becomes the pair's
     reference) can keep beyond ``max_distance + BOUND_TOLERANCE``: none (no
     Drake call at all: the answer is "nothing in range"), a few (one
-    ``ComputeSignedDistancePairClosestPoints`` each), or many (one pairwise query to ``max(max_distance, reference_range)``,
-    refreshing every pair's bound).  The answers are those of a pairwise query
-    with ``max_distance``: the same pairs, the same numbers.
+    ``ComputeSignedDistancePairClosestPoints`` each), or many (one pairwise
+    query to ``max(max_distance, reference_range)``, refreshing every pair's
+    bound).  The answers are those of a pairwise query with ``max_distance``:
+    the same pairs, the same numbers.
 
     The cache owns its context (positions are set only when they changed).
     """
@@ -898,7 +906,9 @@ class PairDistanceCache:
         return self._query_object
 
     def possibly_within(self, q: np.ndarray, max_distance: float) -> bool:
-        """False when the bound proves no pair within ``max_distance`` at ``q``."""
+        """False when the bounds prove no pair within ``max_distance`` at ``q`` (a
+        separation bound that clears a pair becomes its reference, as in
+        :meth:`pairs_within`)."""
         if not self.enabled:
             return True
         return _pairs_possibly_within(self.d_ref, self.q_ref, self._levers,

@@ -32,6 +32,7 @@ from drake_skin.self_collision import (
     distance_slack,
     largest_safe_scale,
     link_wrenches_from_point_forces,
+    no_pair_shapes,
     pair_approach_bound,
     pair_point_forces,
     repulsion_magnitude,
@@ -666,7 +667,10 @@ def test_a_swinging_arm_queries_drake_only_for_the_pairs_near_the_range(model):
     # The arm swings 0.05 rad on every joint about the default pose (closest
     # pair 43 mm): the Lipschitz bound alone loses the far pairs (trusted up to
     # 10 cm) every few steps; the separation bound keeps them without a query.
-    cache = PairDistanceCache(model)
+    # Without the compiled kinematics (no_pair_shapes) the cache still answers
+    # the same, with the Lipschitz bound alone.
+    cache, lipschitz_only = PairDistanceCache(model), PairDistanceCache(model)
+    lipschitz_only._shapes = no_pair_shapes()
     context = model.create_context()
     q0 = robot_q(DEFAULT_ARM)
     phase = np.linspace(0.0, np.pi, NUM_ARM_JOINTS)
@@ -674,9 +678,12 @@ def test_a_swinging_arm_queries_drake_only_for_the_pairs_near_the_range(model):
         q = q0.copy()
         q[ARM_SLICE] += 0.05 * np.sin(0.02 * k + phase)
         for reach in (0.021, 0.04):
-            assert cache.min_distance(q, reach) == model.min_distance(context, q, reach)
-    assert cache.queries <= 30, cache.queries
-    assert cache.skipped >= 570
+            expected = model.min_distance(context, q, reach)
+            assert cache.min_distance(q, reach) == expected
+            assert lipschitz_only.min_distance(q, reach) == expected
+    assert cache.queries <= 30 and cache.skipped >= 570, (cache.queries, cache.skipped)
+    assert lipschitz_only.queries > 100
+    assert not np.isfinite(lipschitz_only.n_ref).any()
 
 
 @settings(max_examples=15, deadline=None)
