@@ -317,6 +317,9 @@ def bench_closed_loop(rounds: int = 3) -> list[Row]:
               "bare": lambda: build_diagram(scenario, monitors=False).diagram,
               "full": lambda: build_diagram(scenario).diagram}
     walls = {name: [] for name in builds}
+    # Load every compiled kernel first (numba loads a cached kernel on its first
+    # call, ~0.3 s for the skin's), so that no round pays for it.
+    _wall(builds["full"](), 0.05)
     for _ in range(rounds):
         for name, build in builds.items():
             walls[name].append(_wall(build(), duration))

@@ -84,6 +84,7 @@ from drake_skin.self_collision import (
     SelfCollisionWrenches,
     guard_tick_fast,
     no_pair_shapes,
+    repulsion_idle,
 )
 from drake_skin.signals import (
     NUM_ROBOT_DOFS,
@@ -117,6 +118,9 @@ PORT_NUMBERS = "fused.numbers"
 _NO_GUARD = (np.zeros(0), np.zeros(6), np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)),
              np.zeros(0), np.zeros(0, bool), np.zeros(0), np.zeros((0, 0)), np.zeros(0),
              np.zeros(0), np.zeros(0), no_pair_shapes(), np.zeros((0, 3)), np.zeros((0, 3)))
+#: ... and of the repulsion's (SelfCollisionWrenches.idle_constants) when there is none.
+_NO_REPULSION = (np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0, bool),
+                 no_pair_shapes(), np.zeros((0, 3)), 0.0)
 
 
 @kernel
@@ -125,7 +129,8 @@ def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, p
                         link_wrench, link_active, nq, ints, floats, body_node, rows, tau, x,
                         request, auto, joints, params, joint_reach, guard_params, d_ref, q_ref,
                         levers, q_a, pair_mask, d_ref_b, q_ref_b, q_b, q_p, step, shapes,
-                        n_ref, n_ref_b) -> int:
+                        n_ref, n_ref_b, repel_due, held, pending, r_d_ref, r_q_ref, r_levers,
+                        r_mask, r_shapes, r_n_ref, r_limit) -> int:
     """The numeric stages of one control tick in one call, the kernels the stages
     call one by one, in the same order on the same arrays: the aggregator and
     Pull latch (:func:`~drake_skin.wrench_aggregator.aggregator_tick_kernel`),
@@ -137,7 +142,10 @@ def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, p
     it returns; -1 when not guarded).  The stages' variables are slices of the
     numbers ``before`` the tick and ``after`` it (written), at ``offsets``:
     [start, stop) of latch, arm, status, twist, gap, anchored, guard command,
-    guard status.
+    guard status.  ``repel_due``: the repulsion's query is due this tick;
+    ``pending[0]`` is then 0 when
+    :func:`~drake_skin.self_collision.repulsion_idle` proves that it would do
+    nothing (the ``r_*`` arrays, ``held`` its ``[d, n]``), else 1.
     """
     o = offsets
     aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
@@ -148,6 +156,10 @@ def numeric_tick_kernel(before, after, offsets, guarded, active, stale, fault, p
     controller_tick_kernel(after[o[2]:o[3]], after[o[4]:o[5]], after[o[6]:o[7]],
                            after[o[8]:o[9]], after[o[10]:o[11]], tau, x, request, True, 1.0,
                            auto, joints, params)
+    if repel_due:
+        idle = repulsion_idle(x, held, r_d_ref, r_q_ref, r_levers, r_mask, r_shapes, r_n_ref,
+                              r_limit)
+        pending[0] = 0.0 if idle else 1.0
     if not guarded:
         return -1
     command, status = after[o[12]:o[13]], after[o[14]:o[15]]
@@ -337,9 +349,12 @@ class FusedController(LeafSystem):
         jt = s.jt.one_source_constants(self._links.body_names)
         guard = (s.guard.fast_constants() if s.guard is not None and s.guard.fast_path
                  else _NO_GUARD)
+        repel = s.repel.idle_constants() if s.repel is not None else _NO_REPULSION
         self._numeric = (None if jt is None else
                          (s.aggregator.kernel_constants(), jt, s.controller.kernel_constants(),
-                          guard))
+                          guard, repel))
+        self._repel_pending = np.ones(1)  # numeric_tick_kernel's pending (see there)
+        self._nothing_held = np.array([math.inf, 0.0])  # [d, n] without a repulsion
 
         # -- events: the stages' initialization; per tick the stages with Python
         #    state (an unrestricted update), then those with numbers (discrete).
@@ -521,6 +536,7 @@ class FusedController(LeafSystem):
         s = self.stages
         k = int(round(context.get_time() / self._tick))
         x = self.state_input.Eval(context)
+        repel_due = self._repel_due(k)
         if k % self._every_control == 0:
             # The pre-update numbers and the update's (it starts as a copy of them).
             before = context.get_discrete_state(self._numbers).value()
@@ -539,12 +555,17 @@ class FusedController(LeafSystem):
                     self._handover_velocity).value()
             gripper_old = before[at["gripper"]]
             guard_fast = s.guard is not None and s.guard.fast_ready()
-            repelled = s.repel is not None and context.get_discrete_state(
-                self._repel_distance).value()[1] > 0.0
+            held = (context.get_discrete_state(self._repel_distance).value()
+                    if s.repel is not None else self._nothing_held)
+            repelled = held[1] > 0.0
             if self._numeric is not None and (s.guard is None or guard_fast) and not repelled:
-                # 5-6, 8 in one kernel (the skin's wrenches the only Jᵀ source).
+                # 5-6, 8 in one kernel (the skin's wrenches the only Jᵀ source), which
+                # also tells whether the repulsion's query (9) would do nothing.
                 self._numeric_tick(motion, modes, before, after, x, autonomy,
-                                   float(gripper_old[0]), guard_fast)
+                                   float(gripper_old[0]), guard_fast, repel_due, held)
+                if repel_due and self._repel_pending[0] == 0.0:
+                    s.repel.count_idle()
+                    repel_due = False  # 9. done: nothing to do
             else:
                 # 5. Skin link wrenches and the Pull latch's step (one kernel).
                 s.aggregator.link_wrenches(motion, modes, before[at["latch"]], links,
@@ -567,29 +588,31 @@ class FusedController(LeafSystem):
             gripper = s.gripper.apply(gripper_old, [modes_state.behaviour_value, handover])
             if gripper is not None:
                 after[at["gripper"]] = gripper
-        self._repel_step(k, context, x, discrete_state)
+        if repel_due:  # 9. The repulsion's query.
+            self._query_repulsion(context, x, discrete_state)
 
     def _numeric_tick(self, motion, modes, before: np.ndarray, after: np.ndarray,
-                      x: np.ndarray, autonomy, request: float, guard_fast: bool) -> None:
-        """Steps 5, 6 and 8 of :meth:`_on_discrete` by :func:`numeric_tick_kernel`."""
+                      x: np.ndarray, autonomy, request: float, guard_fast: bool,
+                      repel_due: bool, held: np.ndarray) -> None:
+        """Steps 5, 6 and 8 of :meth:`_on_discrete` by :func:`numeric_tick_kernel`, and
+        whether 9 would do nothing (``self._repel_pending``)."""
         (laws, segment_link, forces, mask), (nq, ints, floats, body_node, rows), \
-            (joints, params), guard = self._numeric
+            (joints, params), guard, repel = self._numeric
         links = self._links
         outcome = numeric_tick_kernel(
             before, after, self._offsets, guard_fast, motion.active, motion.stale,
             motion.fault, motion.point, motion.normal, motion.pressure, modes, laws,
             segment_link, forces, mask, links.point, links.wrench, links.active, nq, ints,
-            floats, body_node, rows, self._tau, x, request, autonomy, joints, params, *guard)
+            floats, body_node, rows, self._tau, x, request, autonomy, joints, params, *guard,
+            repel_due, held, self._repel_pending, *repel)
         if guard_fast:
             at = self._at
             self.stages.guard.after_fast(outcome, before[at["arm"]], before[at["twist"]], x,
                                          after[at["guard_command"]], after[at["guard_status"]])
 
-    def _repel_step(self, k: int, context: Context, x: np.ndarray,
-                    discrete_state: DiscreteValues) -> None:
-        """Step 9: the repulsion's query."""
-        if self._every_repel and k % self._every_repel == 0:
-            self._query_repulsion(context, x, discrete_state)
+    def _repel_due(self, k: int) -> bool:
+        """Whether the repulsion queries at tick k (step 9)."""
+        return bool(self._every_repel) and k % self._every_repel == 0
 
     # ------------------------------------------------------------------ outputs
 

@@ -1113,6 +1113,22 @@ def self_collision_wrench_numbers(pairs: LinkPairDistances, num_links: int,
 # --------------------------------------------------------------------------- systems
 
 
+@kernel
+def repulsion_idle(x, held, d_ref, q_ref, levers, mask, shapes, n_ref, limit) -> bool:
+    """Whether :meth:`SelfCollisionWrenches.query` at state ``x`` given the held
+    ``[d, n]`` would return None without a Drake call: q finite, nothing held
+    (``[inf, 0]``) and the bounds prove no pair within ``limit`` (the cache's
+    arrays, :meth:`SelfCollisionWrenches.idle_constants`; a separation bound
+    that clears a pair becomes its reference, as in the query)."""
+    nq = levers.shape[1]
+    for i in range(nq):
+        if not math.isfinite(x[i]):
+            return False
+    if held[1] != 0.0 or held[0] != math.inf:
+        return False
+    return _pairs_possibly_within(d_ref, q_ref, levers, x[:nq], limit, mask, shapes, n_ref) == 0
+
+
 class SelfCollisionWrenches(LeafSystem):
     """Repulsive link wrenches between robot links, from the measured state.
 
@@ -1213,6 +1229,18 @@ class SelfCollisionWrenches(LeafSystem):
             return (self_collision_wrench_numbers(found, self._num_links, self.config),
                     [float(found.distance.min()), len(found.distance)])
         return self._zero_numbers.copy(), [math.nan, 0]
+
+    def idle_constants(self) -> tuple:
+        """The arguments of :func:`repulsion_idle` after ``(x, held)``: the cache's
+        arrays (changed in place only) and the query's limit."""
+        c = self._cache
+        return (c.d_ref, c.q_ref, c._levers, c._mask, c._shapes, c.n_ref,
+                self.config.d_influence + BOUND_TOLERANCE)
+
+    def count_idle(self) -> None:
+        """Count an update that :func:`repulsion_idle` skipped (as the cache counts
+        the query it skips)."""
+        self._cache.skipped += 1
 
     def wrenches_from_state(self, numbers: np.ndarray) -> LinkWrenches:
         """The :class:`LinkWrenches` of the state's wrench numbers."""

@@ -35,6 +35,7 @@ from drake_skin.self_collision import (
     no_pair_shapes,
     pair_approach_bound,
     pair_point_forces,
+    repulsion_idle,
     repulsion_magnitude,
     self_collision_wrench_numbers,
     self_collision_wrenches,
@@ -743,6 +744,34 @@ def test_repulsion_does_nothing_while_the_bound_proves_nothing_near(model):
     np.testing.assert_array_equal(value.active, reference.active)
     assert value.body_names == reference.body_names
     np.testing.assert_array_equal(system.distance_output.Eval(context), [d, n])
+
+
+@settings(max_examples=40, deadline=None)
+@given(arm=_ARM_POSE, direction=_STEP, size=st.sampled_from([0.0, 1e-3, 1e-2, 0.1]),
+       held=st.sampled_from([(math.inf, 0.0), (0.03, 1.0), (math.nan, 0.0)]),
+       fault=st.booleans())
+def test_repulsion_idle_exactly_when_the_query_would_do_nothing(model, arm, direction, size,
+                                                                held, fault):
+    # Two repulsions with the same history (one query at a pose ``size`` away):
+    # the compiled check on one says "idle" exactly when the other's query
+    # returns None without asking Drake.
+    x0 = np.concatenate([robot_q(arm), np.zeros(NUM_ROBOT_DOFS)])
+    x = x0.copy()
+    x[:NUM_ROBOT_DOFS] += size * np.asarray(direction)
+    x[11:NUM_ROBOT_DOFS] = np.clip(x[11:NUM_ROBOT_DOFS], 0.0, 0.05)
+    if fault:
+        x[4] = math.nan
+    checked, queried = SelfCollisionWrenches(model, CONFIG), SelfCollisionWrenches(model, CONFIG)
+    for system in (checked, queried):
+        system.query(x0, np.array([math.inf, 0.0]))
+    held = np.array(held)
+    idle = repulsion_idle(x, held, *checked.idle_constants())
+    before = queried.queries
+    result = queried.query(x, held)
+    assert idle == (result is None and queried.queries == before)
+    if idle:  # and the same bounds kept for the next tick
+        np.testing.assert_array_equal(checked._cache.d_ref, queried._cache.d_ref)
+        np.testing.assert_array_equal(checked._cache.q_ref, queried._cache.q_ref)
 
 
 def test_repulsion_query_with_nothing_in_range_matches_calc_wrenches(model):
