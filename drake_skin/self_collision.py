@@ -1154,8 +1154,9 @@ class SelfCollisionWrenches(LeafSystem):
     feedthrough).  Non-finite q gives zero wrenches and a NaN distance.
 
     The query goes through a :class:`PairDistanceCache`: while nothing was in
-    range and the Lipschitz bound proves nothing can be now, the update does
-    nothing at all (no Drake call, no state change).
+    range and its bounds prove nothing can be now, the update does nothing at
+    all (no Drake call, no state change; :func:`repulsion_idle` is that
+    decision compiled, for the fused controller's kernel).
     """
 
     def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None):
