@@ -303,7 +303,7 @@ def _station_alone(scenario):
     return builder.Build()
 
 
-def bench_closed_loop(rounds: int = 3) -> list[Row]:
+def bench_closed_loop(rounds: int = 5) -> list[Row]:
     """Each round runs the plant alone, the plant with idle Python stand-ins for
     the loop's Python systems, the station, the loop without monitors and the
     whole diagram back to back; the rows are medians over the rounds (of the
