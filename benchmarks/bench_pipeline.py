@@ -98,23 +98,24 @@ def bench_tick_moving() -> list[Row]:
                 "behaviour, inside the moving tick (the stage systems: reactive/*)")]
 
 
+def _timed(fn, spent: list[float]):
+    """``fn`` that adds the wall time of each call to ``spent[0]``."""
+    def call(*args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            spent[0] += time.perf_counter() - t0
+    return call
+
+
 def _time_back_half(controller, spent: list[float]):
     """Wrap the fused controller's reactive back half (its numeric kernel's call
     and the gripper behaviour) so each call adds its wall time to ``spent[0]``."""
     fused = controller.GetSubsystemByName("fused_controller")
     gripper = fused.stages.gripper
-
-    def timed(fn):
-        def call(*args):
-            t0 = time.perf_counter()
-            try:
-                return fn(*args)
-            finally:
-                spent[0] += time.perf_counter() - t0
-        return call
-
-    fused._numeric_tick = timed(fused._numeric_tick)
-    gripper.apply = timed(gripper.apply)
+    fused._numeric_tick = _timed(fused._numeric_tick, spent)
+    gripper.apply = _timed(gripper.apply, spent)
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
@@ -123,17 +124,8 @@ def _tick_us(diagram, source) -> tuple[float, float]:
     The source's ``_poll`` is timed inside the very ticks it serves and taken off
     each sample (a separate measurement of it would carry other noise).
     """
-    poll = source._poll
     polled = [0.0]
-
-    def timed_poll(context, state):
-        t0 = time.perf_counter()
-        try:
-            return poll(context, state)
-        finally:
-            polled[0] += time.perf_counter() - t0
-
-    source._poll = timed_poll
+    source._poll = _timed(source._poll, polled)
     simulator = Simulator(diagram)
     simulator.Initialize()
     simulator.AdvanceTo(0.3)  # past the hold-back: every segment is motion input
