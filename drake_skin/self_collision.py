@@ -322,7 +322,10 @@ BOUND_TOLERANCE = 1e-5
 #: Drake's convex-convex distances drift with the distance itself (measured up
 #: to 0.43 mm at 5-10 cm, 3 mm at 10-30 cm, none measurable below 5 cm; far
 #: pairs of the straight arm several cm): a reference distance d counts as only
-#: ``min(d, reference_range) - DISTANCE_RELATIVE_TOLERANCE |d|``.
+#: ``min(d, reference_range) - DISTANCE_RELATIVE_TOLERANCE |d|``.  Rarely one
+#: comes out far too large (6.51 cm for 5.26 cm, upper arm / forearm): the
+#: cache caps each reference by the exact separation bound along Drake's own
+#: normal (:func:`_store_references`).
 DISTANCE_RELATIVE_TOLERANCE = 0.02
 
 
@@ -436,9 +439,14 @@ def _separation_bound(pose, link_node, vertices, start, centroid, a, b, normal_a
 
 
 @kernel
-def _store_normals(q, shapes, pairs, normals, n_ref):
-    """``n_ref[pairs[i]]`` = ``normals[i]`` (world, unit) in the frame of the pair's
-    first link at q (NaN when not finite or not unit)."""
+def _store_references(q, shapes, pairs, normals, d_ref, n_ref):
+    """After Drake's answers at q for ``pairs``: ``n_ref[pairs[i]]`` = ``normals[i]``
+    (world, unit) in the frame of the pair's first link (NaN when not finite or
+    not unit), and ``d_ref[pairs[i]]`` (Drake's distance, already stored) no
+    larger than the pair's :func:`_separation_bound` at q along that normal and
+    the centroid line.  Drake's distance of a convex pair can come out too large
+    (by 12 mm at 5 cm once, its normal then not separating the hulls by it); the
+    separation bound is exact, so the reference stays a lower bound."""
     ints, floats, pose, link_node, vertices, start, centroid, pair_links = shapes
     if link_node.shape[0] == 0:
         return
@@ -446,10 +454,14 @@ def _store_normals(q, shapes, pairs, normals, n_ref):
     for i in range(pairs.shape[0]):
         p = pairs[i]
         n = normals[i]
-        r = pose[link_node[pair_links[p, 0]]]
+        a, b = pair_links[p, 0], pair_links[p, 1]
+        r = pose[link_node[a]]
         ok = abs(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] - 1.0) <= 1e-6  # NaN: not ok
         for j in range(3):  # R_WA^T n_W
             n_ref[p, j] = (r[j] * n[0] + r[3 + j] * n[1] + r[6 + j] * n[2]) if ok else math.nan
+        bound = _separation_bound(pose, link_node, vertices, start, centroid, a, b, n_ref[p])
+        if ok and bound < d_ref[p]:
+            d_ref[p] = bound
 
 
 @kernel
@@ -848,7 +860,8 @@ class PairDistanceCache:
     a Lipschitz bound proves their answer.
 
     For every considered geometry pair it keeps a lower bound of its distance
-    (``d_ref``, exact from its last query) and the positions it held then
+    (``d_ref``: Drake's from its last query, capped by the separation bound
+    there, :func:`_store_references`) and the positions it held then
     (``q_ref``).  A query for the pairs within ``max_distance`` at ``q`` asks
     Drake only about the pairs that neither :func:`pair_approach_bound` nor the
     separation bound at q (:func:`_separation_bound`, along the pair's last
@@ -950,7 +963,7 @@ class PairDistanceCache:
                 normals[i] = r.nhat_BA_W
                 if distance <= max_distance:
                     found.append(r)
-            _store_normals(q, self._shapes, queried, normals, self.n_ref)
+            _store_references(q, self._shapes, queried, normals, self.d_ref, self.n_ref)
             return found, query
         reach = max(max_distance, self.reference_range)
         everything = query.ComputeSignedDistancePairwiseClosestPoints(reach)
@@ -963,7 +976,7 @@ class PairDistanceCache:
             queried[i] = k = pair_of[(r.id_A, r.id_B)]
             self.d_ref[k] = r.distance
             normals[i] = r.nhat_BA_W
-        _store_normals(q, self._shapes, queried, normals, self.n_ref)
+        _store_references(q, self._shapes, queried, normals, self.d_ref, self.n_ref)
         if reach == max_distance:
             return everything, query
         return [r for r in everything if r.distance <= max_distance], query

@@ -640,6 +640,26 @@ def test_separation_bound_never_exceeds_the_distance(model, arm, finger, base, d
         np.testing.assert_allclose(with_normals[near], d1[near], atol=1e-6)
 
 
+def test_a_too_large_drake_distance_does_not_become_the_reference(model):
+    # At this pose Drake's hull distance of the upper arm / forearm pair comes
+    # out 12.5 mm too large (6.51 cm; 5.26 cm at 0.1 mrad from it, where the
+    # detailed geometry agrees); the cache keeps the exact separation bound
+    # along Drake's own normal instead, a true lower bound.
+    q0 = robot_q([0.75, 0.0, 0.0, 0.9284065338694827, 1.40625, 0.0, 0.0, 0.0], 0.0)
+    q1 = q0.copy()
+    q1[7] += 1e-4  # arm_joint5
+    k = next(k for k, (a, b) in enumerate(model.pair_links)
+             if {model.body_names[a], model.body_names[b]} == {"arm_link3", "arm_link5"})
+    context = model.create_context()
+    d0, d1 = _drake_distances(model, context, q0)[k], _drake_distances(model, context, q1)[k]
+    if d1 <= d0 + 0.01:
+        pytest.skip("this Drake gets the distance at this pose right")
+    cache = PairDistanceCache(model)
+    assert cache.min_distance(q1, math.inf) <= d1  # the answer is Drake's own
+    # The pair moved by at most its lever x 0.1 mrad from where it was d0 away.
+    assert cache.d_ref[k] <= d0 + model.pair_levers[k] @ np.abs(q1 - q0)
+
+
 def test_separation_bound_holds_for_the_detailed_geometry(detailed_model):
     # Each geometry lies in its link's hull: the link pair's bound holds for
     # every geometry pair of the two links.
