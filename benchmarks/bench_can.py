@@ -4,12 +4,13 @@
   (1 % of them bad, of every kind) and on one tick's 45 frames, against
   cantools' per-frame ``decode_message`` as a reference;
 - encode: cantools (per frame) and the numpy ``encode_batch`` (45 frames);
-- mapper: ``SegmentMapper.update`` with all 45 segments pressed (one frame each,
-  the bundled layout), with no frames, and one tick of the LeafSystem in a
+- mapper: ``SegmentMapper.ingest`` with all 45 segments pressed (one frame each,
+  the bundled layout), with no frames, and one tick of its ``StageSystem`` in a
   Simulator (source + mapper: Drake's event and copy overhead included);
-- mapper tick work: the LeafSystem's own per-tick work (its ``_on_tick`` and the
-  ``skin.contacts`` output calc, in a Drake context) with all 45 segments pressed
-  and every reading moving every tick, minus the harness that feeds it;
+- mapper tick work: the system's own per-tick work (its unrestricted update,
+  ``SegmentMapper.update`` through the stage adapter, and the ``skin.contacts``
+  output calc, in a Drake context) with all 45 segments pressed and every
+  reading moving every tick, minus the harness that feeds it;
 - bus load with all 45 segments pressed at the default rate, 1 Mbit/s.
 """
 
@@ -23,6 +24,7 @@ from pydrake.systems.framework import DiagramBuilder
 from benchmarks.runner import Row, median_time
 from drake_skin.bus.sources import FrameSource
 from drake_skin.controller.segment_mapper import SegmentMapper
+from drake_skin.controller.stage import StageSystem
 from drake_skin.skin.frames import DEFAULT_CAN_IDS, FaultKind, FrameList, SkinFrameCodec
 from drake_skin.skin.protocol import TransmitConfig, worst_case_bus_load
 
@@ -116,16 +118,16 @@ def bench_mapper() -> list[Row]:
     up = layout.tare + 2.0 / layout.k_press + 0.5  # well above the contact threshold
     by_counter = [codec.encode_batch(ids, u[:, 0], u[:, 1], np.minimum(up, 5.0), c, 0, 0.0)
                   for c in range(16)]
-    state = mapper.update(mapper.initial_state(), by_counter[0], 0.001)
+    state = mapper.ingest(mapper.initial_state(), by_counter[0], 0.001)
     assert state.contacts.active.all(), "benchmark readings must press every segment"
-    t_active = median_time(lambda: mapper.update(state, by_counter[1], 0.002), repeats=9,
+    t_active = median_time(lambda: mapper.ingest(state, by_counter[1], 0.002), repeats=9,
                            number=50)
-    t_idle = median_time(lambda: mapper.update(state, [], 0.002), repeats=9, number=200)
+    t_idle = median_time(lambda: mapper.ingest(state, [], 0.002), repeats=9, number=200)
 
     builder = DiagramBuilder()
     source = builder.AddSystem(_EveryTick(by_counter))
-    sys_mapper = builder.AddSystem(SegmentMapper(layout))
-    builder.Connect(source.frames_output, sys_mapper.frames_input)
+    sys_mapper = builder.AddSystem(StageSystem(SegmentMapper(layout)))
+    builder.Connect(source.frames_output, sys_mapper.GetInputPort("skin.frames"))
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(0.0105)
     ticks = 200
@@ -135,7 +137,7 @@ def bench_mapper() -> list[Row]:
 
     t_sim = median_time(advance, repeats=5) / ticks
     ctx = sys_mapper.GetMyContextFromRoot(simulator.get_context())
-    assert sys_mapper.contacts_output.Eval(ctx).active.all()
+    assert sys_mapper.GetOutputPort("skin.contacts").Eval(ctx).active.all()
     goal_us = 1000.0
     return [
         Row("mapper/update_45_active", t_active * 1e6, "us", f"< {goal_us:.0f} us",
@@ -163,16 +165,16 @@ def _moving_frames(layout, codec) -> list[FrameList]:
 
 
 def bench_mapper_tick_work() -> list[Row]:
-    """The mapper's own per-tick work in a Drake context: ``_on_tick`` + contacts output."""
+    """The mapper's own per-tick work in a Drake context: the update + contacts output."""
     layout = _layout()
-    mapper = SegmentMapper(layout)
-    ticks = _moving_frames(layout, mapper.codec)
+    mapper = StageSystem(SegmentMapper(layout))
+    ticks = _moving_frames(layout, mapper.stage.codec)
     context = mapper.CreateDefaultContext()
-    fixed = mapper.frames_input.FixValue(context, ticks[0])
+    fixed = mapper.GetInputPort("skin.frames").FixValue(context, ticks[0])
     scratch = context.Clone().get_mutable_state()
     state_value = scratch.get_mutable_abstract_state(0)
-    context_value = context.get_mutable_abstract_state(0)
-    output = mapper.contacts_output.Allocate()
+    contacts_output = mapper.GetOutputPort("skin.contacts")
+    output = [None]
     clock = [0]
 
     def feed():
@@ -183,23 +185,24 @@ def bench_mapper_tick_work() -> list[Row]:
 
     def tick():
         feed()
-        mapper._on_tick(context, scratch)
-        context_value.set_value(state_value.get_value())
-        mapper._calc_contacts(context, output)
+        mapper._on_unrestricted(context, scratch)  # the periodic update's callback
+        # (Getting the state mutably marks the output out of date: Eval computes it.)
+        context.get_mutable_abstract_state(0).set_value(state_value.get_value())
+        output[0] = contacts_output.Eval(context)
 
     def harness():
         feed()
-        context_value.set_value(state_value.get_value())
+        context.get_mutable_abstract_state(0).set_value(state_value.get_value())
 
     for _ in range(20):
         tick()
-    assert output.get_value().active.all(), "benchmark readings must press every segment"
+    assert output[0].active.all(), "benchmark readings must press every segment"
     t_tick = median_time(tick, repeats=15, number=200)
     t_harness = median_time(harness, repeats=15, number=200)
     work_us = (t_tick - t_harness) * 1e6
     goal_us = 15.0
     return [Row("mapper/tick_work_45_moving", work_us, "us", f"<= {goal_us:g} us",
-                work_us <= goal_us, f"_on_tick + skin.contacts calc, readings moving; minus "
+                work_us <= goal_us, f"update + skin.contacts calc, readings moving; minus "
                 f"the harness's {t_harness * 1e6:.1f} us (set time, input, state)")]
 
 

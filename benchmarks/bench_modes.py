@@ -37,9 +37,23 @@ from drake_skin.controller.autonomy.environment_model import (
 from drake_skin.controller.autonomy.handover import HandoverBehaviour
 from drake_skin.controller.autonomy.system import AutonomousMotion
 from drake_skin.controller.modes import ModeEvent, ModeManager
+from drake_skin.controller.stage import StageSystem
 from drake_skin.run.builder import make_controller_plant
 from drake_skin.scenario import load_layout, load_scenario
-from drake_skin.signals import NUM_ROBOT_DOFS, SkinContacts
+from drake_skin.signals import (
+    NUM_ROBOT_DOFS,
+    PORT_AUTONOMY_VELOCITY,
+    PORT_BEHAVIOUR_COMMAND,
+    PORT_HANDOVER_VELOCITY,
+    PORT_MODES_MOTION,
+    PORT_MODES_PHASE,
+    PORT_MOTION_CONTACTS,
+    PORT_RECORDED_CONTACTS,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    SkinContacts,
+)
 from drake_skin.station.build import initial_robot_positions
 
 GOAL_US = 15.0  # all of them together, 45 pressed
@@ -86,33 +100,38 @@ def _diagram(scenario, *, systems: bool = True, records: tuple = ()):
         builder.ExportOutput(state.get_output_port(), "robot.state_measured")
     else:
         config = scenario.autonomy
-        modes = found["modes"] = builder.AddSystem(ModeManager(layout, scenario.modes))
-        builder.Connect(source.contacts_output, modes.contacts_input)
-        auto = found["autonomy"] = builder.AddSystem(AutonomousMotion(
+        contacts = source.contacts_output
+        x = state.get_output_port()
+        modes = found["modes"] = builder.AddSystem(StageSystem(ModeManager(layout,
+                                                                           scenario.modes)))
+        builder.Connect(contacts, modes.GetInputPort(PORT_SKIN_CONTACTS))
+        auto = found["autonomy"] = builder.AddSystem(StageSystem(AutonomousMotion(
             make_controller_plant(scenario), layout, config,
-            pulse_max=scenario.modes.alphabet.pulse[1]))
-        builder.Connect(modes.motion_output, auto.motion_input)
-        builder.Connect(modes.phase_output, auto.phase_input)
-        builder.Connect(source.contacts_output, auto.contacts_input)
-        builder.Connect(modes.modes_output, auto.modes_input)
-        builder.Connect(state.get_output_port(), auto.state_input)
+            pulse_max=scenario.modes.alphabet.pulse[1])))
+        for port in (PORT_MODES_MOTION, PORT_MODES_PHASE, PORT_SKIN_MODES):
+            builder.Connect(modes.GetOutputPort(port), auto.GetInputPort(port))
+        builder.Connect(contacts, auto.GetInputPort(PORT_SKIN_CONTACTS))
+        builder.Connect(x, auto.GetInputPort(PORT_ROBOT_STATE))
         if config.handover.enabled:
-            handover = found["handover"] = builder.AddSystem(
-                HandoverBehaviour(config.handover, layout, period=config.period))
-            builder.Connect(source.contacts_output, handover.contacts_input)
-            builder.Connect(modes.behaviour_output, handover.behaviour_input)
-            builder.Connect(state.get_output_port(), handover.state_input)
-            builder.ExportOutput(handover.velocity_output, "handover.velocity")
-        environment = found["environment"] = builder.AddSystem(
-            EnvironmentModelSystem(config.environment))
+            handover = found["handover"] = builder.AddSystem(StageSystem(
+                HandoverBehaviour(config.handover, layout, period=config.period)))
+            builder.Connect(contacts, handover.GetInputPort(PORT_SKIN_CONTACTS))
+            builder.Connect(modes.GetOutputPort(PORT_BEHAVIOUR_COMMAND),
+                            handover.GetInputPort(PORT_BEHAVIOUR_COMMAND))
+            builder.Connect(x, handover.GetInputPort(PORT_ROBOT_STATE))
+            builder.ExportOutput(handover.GetOutputPort(PORT_HANDOVER_VELOCITY),
+                                 PORT_HANDOVER_VELOCITY)
+        environment = found["environment"] = builder.AddSystem(StageSystem(
+            EnvironmentModelSystem(config.environment)))
+        records_input = environment.GetInputPort(PORT_RECORDED_CONTACTS)
         if records:
             recorded = builder.AddSystem(_Records(records))
-            builder.Connect(recorded.get_output_port(), environment.contacts_input)
+            builder.Connect(recorded.get_output_port(), records_input)
         else:
-            builder.Connect(auto.recorded_contacts_output, environment.contacts_input)
-        builder.ExportOutput(auto.velocity_output, "autonomy.velocity")
-        builder.ExportOutput(modes.motion_contacts_output, "skin.motion_contacts")
-        builder.ExportOutput(modes.modes_output, "skin.modes")
+            builder.Connect(auto.GetOutputPort(PORT_RECORDED_CONTACTS), records_input)
+        builder.ExportOutput(auto.GetOutputPort(PORT_AUTONOMY_VELOCITY), PORT_AUTONOMY_VELOCITY)
+        builder.ExportOutput(modes.GetOutputPort(PORT_MOTION_CONTACTS), PORT_MOTION_CONTACTS)
+        builder.ExportOutput(modes.GetOutputPort(PORT_SKIN_MODES), PORT_SKIN_MODES)
     return builder.Build(), found
 
 
@@ -153,8 +172,8 @@ def _fill_logs(found, n_vertices: int):
 
     def prepare(context):
         modes = found["modes"]
-        state = modes.mode_state(modes.GetMyContextFromRoot(context))
-        limit = modes.config.max_events
+        state = modes.state_of(context)["mode_state"]
+        limit = modes.stage.config.max_events
         state.events = tuple(ModeEvent(0.0, "symbol", (1,), "filler")
                              for _ in range(limit - 1))
     return prepare

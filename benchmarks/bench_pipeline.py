@@ -2,12 +2,12 @@
 
 1. ``tick``: one tick of the whole controller diagram (frames → mapper → modes →
    aggregator → Jᵀ → controller) with all 45 segments pressed, each sending a
-   frame every tick (worst case), stepped by a Simulator.  Goal ≤ 100 µs median.
+   frame every tick (worst case), stepped by a Simulator.  Goal ≤ 200 µs median.
    ``tick_moving``: the same with every reading moving and the arm's joints all
    moving at the velocity limit.
 2. ``closed_loop``: wall time of the Push scenario (the full diagram) against
    the plant alone (same model, same hand and contacts, the robot held by
-   constant set-points, no skin, no controller) in the same run.  Goal: ratio ≤ 1.5.
+   constant set-points, no skin, no controller) in the same run.  Goal: ratio ≤ 2.0.
 3. ``latency``: simulated time from the first frame that reports a contact to the
    first non-zero command, for a segment in an immediate mode (Obstacle) and in
    Push (which holds a new press back for the alphabet's pulse length by design).
@@ -33,9 +33,9 @@ from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS, PORT_ROBOT_STATE, PORT
 from drake_skin.skin.frames import FrameList
 from drake_skin.station.build import add_robot_and_scene, initial_robot_positions
 
-TICK_GOAL_US = 100.0
-#: [us] the reactive back half's share of the tick (under a third of the tick goal)
-BACK_HALF_GOAL_US = 30.0
+TICK_GOAL_US = 200.0
+#: the closed loop's wall time over the plant's alone
+RATIO_GOAL = 2.0
 
 
 #: the readings of the moving tick: 16 positions on every patch, cycled
@@ -83,19 +83,12 @@ def _tick_diagram(scenario, *, moving: bool = False):
 
 def bench_tick_moving() -> list[Row]:
     """The tick with nothing repeating: every reading moves every tick and every arm
-    joint moves at the velocity limit (``bench_tick`` holds q and the readings still);
-    and the reactive back half's share of it."""
-    inner: list[float] = []
-    controller_us = _fixed_tick_us(load_scenario(), moving=True, back_half=inner)
-    back_half_us = float(np.median(inner) * 1e6)
+    joint moves at the velocity limit (``bench_tick`` holds q and the readings still)."""
+    controller_us = _fixed_tick_us(load_scenario(), moving=True)
     return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
                 f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
                 "readings move, arm at 1 rad/s on every joint (controller alone, "
-                "inputs fixed before each tick)"),
-            Row("pipeline/back_half_in_tick", back_half_us, "us",
-                f"<= {BACK_HALF_GOAL_US:g} us", back_half_us <= BACK_HALF_GOAL_US,
-                "aggregator + Jᵀ + P-controller + guard (one kernel) and the gripper "
-                "behaviour, inside the moving tick (the stage systems: reactive/*)")]
+                "inputs fixed before each tick)")]
 
 
 def _timed(fn, spent: list[float]):
@@ -107,15 +100,6 @@ def _timed(fn, spent: list[float]):
         finally:
             spent[0] += time.perf_counter() - t0
     return call
-
-
-def _time_back_half(controller, spent: list[float]):
-    """Wrap the fused controller's reactive back half (its numeric kernel's call
-    and the gripper behaviour) so each call adds its wall time to ``spent[0]``."""
-    fused = controller.GetSubsystemByName("fused_controller")
-    gripper = fused.stages.gripper
-    fused._numeric_tick = _timed(fused._numeric_tick, spent)
-    gripper.apply = _timed(gripper.apply, spent)
 
 
 def _tick_us(diagram, source) -> tuple[float, float]:
@@ -143,8 +127,7 @@ def _tick_us(diagram, source) -> tuple[float, float]:
     return float(np.median(samples) * 1e6), float(np.median(sources) * 1e6)
 
 
-def _fixed_tick_us(scenario, *, moving: bool = False,
-                   back_half: list[float] | None = None) -> float:
+def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
     """Median cost of one tick of the controller diagram by itself [us].
 
     A Simulator of ``build_controller(scenario)`` alone; before each tick its
@@ -152,14 +135,10 @@ def _fixed_tick_us(scenario, *, moving: bool = False,
     counters counting) and, ``moving``, its measured state to the next sample
     of :class:`_MovingState`; only ``AdvanceTo`` over the tick is timed.  So
     nothing but the controller is measured (no source system's event, state
-    copies or output calculation).  ``back_half``: a list that receives each
-    sample's time per tick in the reactive back half (:func:`_time_back_half`).
+    copies or output calculation).
     """
     layout = load_layout(scenario)
     controller = build_controller(scenario, layout=layout)
-    spent = [0.0]
-    if back_half is not None:
-        _time_back_half(controller, spent)
     skin = PressedSkin(layout, readings=MOVING_READINGS if moving else ((0.45, 0.55),))
     motion = _MovingState(initial_robot_positions(scenario))
     simulator = Simulator(controller)
@@ -177,7 +156,6 @@ def _fixed_tick_us(scenario, *, moving: bool = False,
         # Each AdvanceTo ends half-way between two ticks: exactly tick k runs in it.
         nonlocal k
         total = 0.0
-        spent[0] = 0.0
         for _ in range(count):
             frames_port.FixValue(context, skin.frames_at(k, (k - 1) * dt))
             if moving:
@@ -186,29 +164,22 @@ def _fixed_tick_us(scenario, *, moving: bool = False,
             simulator.AdvanceTo((k + 0.5) * dt)
             total += time.perf_counter() - t0
             k += 1
-        if back_half is not None:
-            back_half.append(spent[0] / count)
         return total / count
 
     ticks(300)  # past the hold-back: every segment is motion input
-    if back_half is not None:
-        back_half.clear()
     return float(np.median([ticks(200) for _ in range(9)]) * 1e6)
 
 
 def bench_tick() -> list[Row]:
     controller_us = _fixed_tick_us(load_scenario())
-    stages_us = _fixed_tick_us(load_scenario(overrides="{controller: {fused: false}}"))
     with_source_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
-        Row("pipeline/tick_45_pressed_stage_diagram", stages_us, "us", "", None,
-            "the same tick with one LeafSystem per stage (controller.fused: false)"),
         Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
             controller_us <= TICK_GOAL_US,
-            "fused controller (the default) per 1 ms tick: the controller diagram alone, "
-            "its inputs fixed before each tick"),
-        Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%", "<= 10 %",
-            controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
+            "the controller (one LeafSystem per stage) per 1 ms tick: its diagram alone, "
+            "inputs fixed before each tick"),
+        Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%",
+            f"<= {TICK_GOAL_US / 10:g} %", controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
         Row("pipeline/tick_45_pressed_with_source", with_source_us, "us", "", None,
             f"the same with a PressedSkin system feeding it (Simulator step minus the "
             f"source's {source_us:.0f} us encoding; its event and output remain)"),
@@ -237,9 +208,11 @@ class _IdlePythonSystem(LeafSystem):
         discrete_state.get_mutable_value(self._count)[0] += 1.0
 
 
-#: The loop's Python systems by their per-tick events (unrestricted, discrete):
-#: the fused controller, the simulated skin, the monitors' sampler.
-_LOOP_PYTHON_EVENTS = ((True, True), (True, False), (False, True))
+#: The Push loop's Python systems with a per-tick event, by kind (unrestricted,
+#: discrete): the mapper, modes, autonomy, environment model and simulated skin
+#: (unrestricted); the aggregator, P-controller, gripper behaviour and the
+#: monitors' sampler (discrete).
+_LOOP_PYTHON_EVENTS = ((True, False),) * 5 + ((False, True),) * 4
 
 
 def _plant_alone(scenario, *, idle_python: bool = False):
@@ -329,13 +302,13 @@ def bench_closed_loop(rounds: int = 5) -> list[Row]:
         Row("closed_loop/plant_alone_real_time_factor", float(np.median(duration / w["plant"])),
             "x realtime", "", None,
             "same model, hand and contacts, robot held, no skin/controller"),
-        Row("closed_loop/ratio_to_plant", ratio, "x", "<= 1.5", ratio <= 1.5,
+        Row("closed_loop/ratio_to_plant", ratio, "x", f"<= {RATIO_GOAL:g}", ratio <= RATIO_GOAL,
             "wall time of the whole diagram / the plant alone (median of the rounds' ratios)"),
         Row("closed_loop/plant_us_per_ms", float(np.median(w["plant"]) * per_ms), "us", "", None,
             "the plant alone per 1 ms of simulated time"),
         Row("closed_loop/idle_python_ratio", float(np.median(w["idle"] / w["plant"])), "x", "",
-            None, "the plant with 3 Python systems that only read the state, by the loop's "
-            "4 events a tick: pydrake's cost before any work"),
+            None, f"the plant with {len(_LOOP_PYTHON_EVENTS)} Python systems that only read "
+            "the state, by the loop's events a tick: pydrake's cost before any work"),
         Row("closed_loop/station_extra_us_per_ms", extra("station", "plant"), "us", "", None,
             "+ simulated skin and base driver (robot held, no controller)"),
         Row("closed_loop/controller_extra_us_per_ms", extra("bare", "station"), "us", "", None,

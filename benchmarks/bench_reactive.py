@@ -25,8 +25,21 @@ from drake_skin.controller.config import ForceLawConfig
 from drake_skin.controller.jacobian_torque import JacobianTransposeTorque
 from drake_skin.controller.modes import BehaviourCommand, BehaviourCommands
 from drake_skin.controller.p_controller import ReactiveController
+from drake_skin.controller.stage import StageSystem
 from drake_skin.controller.wrench_aggregator import LinkWrenchAggregator
-from drake_skin.signals import NUM_ROBOT_DOFS, Mode, SkinContacts
+from drake_skin.signals import (
+    NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BEHAVIOUR_COMMAND,
+    PORT_GRIPPER_REQUEST,
+    PORT_JOINT_TORQUES,
+    PORT_LINK_WRENCHES,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    Mode,
+    SkinContacts,
+)
 from drake_skin.skin.layout import SkinLayout
 
 NUMBER = 200  # ticks per sample
@@ -94,59 +107,59 @@ def bench_reactive() -> list[Row]:
     rows: list[Row] = []
 
     # Stage 1: the aggregator (output + Pull latch update).
-    aggregator = LinkWrenchAggregator(layout, ForceLawConfig())
+    aggregator = StageSystem(LinkWrenchAggregator(layout, ForceLawConfig()))
     a_ctx = aggregator.CreateDefaultContext()
-    aggregator.contacts_input.FixValue(a_ctx, contacts)
-    a_modes = aggregator.modes_input.FixValue(a_ctx, modes)
+    aggregator.GetInputPort(PORT_SKIN_CONTACTS).FixValue(a_ctx, contacts)
+    a_modes = aggregator.GetInputPort(PORT_SKIN_MODES).FixValue(a_ctx, modes)
 
     def aggregator_tick():
         a_modes.GetMutableData()  # mark the input changed: no cached output
-        aggregator.link_wrenches_output.Eval(a_ctx)
+        aggregator.GetOutputPort(PORT_LINK_WRENCHES).Eval(a_ctx)
         update = aggregator.EvalUniquePeriodicDiscreteUpdate(a_ctx)
         a_ctx.get_mutable_discrete_state().SetFrom(update)
 
-    wrenches = aggregator.link_wrenches_output.Eval(a_ctx)
+    wrenches = aggregator.GetOutputPort(PORT_LINK_WRENCHES).Eval(a_ctx)
     assert wrenches.active.all()
     t_agg = median_time(aggregator_tick, number=NUMBER)
     rows.append(Row("reactive/aggregator", t_agg * 1e6, "us", note=f"output + update; {note}"))
 
     # Stage 2: J^T over all skin links, kinematics recomputed each tick.
-    jt = JacobianTransposeTorque(plant, robot)
+    jt = StageSystem(JacobianTransposeTorque(plant, robot))
     j_ctx = jt.CreateDefaultContext()
-    jt.wrench_inputs[0].FixValue(j_ctx, wrenches)
-    j_state = jt.state_input.FixValue(j_ctx, states[0])
+    jt.GetInputPort(jt.stage.wrench_input_names[0]).FixValue(j_ctx, wrenches)
+    j_state = jt.GetInputPort(PORT_ROBOT_STATE).FixValue(j_ctx, states[0])
     flip = [0]
 
     def jacobian_tick():
         flip[0] ^= 1
         j_state.GetMutableData().get_mutable_value().SetFromVector(states[flip[0]])
-        jt.joint_torques_output.Eval(j_ctx)
+        jt.GetOutputPort(PORT_JOINT_TORQUES).Eval(j_ctx)
 
     t_jt = median_time(jacobian_tick, number=NUMBER)
-    tau = jt.joint_torques_output.Eval(j_ctx).copy()
+    tau = jt.GetOutputPort(PORT_JOINT_TORQUES).Eval(j_ctx).copy()
     rows.append(Row("reactive/jacobian_transpose", t_jt * 1e6, "us",
                     note=f"{len(layout.link_names)} links active, new q each tick"))
 
     # Stage 3: the controller's periodic update (outputs are state reads).
-    controller = ReactiveController(plant)
+    controller = StageSystem(ReactiveController(plant))
     c_ctx = controller.CreateDefaultContext()
-    c_tau = controller.joint_torques_input.FixValue(c_ctx, tau)
-    controller.state_input.FixValue(c_ctx, states[0])
+    c_tau = controller.GetInputPort(PORT_JOINT_TORQUES).FixValue(c_ctx, tau)
+    controller.GetInputPort(PORT_ROBOT_STATE).FixValue(c_ctx, states[0])
     controller.ExecuteInitializationEvents(c_ctx)
 
     def controller_tick():
         c_tau.GetMutableData()
         update = controller.EvalUniquePeriodicDiscreteUpdate(c_ctx)
         c_ctx.get_mutable_discrete_state().SetFrom(update)
-        controller.arm_desired_state_output.Eval(c_ctx)
+        controller.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(c_ctx)
 
     t_ctrl = median_time(controller_tick, number=NUMBER)
     rows.append(Row("reactive/controller", t_ctrl * 1e6, "us", note="update + output"))
 
     # Stage 4: the gripper behaviour's periodic update (no new command) and output.
-    gripper = GripperBehaviour(open_gap=0.06)
+    gripper = StageSystem(GripperBehaviour(open_gap=0.06))
     g_ctx = gripper.CreateDefaultContext()
-    g_cmd = gripper.command_input.FixValue(g_ctx, BehaviourCommands(tuple(
+    g_cmd = gripper.GetInputPort(PORT_BEHAVIOUR_COMMAND).FixValue(g_ctx, BehaviourCommands(tuple(
         BehaviourCommand(i, name, 0.0, "command")
         for i, name in enumerate(["gripper_close", "gripper_open", "gripper_close"], 1))))
     update = gripper.EvalUniquePeriodicDiscreteUpdate(g_ctx)  # act on them once
@@ -156,28 +169,28 @@ def bench_reactive() -> list[Row]:
         g_cmd.GetMutableData()
         update = gripper.EvalUniquePeriodicDiscreteUpdate(g_ctx)
         g_ctx.get_mutable_discrete_state().SetFrom(update)
-        gripper.request_output.Eval(g_ctx)
+        gripper.GetOutputPort(PORT_GRIPPER_REQUEST).Eval(g_ctx)
 
     t_grip = median_time(gripper_tick, number=NUMBER)
-    assert gripper.request_output.Eval(g_ctx)[0] == 0.0
+    assert gripper.GetOutputPort(PORT_GRIPPER_REQUEST).Eval(g_ctx)[0] == 0.0
     rows.append(Row("reactive/gripper_behaviour", t_grip * 1e6, "us",
                     note="update + output, nothing new"))
     total = t_agg + t_jt + t_ctrl + t_grip
     rows.append(Row("reactive/sum_of_stages", total * 1e6, "us",
-                    note="the four rows above (stage systems, controller.fused: false; "
-                         "the default's: pipeline/back_half_in_tick)"))
+                    note="the four rows above, each stage's system alone"))
 
     # The three wired as one diagram, stepped one 1 ms tick at a time.
     builder = DiagramBuilder()
-    agg = builder.AddSystem(LinkWrenchAggregator(layout, ForceLawConfig()))
-    jts = builder.AddSystem(JacobianTransposeTorque(plant, robot))
-    ctrl = builder.AddSystem(ReactiveController(plant))
-    builder.Connect(agg.link_wrenches_output, jts.wrench_inputs[0])
-    builder.Connect(jts.joint_torques_output, ctrl.joint_torques_input)
-    builder.ExportInput(agg.contacts_input, "skin.contacts")
-    builder.ExportInput(agg.modes_input, "skin.modes")
-    state_in = builder.ExportInput(jts.state_input, "robot.state_measured")
-    builder.ConnectInput(state_in, ctrl.state_input)
+    agg = builder.AddSystem(StageSystem(LinkWrenchAggregator(layout, ForceLawConfig())))
+    jts = builder.AddSystem(StageSystem(JacobianTransposeTorque(plant, robot)))
+    ctrl = builder.AddSystem(StageSystem(ReactiveController(plant)))
+    builder.Connect(agg.GetOutputPort(PORT_LINK_WRENCHES),
+                    jts.GetInputPort(jts.stage.wrench_input_names[0]))
+    builder.Connect(jts.GetOutputPort(PORT_JOINT_TORQUES), ctrl.GetInputPort(PORT_JOINT_TORQUES))
+    builder.ExportInput(agg.GetInputPort(PORT_SKIN_CONTACTS), "skin.contacts")
+    builder.ExportInput(agg.GetInputPort(PORT_SKIN_MODES), "skin.modes")
+    state_in = builder.ExportInput(jts.GetInputPort(PORT_ROBOT_STATE), "robot.state_measured")
+    builder.ConnectInput(state_in, ctrl.GetInputPort(PORT_ROBOT_STATE))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     d_ctx = simulator.get_mutable_context()

@@ -13,12 +13,13 @@ The measured q alternates by 1e-6 rad each call so no cached pose is reused
 (the Lipschitz bound of ``PairDistanceCache`` still skips the query when
 nothing can be in range: that is the point).  ``tick_*`` add the repulsion's
 periodic update (scaled to one 1 ms tick: it runs every ``query_period``) and
-the guard's; ``tick_far`` is the far tick's work as the fused controller (the
-default) does it, ``tick_far_stage_systems`` the same through the stage
-diagram's two systems (their pydrake update calls included).
-The guard is timed by its periodic discrete update (``EvalUniquePeriodicDiscreteUpdate``):
-a safe command far from everything (one query), and a command into the
-platform that it must scale (bisection, about 2 (steps + 2) queries).
+the guard's; ``tick_far`` is the far tick's work by the two stages' own step
+functions (``SelfCollisionGuard.step``, ``SelfCollisionWrenches.query``),
+``tick_far_stage_systems`` the same through their ``StageSystem`` (the pydrake
+update calls included).  The guard is timed by its periodic discrete update
+(``EvalUniquePeriodicDiscreteUpdate``): a safe command far from everything
+(one query), and a command into the platform that it must scale (bisection,
+about 2 (steps + 2) queries).
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ from drake_skin.controller.self_collision.config import SelfCollisionConfig
 from drake_skin.controller.self_collision.guard import SelfCollisionGuard
 from drake_skin.controller.self_collision.model import RobotCollisionModel
 from drake_skin.controller.self_collision.repulsion import SelfCollisionWrenches
-from drake_skin.signals import NUM_ARM_JOINTS, NUM_ROBOT_DOFS
+from drake_skin.controller.stage import StageSystem
+from drake_skin.signals import (
+    NUM_ARM_JOINTS,
+    NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_ROBOT_STATE,
+)
 
 NUMBER = 100  # calls per sample
 FAR_ARM = [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0]
@@ -90,16 +98,17 @@ def bench_self_collision() -> list[Row]:
 
     # The repulsion's periodic update as the Simulator runs it (every query_period):
     # with nothing in range and the bound proving it, it does nothing at all.
+    repel_system = StageSystem(repel)
     for name, arm in (("far", FAR_ARM), ("near", NEAR_ARM)):
-        ctx = repel.CreateDefaultContext()
+        ctx = repel_system.CreateDefaultContext()
         states = [np.concatenate([x, np.zeros(NUM_ROBOT_DOFS)]) for x in _alternating(_q(arm))]
-        fixed = repel.state_input.FixValue(ctx, states[0])
-        repel.ExecuteInitializationEvents(ctx)
+        fixed = repel_system.GetInputPort(PORT_ROBOT_STATE).FixValue(ctx, states[0])
+        repel_system.ExecuteInitializationEvents(ctx)
 
         def repel_update(fixed=fixed, states=states, ctx=ctx):
             flip[0] ^= 1
             fixed.GetMutableData().get_mutable_value().SetFromVector(states[flip[0]])
-            return repel.EvalUniquePeriodicDiscreteUpdate(ctx)
+            return repel_system.EvalUniquePeriodicDiscreteUpdate(ctx)
 
         t = median_time(repel_update, number=NUMBER)
         times[f"update_{name}"] = t * 1e-3 / config.query_period  # per 1 ms control tick
@@ -108,22 +117,23 @@ def bench_self_collision() -> list[Row]:
 
     # The guard's periodic update.
     guard = SelfCollisionGuard(model, config, period=1e-3)
+    guard_system = StageSystem(guard)
     for name, arm, v in (("pass_far", FAR_ARM, 0.2), ("scale_near", NEAR_ARM, 0.5)):
-        ctx = guard.CreateDefaultContext()
+        ctx = guard_system.CreateDefaultContext()
         q = _q(arm)
         command = np.concatenate([q[3:11], np.zeros(NUM_ARM_JOINTS)])
         command[1] += v * 1e-3  # one tick of v rad/s on arm_joint2 (toward the platform)
         command[NUM_ARM_JOINTS + 1] = v
-        guard.arm_desired_state_input.FixValue(ctx, command)
-        guard.base_twist_input.FixValue(ctx, np.zeros(2))
+        guard_system.GetInputPort(PORT_ARM_DESIRED_STATE).FixValue(ctx, command)
+        guard_system.GetInputPort(PORT_BASE_TWIST).FixValue(ctx, np.zeros(2))
         states = [np.concatenate([x, np.zeros(NUM_ROBOT_DOFS)]) for x in _alternating(q)]
-        fixed = guard.state_input.FixValue(ctx, states[0])
-        guard.ExecuteInitializationEvents(ctx)
+        fixed = guard_system.GetInputPort(PORT_ROBOT_STATE).FixValue(ctx, states[0])
+        guard_system.ExecuteInitializationEvents(ctx)
 
         def guard_tick(fixed=fixed, states=states, ctx=ctx):
             flip[0] ^= 1
             fixed.GetMutableData().get_mutable_value().SetFromVector(states[flip[0]])
-            return guard.EvalUniquePeriodicDiscreteUpdate(ctx)  # not applied: same tick
+            return guard_system.EvalUniquePeriodicDiscreteUpdate(ctx)  # not applied: same tick
 
         times[name] = t = median_time(guard_tick, number=NUMBER)
         before = guard.queries
@@ -134,12 +144,12 @@ def bench_self_collision() -> list[Row]:
     far_tick = times["update_far"] + times["pass_far"]
     rows.append(Row("self_collision/tick_far_stage_systems", far_tick * 1e6, "us",
                     note="repulsion update per tick + guard update, nothing near, as the "
-                         "stage diagram's systems (controller.fused: false)"))
+                         "controller diagram's StageSystems"))
 
-    # The same work as the fused controller (the default) does it: the guard's
-    # step on its state arrays (compiled; a pass needs no query) every tick and
-    # the repulsion's query every query_period, without a system's update call.
-    fused = {}
+    # The same work by the stages' own step functions: the guard's step on its
+    # state arrays (compiled; a pass needs no query) every tick and the
+    # repulsion's query every query_period, without a system's update call.
+    own = {}
     guard = SelfCollisionGuard(model, config, period=1e-3)
     repel = SelfCollisionWrenches(model, config)
     q = _q(FAR_ARM)
@@ -161,14 +171,14 @@ def bench_self_collision() -> list[Row]:
 
     guard_step()
     repel_query()
-    fused["guard"] = median_time(guard_step, number=NUMBER)
-    fused["repel"] = median_time(repel_query, number=NUMBER) * 1e-3 / config.query_period
-    fused_tick = fused["guard"] + fused["repel"]
-    rows.append(Row("self_collision/tick_far", fused_tick * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
-                    fused_tick * 1e6 <= TICK_GOAL_US,
-                    note=f"guard step {fused['guard'] * 1e6:.1f} us + repulsion query per "
-                         f"tick {fused['repel'] * 1e6:.1f} us, nothing near (the common "
-                         f"case), as the fused controller (the default) runs them"))
+    own["guard"] = median_time(guard_step, number=NUMBER)
+    own["repel"] = median_time(repel_query, number=NUMBER) * 1e-3 / config.query_period
+    own_tick = own["guard"] + own["repel"]
+    rows.append(Row("self_collision/tick_far", own_tick * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
+                    own_tick * 1e6 <= TICK_GOAL_US,
+                    note=f"guard step {own['guard'] * 1e6:.1f} us + repulsion query per "
+                         f"tick {own['repel'] * 1e6:.1f} us, nothing near (the common "
+                         f"case), the stages' step functions without their systems"))
     near_tick = times["update_near"] + times["scale_near"]
     rows.append(Row("self_collision/tick_scaling", near_tick * 1e6, "us",
                     note="repulsion + guard while the guard scales a command"))

@@ -1,9 +1,9 @@
 """Where a control tick goes: each stage's own time and the framework's remainder.
 
 The tick diagram of ``bench_pipeline`` (all 45 segments pressed, readings and q
-moving), built as the stage diagram (``controller.fused: false``), is stepped
-with every Python callback of drake_skin's LeafSystems (``_on_*`` event
-handlers and ``_calc_*`` output calculations) wrapped in a timer.  Times are
+moving) is stepped with every Python callback wrapped in a timer: the stages'
+``update`` / ``initialize`` and ``_calc_*`` output calculations, and the
+``_on_*`` / ``_calc_*`` / ``_poll`` callbacks of drake_skin's other LeafSystems.  Times are
 exclusive: a stage's time excludes the callbacks of other stages it triggers
 by evaluating its inputs.  What is left of the Simulator step is the
 framework: event dispatch, state copies (including Drake's deep-copy of
@@ -21,13 +21,14 @@ from pydrake.systems.framework import LeafSystem
 from benchmarks.bench_pipeline import _tick_diagram
 from benchmarks.runner import Row
 from drake_skin.bus.sources import FrameSource
+from drake_skin.controller.stage import Stage, StageSystem
 from drake_skin.scenario import load_scenario
 
 TICKS = 1000
 
 
 class StageTimer:
-    """Exclusive wall time per LeafSystem class, from wrapped callbacks."""
+    """Exclusive wall time per stage or LeafSystem class, from wrapped callbacks."""
 
     def __init__(self):
         self.totals: dict[str, float] = defaultdict(float)
@@ -52,13 +53,17 @@ class StageTimer:
         return timed
 
     def patch(self) -> None:
-        """Wrap the callbacks of every drake_skin LeafSystem class (before building)."""
-        for cls in _subclasses(LeafSystem):
+        """Wrap the callbacks of every stage and drake_skin LeafSystem class (before
+        building: a StageSystem binds its stage's methods when it is made)."""
+        for cls in (*_subclasses(LeafSystem), *_subclasses(Stage)):
             if not cls.__module__.startswith(("drake_skin", "benchmarks")):
+                continue
+            if cls is StageSystem:  # the adapter's time is the framework's
                 continue
             label = "skin source (test)" if issubclass(cls, FrameSource) else cls.__name__
             for name, fn in list(vars(cls).items()):
-                if callable(fn) and name.startswith(("_on_", "_calc_", "_poll")):
+                if callable(fn) and (name in ("update", "initialize")
+                                     or name.startswith(("_on_", "_calc_", "_poll"))):
                     self._patched.append((cls, name, fn))
                     setattr(cls, name, self._wrap(label, fn))
 
@@ -83,7 +88,7 @@ def stage_breakdown(ticks: int = TICKS) -> tuple[dict[str, float], float]:
     timer = StageTimer()
     timer.patch()
     try:
-        scenario = load_scenario(overrides="{controller: {fused: false}}")
+        scenario = load_scenario()
         diagram, _ = _tick_diagram(scenario, moving=True)
         simulator = Simulator(diagram)
         simulator.Initialize()
@@ -107,7 +112,8 @@ def bench_breakdown() -> list[Row]:
             for name, us in sorted(stages.items(), key=lambda kv: -kv[1])]
     framework = whole - source - sum(stages.values())
     rows.append(Row("stages/framework (remainder)", framework, "us",
-                    note="dispatch, state copies, caching, port plumbing (timers included)"))
+                    note="dispatch, state copies, caching, port plumbing, the stage "
+                         "adapter (timers included)"))
     rows.append(Row("stages/whole tick (timed)", whole - source, "us",
                     note=f"minus the test source's {source:.0f} us; timer overhead included"))
     return rows

@@ -61,7 +61,6 @@ PORT_HANDOVER_STATUS = "handover.status"  # [stage, load events in the window]
 PORT_HANDOVER_VELOCITY = "handover.velocity"  # [q̇_arm (8); v; ω]
 PORT_AUTONOMY_EVENTS = "autonomy.events"  # abstract tuple of AutonomyEvent
 PORT_AUTONOMY_STATUS = "autonomy.status"  # the autonomy state machine's status vector
-PORT_NUMBERS = "fused.numbers"  # the fused controller's numeric state (internal)
 PORT_JOINT_TORQUES = "robot.joint_torques"  # (nv,) generalized forces of eq. 15
 PORT_BEHAVIOUR_COMMAND = "behaviour.command"
 PORT_MODES_COMMAND = "modes.command"

@@ -33,6 +33,7 @@ from drake_skin.controller.autonomy.state import DONE, PAUSED, REVERSING, RUNNIN
 from drake_skin.controller.autonomy.summary import autonomy_summary, export_environment_model
 from drake_skin.controller.autonomy.supervisor import AutonomyMachine, in_direction_of_motion
 from drake_skin.controller.autonomy.system import AutonomousMotion
+from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import ConfigError
 from drake_skin.run.builder import build_controller, build_diagram, make_controller_plant
 from drake_skin.scenario import Scenario, load_layout, load_scenario
@@ -356,11 +357,55 @@ def test_bad_motion_configs_raise(robot):
 
 def test_system_outputs_come_from_state_only(robot):
     plant, layout, _ = robot
-    system = AutonomousMotion(plant, layout, AutonomyConfig(motions={"swing": SWING}))
+    system = StageSystem(AutonomousMotion(plant, layout,
+                                          AutonomyConfig(motions={"swing": SWING})))
     assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == [
         "modes.motion", "modes.phase", "robot.state_measured", "skin.contacts", "skin.modes"]
     assert not any(system.HasDirectFeedthrough(i, o) for i in range(system.num_input_ports())
                    for o in range(system.num_output_ports()))
+
+
+def test_system_ticks_the_machine_and_mirrors_velocity_and_status(robot):
+    plant, layout, q0 = robot
+    config = AutonomyConfig(motions={"swing": SWING})
+    system = StageSystem(AutonomousMotion(plant, layout, config))
+    context = system.CreateDefaultContext()
+    n = layout.num_segments
+    contacts = SkinContacts.zeros(n)
+    contacts.stale[:] = False
+    x = np.concatenate([q0, np.zeros(NUM_ROBOT_DOFS)])
+    modes = np.full(n, float(Mode.OBSTACLE))
+    system.GetInputPort("robot.state_measured").FixValue(context, x)
+    system.GetInputPort("skin.contacts").FixValue(context, contacts)
+    system.GetInputPort("skin.modes").FixValue(context, modes)
+    simulator = Simulator(system, context)
+    simulator.Initialize()
+    # No phase (modes.motion / modes.phase unconnected): the state stays as it is.
+    initial = system.state_of(context)["autonomy"]
+    simulator.AdvanceTo(0.05)
+    assert system.state_of(context)["autonomy"] is initial
+    # Phase 0 from t = 0.05: the machine's ticks, its velocity and status mirrored.
+    system.GetInputPort("modes.motion").FixValue(context, "swing")
+    system.GetInputPort("modes.phase").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.3)
+    machine = AutonomyMachine(plant, layout, config)
+    expected = machine.initial_state()
+    for k in range(50, 300):
+        machine.advance(expected, k * DT, "swing", 0, x, contacts, modes)
+    state = system.state_of(context)
+    autonomy = state["autonomy"]
+    assert [e.kind for e in autonomy.events] == [e.kind for e in expected.events] == [
+        "motion_start"]
+    assert autonomy.events[0].time == pytest.approx(0.05, abs=1e-9)
+    np.testing.assert_allclose(autonomy.velocity, expected.velocity, rtol=1e-9, atol=1e-12)
+    assert autonomy.velocity[0] > 0.1
+    np.testing.assert_array_equal(state["velocity"], autonomy.velocity)
+    np.testing.assert_array_equal(system.GetOutputPort("autonomy.velocity").Eval(context),
+                                  autonomy.velocity)
+    np.testing.assert_array_equal(system.GetOutputPort("autonomy.status").Eval(context),
+                                  [autonomy.mode, 0, 1, 0])
+    assert system.GetOutputPort("autonomy.events").Eval(context) == autonomy.events
+    assert system.GetOutputPort("autonomy.recorded_contacts").Eval(context) == ()
 
 
 def test_motions_load_from_yaml_by_tag():

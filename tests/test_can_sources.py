@@ -29,6 +29,7 @@ from drake_skin.bus.sources import (
     read_log,
 )
 from drake_skin.controller.segment_mapper import SegmentMapper
+from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import BusError, ConfigError
 from drake_skin.signals import SkinContacts
 from drake_skin.skin.frames import FaultKind, SkinFrameCodec, Status
@@ -84,8 +85,8 @@ def test_frames_sent_on_the_bus_arrive_in_a_running_diagram():
     with _peer() as peer, BusFrameSource(_config()) as source:
         builder = DiagramBuilder()
         builder.AddSystem(source)
-        mapper = builder.AddSystem(SegmentMapper(_layout()))
-        builder.Connect(source.frames_output, mapper.frames_input)
+        mapper = builder.AddSystem(StageSystem(SegmentMapper(_layout())))
+        builder.Connect(source.frames_output, mapper.GetInputPort("skin.frames"))
         simulator = Simulator(builder.Build())
         root = simulator.get_mutable_context()
         ctx = source.GetMyContextFromRoot(root)
@@ -100,7 +101,7 @@ def test_frames_sent_on_the_bus_arrive_in_a_running_diagram():
         assert all(np.isfinite(m.timestamp) and m.timestamp > 0 for m in frames)
         simulator.AdvanceTo(0.0015)  # tick 1: nothing new; the mapper got tick 0's frames
         assert source.frames_output.Eval(ctx) == []
-        contacts = mapper.contacts_output.Eval(mapper.GetMyContextFromRoot(root))
+        contacts = mapper.GetOutputPort("skin.contacts").Eval(mapper.GetMyContextFromRoot(root))
         assert contacts.active.tolist() == [True, False, False]
         assert contacts.point[0] == pytest.approx([0.01, 0.02, 0.0], abs=2e-5)
         assert contacts.stale.tolist() == [False, False, False]
@@ -220,9 +221,9 @@ def _script() -> dict[int, list]:
 
 def _snapshot(mapper, root):
     ctx = mapper.GetMyContextFromRoot(root)
-    contacts = mapper.contacts_output.Eval(ctx)
+    contacts = mapper.GetOutputPort("skin.contacts").Eval(ctx)
     return ({f.name: getattr(contacts, f.name).copy() for f in fields(SkinContacts)},
-            mapper.diagnostics_output.Eval(ctx).counts.copy())
+            mapper.GetOutputPort("skin.diagnostics").Eval(ctx).counts.copy())
 
 
 def _run_ticks(simulator, mapper, num_ticks, before_tick=None):
@@ -242,8 +243,8 @@ def test_recorded_logs_replay_to_identical_mapper_outputs(tmp_path):
     with _peer() as peer, BusFrameSource(_config()) as source:
         builder = DiagramBuilder()
         builder.AddSystem(source)
-        mapper = builder.AddSystem(SegmentMapper(_layout()))
-        builder.Connect(source.frames_output, mapper.frames_input)
+        mapper = builder.AddSystem(StageSystem(SegmentMapper(_layout())))
+        builder.Connect(source.frames_output, mapper.GetInputPort("skin.frames"))
         recorders = [builder.AddSystem(FrameRecorder(p)) for p in paths]
         for recorder in recorders:
             builder.Connect(source.frames_output, recorder.frames_input)
@@ -272,8 +273,9 @@ def test_recorded_logs_replay_to_identical_mapper_outputs(tmp_path):
         assert replay_source.end_time == pytest.approx(0.300)
         builder = DiagramBuilder()
         builder.AddSystem(replay_source)
-        replay_mapper = builder.AddSystem(SegmentMapper(_layout()))
-        builder.Connect(replay_source.frames_output, replay_mapper.frames_input)
+        replay_mapper = builder.AddSystem(StageSystem(SegmentMapper(_layout())))
+        builder.Connect(replay_source.frames_output,
+                        replay_mapper.GetInputPort("skin.frames"))
         replay = _run_ticks(Simulator(builder.Build()), replay_mapper, num_ticks)
         for k, ((c_live, n_live), (c_replay, n_replay)) in enumerate(
                 zip(live, replay, strict=True)):

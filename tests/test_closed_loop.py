@@ -21,10 +21,18 @@ from pydrake.systems.analysis import Simulator
 from drake_skin.cli import main
 from drake_skin.controller.jacobian_torque import JacobianTransposeTorque
 from drake_skin.controller.p_controller import arm_limits_from_plant
+from drake_skin.controller.stage import StageSystem
 from drake_skin.run.builder import build_diagram, make_controller_plant
 from drake_skin.run.monitors.segment_motion import patch_normal
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS, ROBOT_INSTANCE, LinkWrenches
+from drake_skin.signals import (
+    ARM_SLICE,
+    NUM_ROBOT_DOFS,
+    PORT_JOINT_TORQUES,
+    PORT_ROBOT_STATE,
+    ROBOT_INSTANCE,
+    LinkWrenches,
+)
 
 DT = 0.005  # trace sampling period [s]
 SCENARIOS = ("push", "push_platform", "pull", "pull_lost", "two_contacts", "joint_limits")
@@ -380,13 +388,13 @@ def test_two_contacts_the_moment_term_changes_the_torques(two_contacts):
                              full.active.copy())
     no_moment.wrench[:, :3] = 0.0
     plant = make_controller_plant(trace.built.scenario)
-    jt = JacobianTransposeTorque(plant, ROBOT_INSTANCE, wrench_input_names=["skin"])
+    jt = StageSystem(JacobianTransposeTorque(plant, ROBOT_INSTANCE, wrench_input_names=["skin"]))
     context = jt.CreateDefaultContext()
-    jt.state_input.FixValue(context, np.concatenate([trace.q[k], trace.v[k]]))
+    jt.GetInputPort(PORT_ROBOT_STATE).FixValue(context, np.concatenate([trace.q[k], trace.v[k]]))
 
     def torques(wrenches: LinkWrenches) -> np.ndarray:
-        jt.get_wrench_input_port(0).FixValue(context, AbstractValue.Make(wrenches))
-        return jt.joint_torques_output.Eval(context).copy()
+        jt.GetInputPort("skin").FixValue(context, AbstractValue.Make(wrenches))
+        return jt.GetOutputPort(PORT_JOINT_TORQUES).Eval(context).copy()
 
     tau, tau_no_moment = torques(full), torques(no_moment)
     np.testing.assert_allclose(tau, trace.tau[k], atol=1e-9)  # what the loop used

@@ -9,6 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from oracles.p_controller_reference import (
+    arm_velocity_step,
+    base_twist_from_torque,
+    braking_speed,
+    rate_limit,
+    reanchor,
+    reference_tick,
+)
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
@@ -20,13 +28,22 @@ from drake_skin.controller.p_controller import (
     FaultBit,
     ReactiveController,
     Status,
-    arm_velocity_step,
-    base_twist_from_torque,
-    braking_speed,
-    rate_limit,
-    reanchor,
 )
-from drake_skin.signals import ARM_SLICE, NUM_ARM_JOINTS, NUM_ROBOT_DOFS
+from drake_skin.controller.stage import StageSystem
+from drake_skin.signals import (
+    ARM_SLICE,
+    NUM_ARM_JOINTS,
+    NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_AUTONOMY_VELOCITY,
+    PORT_BASE_TWIST,
+    PORT_CONTROLLER_ENABLE,
+    PORT_CONTROLLER_STATUS,
+    PORT_GRIPPER_COMMAND,
+    PORT_GRIPPER_REQUEST,
+    PORT_JOINT_TORQUES,
+    PORT_ROBOT_STATE,
+)
 
 ROBOT_SDF = Path(__file__).resolve().parents[1] / "models" / "sdf" / "robot.sdf"
 N = NUM_ARM_JOINTS
@@ -37,21 +54,26 @@ def uniform_limits(q=1.0, v=1.0, a=4.0) -> ArmLimits:
 
 
 class Harness:
-    """A controller with a context; ``tick`` runs one periodic update."""
+    """A controller's system with a context; ``tick`` runs one periodic update."""
 
     def __init__(self, limits: ArmLimits | None = None, config: ControllerConfig | None = None,
                  *, q0: np.ndarray | None = None):
-        self.system = ReactiveController(limits or uniform_limits(), config)
+        self.system = StageSystem(ReactiveController(limits or uniform_limits(), config))
         self.context = self.system.CreateDefaultContext()
         self.q = np.zeros(NUM_ROBOT_DOFS) if q0 is None else np.array(q0, float)
         self.set(np.zeros(NUM_ROBOT_DOFS))
         self.system.ExecuteInitializationEvents(self.context)
 
     def set(self, tau, x=None):
-        self.system.joint_torques_input.FixValue(self.context, np.asarray(tau, float))
+        self.system.GetInputPort(PORT_JOINT_TORQUES).FixValue(self.context,
+                                                              np.asarray(tau, float))
         if x is None:
             x = np.concatenate([self.q, np.zeros(NUM_ROBOT_DOFS)])
-        self.system.state_input.FixValue(self.context, np.asarray(x, float))
+        self.system.GetInputPort(PORT_ROBOT_STATE).FixValue(self.context, np.asarray(x, float))
+
+    def fix(self, port: str, value) -> None:
+        """Connects the input ``port`` to a fixed value."""
+        self.system.GetInputPort(port).FixValue(self.context, value)
 
     def tick(self, tau=None, x=None):
         if tau is not None:
@@ -62,9 +84,11 @@ class Harness:
 
     def outputs(self) -> dict[str, np.ndarray]:
         s, c = self.system, self.context
-        arm = s.arm_desired_state_output.Eval(c).copy()
-        return {"q_d": arm[:N], "v_d": arm[N:], "twist": s.base_twist_output.Eval(c).copy(),
-                "gap": s.gripper_command_output.Eval(c)[0], "status": s.status_output.Eval(c)}
+        arm = s.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(c).copy()
+        return {"q_d": arm[:N], "v_d": arm[N:],
+                "twist": s.GetOutputPort(PORT_BASE_TWIST).Eval(c).copy(),
+                "gap": s.GetOutputPort(PORT_GRIPPER_COMMAND).Eval(c)[0],
+                "status": s.GetOutputPort(PORT_CONTROLLER_STATUS).Eval(c)}
 
     def track(self):
         """Ideal drive: the measured arm q equals q_d."""
@@ -176,31 +200,32 @@ def test_base_sideways_push_turns_the_nearer_end_toward_it():
 
 
 def test_outputs_depend_on_state_only():
-    system = ReactiveController(uniform_limits())
+    system = StageSystem(ReactiveController(uniform_limits()))
     for i in range(system.num_input_ports()):
         for o in range(system.num_output_ports()):
             assert not system.HasDirectFeedthrough(i, o)
-    assert system.status_output.size() == NUM_STATUS
+    assert system.GetOutputPort(PORT_CONTROLLER_STATUS).size() == NUM_STATUS
     assert [system.get_output_port(i).get_name() for i in range(4)] == [
         "arm.desired_state", "base.twist_command", "gripper.position_command",
         "controller.status"]
 
 
 def test_initialization_anchors_to_the_measured_state():
-    system = ReactiveController(uniform_limits())
+    system = StageSystem(ReactiveController(uniform_limits()))
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     q = np.zeros(NUM_ROBOT_DOFS)
     q[ARM_SLICE] = np.linspace(-0.5, 0.5, N)
     q[ARM_SLICE][0] = 1.7  # outside the limit: anchored onto it
-    system.state_input.FixValue(context, np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]))
-    system.joint_torques_input.FixValue(context, np.zeros(NUM_ROBOT_DOFS))
+    system.GetInputPort(PORT_ROBOT_STATE).FixValue(
+        context, np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]))
+    system.GetInputPort(PORT_JOINT_TORQUES).FixValue(context, np.zeros(NUM_ROBOT_DOFS))
     simulator.Initialize()
-    arm = system.arm_desired_state_output.Eval(context)
+    arm = system.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(context)
     np.testing.assert_allclose(arm[:N], np.r_[1.0, q[ARM_SLICE][1:]])
     np.testing.assert_array_equal(arm[N:], 0.0)
     simulator.AdvanceTo(0.0105)  # 11 ticks at 1 kHz, zero torque: nothing moves
-    np.testing.assert_allclose(system.arm_desired_state_output.Eval(context)[:N],
+    np.testing.assert_allclose(system.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(context)[:N],
                                np.r_[1.0, q[ARM_SLICE][1:]])
 
 
@@ -294,7 +319,7 @@ def test_hold_is_a_controlled_stop():
     for _ in range(200):
         h.track()
         out = h.tick(arm_tau(np.full(N, 1.0)))
-    h.system.enable_input.FixValue(h.context, [0.0])
+    h.fix(PORT_CONTROLLER_ENABLE, [0.0])
     v_prev = out["v_d"]
     for _ in range(200):
         h.track()
@@ -303,7 +328,7 @@ def test_hold_is_a_controlled_stop():
         v_prev = out["v_d"]
     np.testing.assert_array_equal(out["v_d"], 0.0)
     assert out["status"][Status.HELD] == 1.0 and out["status"][Status.FAULT] == 0.0
-    h.system.enable_input.FixValue(h.context, [1.0])
+    h.fix(PORT_CONTROLLER_ENABLE, [1.0])
     assert h.tick()["v_d"][0] > 0.0
 
 
@@ -312,11 +337,11 @@ def test_gripper_request_is_clamped_and_rate_limited():
                               gripper_speed_max=0.1, gripper_initial_gap=0.06)
     h = Harness(config=config)
     assert h.tick()["gap"] == pytest.approx(0.06)  # unconnected: holds the initial gap
-    h.system.gripper_request_input.FixValue(h.context, [0.5])
+    h.fix(PORT_GRIPPER_REQUEST, [0.5])
     gaps = [h.tick()["gap"] for _ in range(400)]
     np.testing.assert_allclose(np.diff(gaps), np.clip(np.diff(gaps), 0.0, 1e-4 + 1e-15))
     assert gaps[-1] == pytest.approx(0.09)
-    h.system.gripper_request_input.FixValue(h.context, [np.nan])
+    h.fix(PORT_GRIPPER_REQUEST, [np.nan])
     out = h.tick()
     assert out["gap"] == pytest.approx(0.09)
     assert out["status"][Status.FAULT_BITS] == FaultBit.GRIPPER_REQUEST
@@ -481,20 +506,22 @@ def test_arm_step_kernel_equals_arm_velocity_step(limits, v_des, v_prev, start, 
        optional=st.tuples(st.booleans(), st.booleans(), st.booleans()),
        anchored=st.booleans())
 def test_kernel_tick_equals_the_numpy_reference(ticks, optional, anchored):
-    """The system's compiled tick gives the same state as the numpy reference tick
+    """The stage's compiled tick gives the same state as the numpy reference tick
     (built from the pure functions), bit for bit, for any inputs, faults, hold,
     connected or unconnected optional inputs, and an unanchored start."""
     config = ControllerConfig(arm_gain=[2.0], base_k_lateral=0.3)
-    system = ReactiveController(uniform_limits(q=1.5), config)
+    controller = ReactiveController(uniform_limits(q=1.5), config)
+    system = StageSystem(controller)
     context = system.CreateDefaultContext()
     with_request, with_enable, with_auto = optional
-    system.joint_torques_input.FixValue(context, np.zeros(NUM_ROBOT_DOFS))
-    system.state_input.FixValue(context, np.zeros(2 * NUM_ROBOT_DOFS))
+    system.GetInputPort(PORT_JOINT_TORQUES).FixValue(context, np.zeros(NUM_ROBOT_DOFS))
+    system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, np.zeros(2 * NUM_ROBOT_DOFS))
     if anchored:
         system.ExecuteInitializationEvents(context)
+    names = [var.name for var in controller.state]  # the discrete groups, in order
     for tau, offset, yaw, kind, request, auto in ticks:
         x = np.zeros(2 * NUM_ROBOT_DOFS)
-        x[ARM_SLICE] = context.get_discrete_state(0).value()[:N] + offset
+        x[ARM_SLICE] = system.state_of(context)["arm"][:N] + offset
         x[2] = yaw
         tau, auto = tau.copy(), auto.copy()
         enable = 0.0 if kind == "hold" else 1.0
@@ -508,17 +535,21 @@ def test_kernel_tick_equals_the_numpy_reference(ticks, optional, anchored):
             enable = np.nan
         elif kind == "nan_auto":
             auto[9] = np.nan
-        system.joint_torques_input.FixValue(context, tau)
-        system.state_input.FixValue(context, x)
+        system.GetInputPort(PORT_JOINT_TORQUES).FixValue(context, tau)
+        system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, x)
         if with_request:
-            system.gripper_request_input.FixValue(context, [request])
+            system.GetInputPort(PORT_GRIPPER_REQUEST).FixValue(context, [request])
         if with_enable:
-            system.enable_input.FixValue(context, [enable])
+            system.GetInputPort(PORT_CONTROLLER_ENABLE).FixValue(context, [enable])
         if with_auto:
-            system.autonomy_input.FixValue(context, auto)
+            system.GetInputPort(PORT_AUTONOMY_VELOCITY).FixValue(context, auto)
         got = system.EvalUniquePeriodicDiscreteUpdate(context)
-        want = context.get_discrete_state().Clone()
-        system._on_tick_reference(context, want)
-        for group in range(got.num_groups()):
-            np.testing.assert_array_equal(got.get_value(group), want.get_value(group))
+        before = system.state_of(context)
+        want = reference_tick(controller, {name: before[name] for name in names}, tau, x,
+                              [request] if with_request else None,
+                              [enable] if with_enable else None,
+                              auto if with_auto else None)
+        assert got.num_groups() == len(names)
+        for group, name in enumerate(names):
+            np.testing.assert_array_equal(got.get_value(group), want[name])
         context.get_mutable_discrete_state().SetFrom(got)

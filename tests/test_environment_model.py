@@ -15,6 +15,7 @@ from drake_skin.controller.autonomy.environment_model import (
     read_ply,
     triangulate_plane,
 )
+from drake_skin.controller.stage import StageSystem
 
 # A box [0.4, 0.6] x [-0.05, 0.05] x [0, 0.3]: points on its top and two side faces.
 TOP = [(x, y, 0.3) for x in (0.42, 0.46, 0.50, 0.54) for y in (-0.03, 0.0, 0.03)]
@@ -141,10 +142,10 @@ def test_read_ply_fans_polygons_and_rejects_bad_files(tmp_path):
 
 def test_system_takes_in_new_records_only():
     builder = DiagramBuilder()
-    system = builder.AddSystem(EnvironmentModelSystem(EnvironmentModelConfig(
-        update_period=0.01)))
-    builder.ExportInput(system.contacts_input, "records")
-    builder.ExportOutput(system.model_output, "model")
+    system = builder.AddSystem(StageSystem(EnvironmentModelSystem(EnvironmentModelConfig(
+        update_period=0.01))))
+    builder.ExportInput(system.GetInputPort("autonomy.recorded_contacts"), "records")
+    builder.ExportOutput(system.GetOutputPort("environment.model"), "model")
     diagram = builder.Build()
     from pydrake.systems.analysis import Simulator
 
@@ -158,7 +159,7 @@ def test_system_takes_in_new_records_only():
     assert diagram.get_output_port(0).Eval(context).num_vertices == 10
     port.FixValue(context, AbstractValue.Make(records))
     simulator.AdvanceTo(0.035)
-    model = system.model(context)
+    model = system.state_of(context)["model"].model
     assert model.num_vertices == len(records)
     assert model.sources == ("explore",) * len(records)
     assert len(model.to_triangles()[1]) > 0

@@ -15,11 +15,13 @@ from drake_skin.controller.autonomy.handover import (
     LISTENING,
     RELEASING,
     WRIGGLING,
+    HandoverBehaviour,
     HandoverMachine,
     wriggle_profile,
 )
 from drake_skin.controller.behaviours import GripperBehaviour
 from drake_skin.controller.modes import BehaviourCommand, BehaviourCommands
+from drake_skin.controller.stage import StageSystem
 from drake_skin.run.builder import build_diagram
 from drake_skin.scenario import Scenario, load_layout, load_scenario
 from drake_skin.signals import NUM_ROBOT_DOFS, SkinContacts
@@ -136,17 +138,59 @@ def test_an_outside_gripper_open_aborts_the_dialogue(layout):
     assert d.state.stage == IDLE and d.kinds()[-1] == "aborted"
 
 
+def test_handover_stage_runs_the_machine_with_outputs_from_state_only(layout):
+    config = HandoverConfig(enabled=True)
+    system = StageSystem(HandoverBehaviour(config, layout))
+    assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == [
+        "skin.contacts", "behaviour.command", "robot.state_measured"]
+    assert [system.get_output_port(i).get_name() for i in range(system.num_output_ports())] == [
+        "handover.velocity", "handover.command", "handover.events", "handover.status"]
+    assert not any(system.HasDirectFeedthrough(i, o) for i in range(system.num_input_ports())
+                   for o in range(system.num_output_ports()))
+    context = system.CreateDefaultContext()
+    machine = HandoverMachine(config, layout)
+    contacts = SkinContacts.zeros(layout.num_segments)
+    contacts.stale[:] = False
+    for i, p in ((machine.left, 13.0), (machine.right, 14.0)):
+        contacts.active[i], contacts.pressure[i] = True, p
+    x = np.zeros(2 * NUM_ROBOT_DOFS)
+    system.GetInputPort("skin.contacts").FixValue(context, AbstractValue.Make(contacts))
+    system.GetInputPort("behaviour.command").FixValue(context, AbstractValue.Make(CLOSE))
+    system.GetInputPort("robot.state_measured").FixValue(context, x)
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.8)  # ticks at 0, 1 ms, ..., 0.799 s: grasped, then wriggling
+    expected = machine.initial_state()
+    for k in range(800):
+        machine.advance(expected, k * DT, contacts, CLOSE, x)
+    state = system.state_of(context)
+    handover = state["handover"]
+    assert handover.stage == expected.stage == WRIGGLING
+    assert [(e.kind, e.detail) for e in handover.events] == [
+        (e.kind, e.detail) for e in expected.events]
+    assert [e.kind for e in handover.events] == ["grasped", "ready_wriggle"]
+    np.testing.assert_allclose(handover.velocity, expected.velocity, rtol=1e-9, atol=1e-12)
+    assert np.abs(handover.velocity).max() > 0.01
+    np.testing.assert_array_equal(system.GetOutputPort("handover.velocity").Eval(context),
+                                  handover.velocity)
+    np.testing.assert_array_equal(state["status"], [WRIGGLING, 0])
+    np.testing.assert_array_equal(system.GetOutputPort("handover.status").Eval(context),
+                                  [WRIGGLING, 0])
+    assert system.GetOutputPort("handover.events").Eval(context) == handover.events
+    assert system.GetOutputPort("handover.command").Eval(context).commands == ()
+
+
 def test_gripper_behaviour_acts_on_each_source_once():
-    gripper = GripperBehaviour(open_gap=0.09)
+    gripper = StageSystem(GripperBehaviour(open_gap=0.09))
     context = gripper.CreateDefaultContext()
 
     def tick(modes, handover):
-        gripper.command_input.FixValue(context, AbstractValue.Make(BehaviourCommands(modes)))
-        gripper.handover_input.FixValue(context, AbstractValue.Make(
-            BehaviourCommands(handover)))
+        gripper.GetInputPort("behaviour.command").FixValue(
+            context, AbstractValue.Make(BehaviourCommands(modes)))
+        gripper.GetInputPort("handover.command").FixValue(
+            context, AbstractValue.Make(BehaviourCommands(handover)))
         update = gripper.EvalUniquePeriodicDiscreteUpdate(context)
         context.SetDiscreteState(update.get_vector(0).get_value())
-        return gripper.request_output.Eval(context)[0]
+        return gripper.GetOutputPort("gripper.request").Eval(context)[0]
 
     close = (BehaviourCommand(1, "gripper_close", 0.0, "alphabet:grasp"),)
     opened = (BehaviourCommand(1, "gripper_open", 1.0, "handover"),)

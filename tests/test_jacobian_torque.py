@@ -15,8 +15,17 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_skin.controller.jacobian_torque import JacobianTransposeTorque, torque_from_wrenches
+from drake_skin.controller.stage import StageSystem
 from drake_skin.controller.wrench_aggregator import aggregate_link_wrenches, link_incidence
-from drake_skin.signals import NUM_ROBOT_DOFS, LinkWrenches
+from drake_skin.signals import (
+    NUM_ROBOT_DOFS,
+    PORT_JOINT_TORQUES,
+    PORT_LINK_WRENCHES,
+    PORT_ROBOT_STATE,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    LinkWrenches,
+)
 
 ROBOT_SDF = Path(__file__).resolve().parents[1] / "models" / "sdf" / "robot.sdf"
 
@@ -98,10 +107,10 @@ def wrenches_from_contacts(links, contacts) -> LinkWrenches:
 
 def evaluate(system, x, *wrenches) -> np.ndarray:
     context = system.CreateDefaultContext()
-    system.state_input.FixValue(context, x)
-    for port, value in zip(system.wrench_inputs, wrenches, strict=True):
-        port.FixValue(context, value)
-    return system.joint_torques_output.Eval(context).copy()
+    system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, x)
+    for name, value in zip(system.stage.wrench_input_names, wrenches, strict=True):
+        system.GetInputPort(name).FixValue(context, value)
+    return system.GetOutputPort(PORT_JOINT_TORQUES).Eval(context).copy()
 
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
@@ -114,7 +123,7 @@ finite = st.floats(-1.0, 1.0, allow_nan=False)
        links=arrays(np.int64, 5, elements=st.integers(0, 2)))
 def test_torque_equals_per_contact_jacobian_transpose(chain, q, points, forces, links):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot, CHAIN_LINKS)
+    system = StageSystem(JacobianTransposeTorque(plant, robot, CHAIN_LINKS))
     contacts = [(CHAIN_LINKS[i], c, f) for i, c, f in zip(links, points, forces, strict=True)]
     tau = evaluate(system, state(q), wrenches_from_contacts(CHAIN_LINKS, contacts))
     assert tau.shape == (3,)
@@ -123,7 +132,7 @@ def test_torque_equals_per_contact_jacobian_transpose(chain, q, points, forces, 
 
 def test_force_along_a_revolute_lever_gives_the_expected_sign(chain):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     # At q = 0, link3's origin is 0.3 m along +x from the j1 (z) axis; a force
     # along +y there turns j1 positively: tau_1 = r x F = 0.3 * 2 = 0.6.
     push = LinkWrenches(("link3",), np.zeros((1, 3)), np.array([[0, 0, 0, 0, 2.0, 0]]))
@@ -142,24 +151,24 @@ def test_force_along_a_revolute_lever_gives_the_expected_sign(chain):
 
 def test_uses_the_state_input_not_a_plant_context(chain):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     push = LinkWrenches(("link3",), np.zeros((1, 3)), np.array([[0, 0, 0, 0, 2.0, 0]]))
     context = system.CreateDefaultContext()
-    system.wrench_inputs[0].FixValue(context, push)
-    system.state_input.FixValue(context, state(np.zeros(3)))
-    before = system.joint_torques_output.Eval(context).copy()
+    system.GetInputPort(system.stage.wrench_input_names[0]).FixValue(context, push)
+    system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, state(np.zeros(3)))
+    before = system.GetOutputPort(PORT_JOINT_TORQUES).Eval(context).copy()
     # Retract the prismatic joint by 0.2 m: the lever arm about j1 drops to 0.1 m.
-    system.state_input.FixValue(context, state(np.array([0.0, 0.0, -0.2])))
-    after = system.joint_torques_output.Eval(context).copy()
+    system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, state(np.array([0.0, 0.0, -0.2])))
+    after = system.GetOutputPort(PORT_JOINT_TORQUES).Eval(context).copy()
     np.testing.assert_allclose(before, [0.6, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(after, [0.2, 0.0, 0.0], atol=1e-12)
 
 
 def test_superposition_of_two_sources(chain):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot, num_wrench_inputs=2)
-    assert [p.get_name() for p in system.wrench_inputs] == ["link_wrenches_0",
-                                                            "link_wrenches_1"]
+    system = StageSystem(JacobianTransposeTorque(plant, robot, num_wrench_inputs=2))
+    assert list(system.stage.wrench_input_names) == ["link_wrenches_0", "link_wrenches_1"]
+    assert system.HasInputPort("link_wrenches_1")
     rng = np.random.default_rng(7)
     q = rng.uniform(-1, 1, 3)
     skin = wrenches_from_contacts(CHAIN_LINKS, [("link2", rng.normal(size=3),
@@ -176,7 +185,7 @@ def test_superposition_of_two_sources(chain):
 
 def test_inactive_links_are_skipped_and_unknown_bodies_rejected(chain):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot, CHAIN_LINKS)
+    system = StageSystem(JacobianTransposeTorque(plant, robot, CHAIN_LINKS))
     # An entry marked inactive is ignored even if its wrench is non-zero.
     masked = LinkWrenches(("link3",), np.zeros((1, 3)), np.ones((1, 6)), np.array([False]))
     np.testing.assert_array_equal(evaluate(system, state(np.zeros(3)), masked), 0.0)
@@ -187,7 +196,7 @@ def test_inactive_links_are_skipped_and_unknown_bodies_rejected(chain):
 
 def test_non_finite_state_gives_nan_torque(chain):
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     push = LinkWrenches(("link3",), np.zeros((1, 3)), np.array([[0, 0, 0, 0, 2.0, 0]]))
     x = state(np.zeros(3))
     x[1] = np.inf
@@ -207,7 +216,7 @@ def test_real_robot_matches_per_contact_reference():
     plant = MultibodyPlant(time_step=0.0)
     robot = add_robot(plant, couple_fingers=False)
     plant.Finalize()
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     rng = np.random.default_rng(3)
     lower = np.nan_to_num(plant.GetPositionLowerLimits(), neginf=-1.0)
     upper = np.nan_to_num(plant.GetPositionUpperLimits(), posinf=1.0)
@@ -228,7 +237,7 @@ def test_real_robot_platform_push_maps_to_world_base_axes():
     plant = MultibodyPlant(time_step=0.0)
     robot = add_robot(plant, couple_fingers=False)
     plant.Finalize()
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     theta = 0.6
     q = np.zeros(NUM_ROBOT_DOFS)
     q[:3] = [1.0, -2.0, theta]
@@ -264,18 +273,18 @@ def test_push_evades_and_pull_follows_through_aggregator_and_jt(chain, q, point,
         geometry_names=("a", "b", "c"), corners=np.zeros((3, 4, 3)),
         normals=np.tile([0.0, 0.0, 1.0], (3, 4, 1)), bulge=np.zeros((3, 2)),
         voltages=np.zeros((3, 4, 2)), k_press=np.ones(3), tare=np.zeros(3))
-    aggregator = LinkWrenchAggregator(layout, ForceLawConfig(p_ref=2.5, p_min=0.5))
+    aggregator = StageSystem(LinkWrenchAggregator(layout, ForceLawConfig(p_ref=2.5, p_min=0.5)))
     contacts = SkinContacts.zeros(3)
     contacts.stale[:] = False
     contacts.active[link] = True
     contacts.point[link], contacts.normal[link] = point, normal
     contacts.pressure[link] = pressure
     a_ctx = aggregator.CreateDefaultContext()
-    aggregator.contacts_input.FixValue(a_ctx, contacts)
-    aggregator.modes_input.FixValue(a_ctx, np.full(3, float(Mode.PUSH if mode == "push"
-                                                             else Mode.PULL)))
-    wrenches = aggregator.link_wrenches_output.Eval(a_ctx)
-    system = JacobianTransposeTorque(plant, robot, CHAIN_LINKS)
+    aggregator.GetInputPort(PORT_SKIN_CONTACTS).FixValue(a_ctx, contacts)
+    aggregator.GetInputPort(PORT_SKIN_MODES).FixValue(
+        a_ctx, np.full(3, float(Mode.PUSH if mode == "push" else Mode.PULL)))
+    wrenches = aggregator.GetOutputPort(PORT_LINK_WRENCHES).Eval(a_ctx)
+    system = StageSystem(JacobianTransposeTorque(plant, robot, CHAIN_LINKS))
     tau = evaluate(system, state(q), wrenches)
     q_dot = gains * tau
     context = plant.CreateDefaultContext()
@@ -296,7 +305,7 @@ def test_kept_jacobians_never_go_stale(chain):
     """One system, one context, q and the touched links changing or repeating in any
     order: each torque equals a fresh system's (nothing is cached there)."""
     plant, robot = chain
-    system = JacobianTransposeTorque(plant, robot, CHAIN_LINKS)
+    system = StageSystem(JacobianTransposeTorque(plant, robot, CHAIN_LINKS))
     context = system.CreateDefaultContext()
     rng = np.random.default_rng(4)
     qs = [rng.uniform(-1.0, 1.0, 3) for _ in range(3)]
@@ -305,10 +314,11 @@ def test_kept_jacobians_never_go_stale(chain):
         active = rng.random(3) < 0.6
         value = LinkWrenches(CHAIN_LINKS, rng.normal(0, 0.1, (3, 3)), rng.normal(size=(3, 6)),
                              active)
-        system.state_input.FixValue(context, state(q))
-        system.wrench_inputs[0].FixValue(context, value)
-        got = system.joint_torques_output.Eval(context).copy()
-        want = evaluate(JacobianTransposeTorque(plant, robot, CHAIN_LINKS), state(q), value)
+        system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, state(q))
+        system.GetInputPort(system.stage.wrench_input_names[0]).FixValue(context, value)
+        got = system.GetOutputPort(PORT_JOINT_TORQUES).Eval(context).copy()
+        fresh = StageSystem(JacobianTransposeTorque(plant, robot, CHAIN_LINKS))
+        want = evaluate(fresh, state(q), value)
         np.testing.assert_array_equal(got, want)
         if not active.any():
             np.testing.assert_array_equal(got, 0.0)
@@ -396,7 +406,7 @@ def test_a_floating_body_keeps_drakes_jacobians():
     (robot,) = Parser(plant).AddModelsFromString(BOX_SDF, "sdf")
     plant.Finalize()
     assert kinematic_tree(plant, robot, ("box",)) is None
-    system = JacobianTransposeTorque(plant, robot)
+    system = StageSystem(JacobianTransposeTorque(plant, robot))
     q = np.array([1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3])
     push = LinkWrenches(("box",), np.zeros((1, 3)), np.array([[0.5, 0, 0, 0, 2.0, 0]]))
     tau = evaluate(system, np.concatenate([q, np.zeros(6)]), push)

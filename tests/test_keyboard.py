@@ -8,6 +8,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_skin.controller.modes import ModeManager, SetMode
+from drake_skin.controller.stage import StageSystem
 from drake_skin.run.keyboard import KeyboardCommands, parse_command
 from drake_skin.signals import Mode, SkinContacts
 from drake_skin.skin.layout import load_skin_layout
@@ -31,19 +32,19 @@ def test_typed_commands_change_the_modes():
     keys = builder.AddSystem(KeyboardCommands(
         io.StringIO("pull arm_link3\nnonsense\n"), links=layout.link_names, ids=layout.ids,
         echo=io.StringIO()))
-    modes = builder.AddSystem(ModeManager(layout))
-    builder.Connect(keys.commands_output, modes.command_input)
+    modes = builder.AddSystem(StageSystem(ModeManager(layout)))
+    builder.Connect(keys.commands_output, modes.GetInputPort("modes.command"))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
-    modes.contacts_input.FixValue(modes.GetMyContextFromRoot(context),
-                                  SkinContacts.zeros(layout.num_segments))
+    modes.GetInputPort("skin.contacts").FixValue(modes.GetMyContextFromRoot(context),
+                                                 SkinContacts.zeros(layout.num_segments))
     simulator.AdvanceTo(0.1)
     keys.push_line("close")
     simulator.AdvanceTo(0.2)
-    current = modes.modes_output.Eval(modes.GetMyContextFromRoot(context))
+    current = modes.GetOutputPort("skin.modes").Eval(modes.GetMyContextFromRoot(context))
     on_link3 = np.array([link == "arm_link3" for link in layout.links])
     assert np.all(current[on_link3] == Mode.PULL)
     assert np.all(current[~on_link3] != Mode.PULL)
-    behaviour = modes.behaviour_output.Eval(modes.GetMyContextFromRoot(context))
+    behaviour = modes.GetOutputPort("behaviour.command").Eval(modes.GetMyContextFromRoot(context))
     assert behaviour.latest is not None and behaviour.latest.name == "gripper_close"

@@ -26,9 +26,11 @@ from drake_skin.controller.modes import (
     ModeMachine,
     ModeManager,
     SetMode,
+    events_to_dicts,
     hold_back,
     resolve_phase_starts,
 )
+from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import ConfigError
 from drake_skin.signals import Mode, SkinContacts
 from drake_skin.skin.layout import SkinLayout
@@ -357,16 +359,30 @@ def build(presses, config=None, layout=None):
     layout = layout or make_layout()
     builder = DiagramBuilder()
     source = builder.AddSystem(ScriptedContacts(layout, presses))
-    manager = builder.AddSystem(ModeManager(layout, config))
-    builder.Connect(source.get_output_port(), manager.contacts_input)
-    builder.ExportInput(manager.command_input, "modes.command")
+    manager = builder.AddSystem(StageSystem(ModeManager(layout, config)))
+    builder.Connect(source.get_output_port(), manager.GetInputPort("skin.contacts"))
+    builder.ExportInput(manager.GetInputPort("modes.command"), "modes.command")
     diagram = builder.Build()
     simulator = Simulator(diagram)
     return diagram, manager, simulator
 
 
+def mode_state(manager, context):
+    """The manager's ModeState in a context (the manager's or the root's)."""
+    return manager.state_of(context)["mode_state"]
+
+
+def events_of(manager, context):
+    """The ``modes.events`` output as dicts (``context``: the manager's or the root's)."""
+    try:
+        manager.ValidateContext(context)
+    except RuntimeError:
+        context = manager.GetMyContextFromRoot(context)
+    return events_to_dicts(manager.GetOutputPort("modes.events").Eval(context))
+
+
 def test_system_ports_and_no_direct_feedthrough():
-    manager = ModeManager(make_layout())
+    manager = StageSystem(ModeManager(make_layout()))
     names = {manager.get_output_port(i).get_name() for i in range(manager.num_output_ports())}
     assert names == {"skin.modes", "skin.motion_contacts", "behaviour.command",
                      "modes.events", "modes.phase", "modes.motion"}
@@ -379,15 +395,15 @@ def test_system_grasp_with_unconnected_command_port():
     diagram, manager, simulator = build(taps([LEFT, RIGHT, LEFT, RIGHT]))
     simulator.AdvanceTo(2.0)
     context = manager.GetMyContextFromRoot(simulator.get_context())
-    np.testing.assert_array_equal(manager.modes_output.Eval(context),
+    np.testing.assert_array_equal(manager.GetOutputPort("skin.modes").Eval(context),
                                   [1, 1, 1, 1, int(Mode.GRASP), int(Mode.GRASP)])
-    behaviour = manager.behaviour_output.Eval(context)
+    behaviour = manager.GetOutputPort("behaviour.command").Eval(context)
     assert behaviour.latest.name == "gripper_close" and behaviour.latest.seq == 1
-    events = manager.events_as_dicts(simulator.get_context())
+    events = events_of(manager, simulator.get_context())
     assert [(e["kind"], e["segments"]) for e in events] == [
         ("symbol", [LEFT, RIGHT]), ("mode", [LEFT, RIGHT]), ("behaviour", [LEFT, RIGHT])]
     assert events[0]["time"] == pytest.approx(0.1 + 4 * 0.1 + 3 * 0.15 + QUIET + DT, abs=1e-6)
-    assert manager.events_output.Eval(context)[0].kind == EVENT_SYMBOL
+    assert manager.GetOutputPort("modes.events").Eval(context)[0].kind == EVENT_SYMBOL
 
 
 def test_system_commands_phases_and_hold_back():
@@ -397,19 +413,19 @@ def test_system_commands_phases_and_hold_back():
     diagram.get_input_port(0).FixValue(root, [SetMode(Mode.OFF, segments=[11])])
     context = manager.GetMyContextFromRoot(root)
     simulator.AdvanceTo(0.1)
-    assert manager.phase_output.Eval(context)[0] == 0
-    assert manager.motion_output.Eval(context) == "drive_to_table"
-    assert manager.modes_output.Eval(context).tolist() == [3, 0, 1, 1, 1, 1]
+    assert manager.GetOutputPort("modes.phase").Eval(context)[0] == 0
+    assert manager.GetOutputPort("modes.motion").Eval(context) == "drive_to_table"
+    assert manager.GetOutputPort("skin.modes").Eval(context).tolist() == [3, 0, 1, 1, 1, 1]
     simulator.AdvanceTo(0.7)  # phase "work"; segment 13 pressed for 0.1 s: held back
-    assert manager.phase_output.Eval(context)[0] == 1
-    assert manager.motion_output.Eval(context) == ""
-    assert not manager.motion_contacts_output.Eval(context).active.any()
+    assert manager.GetOutputPort("modes.phase").Eval(context)[0] == 1
+    assert manager.GetOutputPort("modes.motion").Eval(context) == ""
+    assert not manager.GetOutputPort("skin.motion_contacts").Eval(context).active.any()
     simulator.AdvanceTo(0.9)  # pressed 0.3 s: passed
-    motion = manager.motion_contacts_output.Eval(context)
+    motion = manager.GetOutputPort("skin.motion_contacts").Eval(context)
     assert motion.active.tolist() == [False, False, False, True, False, False]
     assert motion.pressure[3] == 2.0
     events = [(round(e["time"], 6), e["kind"], e["segments"], e["detail"])
-              for e in manager.events_as_dicts(context)]
+              for e in events_of(manager, context)]
     assert events == [
         (0.0, "phase", [], "0 drive, motion drive_to_table"),
         (0.0, "mode", [10, 11], "PUSH -> OBSTACLE (phase:drive)"),
@@ -451,21 +467,21 @@ def test_mode_state_is_shared_by_drake_copies_and_contexts_stay_independent():
 
     diagram, manager, simulator = build(taps([12, 12], gap=0.6))  # long break: PULL
     root = simulator.get_context()
-    state = manager.mode_state(manager.GetMyContextFromRoot(root))
+    state = mode_state(manager, manager.GetMyContextFromRoot(root))
     assert copy.deepcopy(state) is state and copy.copy(state) is state
     simulator.AdvanceTo(0.3)  # the first tap is in the open sequence
     clone = root.Clone()
-    before = manager.mode_state(manager.GetMyContextFromRoot(clone))
+    before = mode_state(manager, manager.GetMyContextFromRoot(clone))
     assert len(before.recognizer.sequence) == 1
     simulator.AdvanceTo(2.0)  # the original context goes on: the symbol is decided
-    kinds = [e["kind"] for e in manager.events_as_dicts(root)]
+    kinds = [e["kind"] for e in events_of(manager, root)]
     assert kinds == ["symbol", "mode"]
     # The clone's state is untouched (copy-on-write), and it goes on from there alike.
-    assert manager.mode_state(manager.GetMyContextFromRoot(clone)) is before
+    assert mode_state(manager, manager.GetMyContextFromRoot(clone)) is before
     assert len(before.recognizer.sequence) == 1 and not before.events
     Simulator(diagram, clone).AdvanceTo(2.0)
-    assert [e["kind"] for e in manager.events_as_dicts(clone)] == kinds
-    assert manager.events_as_dicts(clone) == manager.events_as_dicts(root)
+    assert [e["kind"] for e in events_of(manager, clone)] == kinds
+    assert events_of(manager, clone) == events_of(manager, root)
 
 
 def test_motion_contacts_share_read_only_inputs_and_copy_writable_ones():
@@ -544,7 +560,8 @@ def test_the_outputs_follow_the_state_through_discrete_mirrors():
     diagram, manager, simulator = build(taps([12, 12], gap=0.6))  # long break: PULL
     simulator.AdvanceTo(2.0)
     context = manager.GetMyContextFromRoot(simulator.get_context())
-    state = manager.mode_state(context)
-    assert manager.modes_output.Eval(context).tolist() == state.modes.astype(float).tolist()
-    assert manager.phase_output.Eval(context).tolist() == [float(state.phase)]
-    assert manager.motion_output.Eval(context) == ""
+    state = mode_state(manager, context)
+    assert (manager.GetOutputPort("skin.modes").Eval(context).tolist()
+            == state.modes.astype(float).tolist())
+    assert manager.GetOutputPort("modes.phase").Eval(context).tolist() == [float(state.phase)]
+    assert manager.GetOutputPort("modes.motion").Eval(context) == ""

@@ -26,6 +26,7 @@ from drake_skin.controller.segment_mapper import (
     latest_per_segment,
     pressure_from_voltage,
 )
+from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import CalibrationError, ConfigError
 from drake_skin.signals import SkinContacts
 from drake_skin.skin.frames import VOLTS_PER_LSB, FaultKind, Status
@@ -80,7 +81,7 @@ def run(m: SegmentMapper, ticks: dict[int, list], num_ticks: int, dt: float = 0.
     state = m.initial_state()
     states = []
     for k in range(num_ticks):
-        state = m.update(state, ticks.get(k, []), k * dt)
+        state = m.ingest(state, ticks.get(k, []), k * dt)
         states.append(state)
     return states
 
@@ -125,7 +126,7 @@ def test_latest_per_segment():
 
 def test_contact_point_and_force_on_a_square_patch(mapper):
     ux, uy, up = 1228 * LSB, 3276 * LSB, 1802 * LSB  # about 1.5, 4.0, 2.2 V
-    s = mapper.update(mapper.initial_state(), [frame(mapper, 0, ux, uy, up, 0)], 0.001)
+    s = mapper.ingest(mapper.initial_state(), [frame(mapper, 0, ux, uy, up, 0)], 0.001)
     c = s.contacts
     lam, alpha = (ux - 0.5) / 4.0, (uy - 0.5) / 4.0  # the square's inverse by hand
     p = 10.0 * (up - 0.2)
@@ -145,7 +146,7 @@ def test_contact_point_on_a_trapezoid_patch(mapper):
     v = np.array(TRAPEZOID)
     u = bilinear(v, 0.3, 0.6)
     ux, uy = code(u[0]), code(u[1])
-    s = mapper.update(mapper.initial_state(), [frame(mapper, 1, ux, uy, 1.0, 0)], 0.001)
+    s = mapper.ingest(mapper.initial_state(), [frame(mapper, 1, ux, uy, 1.0, 0)], 0.001)
     c = s.contacts
     lam, alpha = c.lam_alpha[1]
     assert bilinear(v, lam, alpha) == pytest.approx([ux, uy], abs=1e-12)  # it inverts eq. 1
@@ -157,7 +158,7 @@ def test_contact_point_on_a_trapezoid_patch(mapper):
 
 
 def test_bulged_patch_and_outward_normal_give_the_force_direction(mapper):
-    s = mapper.update(mapper.initial_state(), [frame(mapper, 2, 2.5, 2.5, 1.0, 0)], 0.001)
+    s = mapper.ingest(mapper.initial_state(), [frame(mapper, 2, 2.5, 2.5, 1.0, 0)], 0.001)
     c = s.contacts
     lam, alpha = c.lam_alpha[2]
     assert (lam, alpha) == pytest.approx((0.5, 0.5), abs=2e-4)
@@ -185,7 +186,7 @@ def test_tare_and_hysteresis_through_frames(mapper):
 
 def test_latest_frame_of_a_tick_wins(mapper):
     frames = [frame(mapper, 0, 1.0, 1.0, 1.0, 0), frame(mapper, 0, 4.0, 4.0, 2.0, 1)]
-    s = mapper.update(mapper.initial_state(), frames, 0.001)
+    s = mapper.ingest(mapper.initial_state(), frames, 0.001)
     assert s.contacts.lam_alpha[0] == pytest.approx([code(4.0) / 4 - 0.125] * 2, abs=1e-14)
     assert s.contacts.pressure[0] == pytest.approx(10.0 * (code(2.0) - 0.2))
     assert s.diagnostics.readings == 2 and not s.diagnostics.counts.any()
@@ -194,10 +195,10 @@ def test_latest_frame_of_a_tick_wins(mapper):
 def test_readings_slightly_outside_are_clamped_far_outside_rejected(mapper):
     near = frame(mapper, 0, 4.6, 2.5, 1.0, 0)  # 2.5 % beyond the edge lambda = 1
     far = frame(mapper, 0, 4.9, 2.5, 1.0, 1)  # 11 % beyond
-    s = mapper.update(mapper.initial_state(), [near], 0.001)
+    s = mapper.ingest(mapper.initial_state(), [near], 0.001)
     assert s.contacts.active[0] and s.contacts.lam_alpha[0][0] == 1.0
     assert s.contacts.point[0][0] == pytest.approx(0.04)
-    s = mapper.update(s, [far], 0.002)
+    s = mapper.ingest(s, [far], 0.002)
     assert not s.contacts.active[0] and s.contacts.fault[0]
     assert np.all(s.contacts.force[0] == 0.0) and s.contacts.stamp[0] == 0.001
     assert s.diagnostics.count(FaultKind.OUTSIDE_QUAD, 0) == 1
@@ -352,25 +353,25 @@ class _Script(FrameSource):
         return self.ticks.get(int(round(context.get_time() / self.period)), [])
 
 
-def test_the_system_in_a_diagram_matches_update(mapper):
+def test_the_system_in_a_diagram_matches_ingest(mapper):
     ticks = _inject(mapper, _clean_stream(mapper, 40))
     builder = DiagramBuilder()
     source = builder.AddSystem(_Script(ticks))
-    builder.AddSystem(mapper)
-    builder.Connect(source.frames_output, mapper.frames_input)
+    system = builder.AddSystem(StageSystem(mapper))
+    builder.Connect(source.frames_output, system.GetInputPort("skin.frames"))
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    context = mapper.GetMyContextFromRoot(simulator.get_mutable_context())
+    context = system.GetMyContextFromRoot(simulator.get_mutable_context())
     # The source's frames of tick k reach the mapper at tick k + 1.
     expected = run(mapper, {k + 1: v for k, v in ticks.items()}, 41)
     for k in (0, 5, 11, 21, 40):
         simulator.AdvanceTo(k * 0.001 + 0.0005)
-        contacts = mapper.contacts_output.Eval(context)
+        contacts = system.GetOutputPort("skin.contacts").Eval(context)
         assert isinstance(contacts, SkinContacts)
         for f in fields(SkinContacts):
             assert np.array_equal(getattr(contacts, f.name),
                                   getattr(expected[k].contacts, f.name)), (k, f.name)
-        diag = mapper.diagnostics_output.Eval(context)
+        diag = system.GetOutputPort("skin.diagnostics").Eval(context)
         assert np.array_equal(diag.counts, expected[k].diagnostics.counts)
     assert diag.count(FaultKind.DUPLICATE) == 1
 
@@ -405,7 +406,7 @@ def test_configuration_errors():
 
 def _general_only(m: SegmentMapper) -> SegmentMapper:
     """The same mapper with the compiled tick and the batch-of-good-frames path switched off."""
-    m._update_compiled = lambda *args: None
+    m._ingest_compiled = lambda *args: None
     m._ingest_good = lambda *args: None
     return m
 
@@ -439,15 +440,17 @@ def test_the_good_batch_path_equals_the_general_path(mapper):
 
 
 def test_contacts_are_shared_read_only_with_the_output(mapper):
-    s = mapper.update(mapper.initial_state(), [frame(mapper, 0, 2.5, 2.5, 1.0, 0)], 0.001)
+    s = mapper.ingest(mapper.initial_state(), [frame(mapper, 0, 2.5, 2.5, 1.0, 0)], 0.001)
     for f in fields(SkinContacts):
         with pytest.raises(ValueError, match="read-only"):
             getattr(s.contacts, f.name)[...] = 0
-    context = mapper.CreateDefaultContext()
+    system = StageSystem(mapper)
+    context = system.CreateDefaultContext()
     context.get_mutable_abstract_state(0).set_value(s)
-    assert mapper.contacts_output.Eval(context) is s.contacts
+    assert system.state_of(context)["mapper_state"] is s
+    assert system.GetOutputPort("skin.contacts").Eval(context) is s.contacts
     # The next update starts from writable copies and leaves the old state as it was.
-    t = mapper.update(s, [frame(mapper, 0, 3.0, 2.5, 1.0, 1)], 0.002)
+    t = mapper.ingest(s, [frame(mapper, 0, 3.0, 2.5, 1.0, 1)], 0.002)
     assert s.contacts.lam_alpha[0][0] == pytest.approx(0.5, abs=1e-3)
     assert t.contacts.lam_alpha[0][0] > s.contacts.lam_alpha[0][0]
 
@@ -500,14 +503,14 @@ def test_the_compiled_tick_equals_the_numpy_reference(mapper):
         ticks[k] = frames
     fast = SegmentMapper(LAYOUT, CONFIG)
     compiled_ticks = []
-    original = fast._update_compiled
+    original = fast._ingest_compiled
 
     def counting(*args):
         new = original(*args)
         compiled_ticks.append(new is not None)
         return new
 
-    fast._update_compiled = counting
+    fast._ingest_compiled = counting
     got = run(fast, ticks, 300)
     want = run(_numpy_only(SegmentMapper(LAYOUT, CONFIG)), ticks, 300)
     _assert_close_states(got, want)
@@ -521,7 +524,7 @@ def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
     """A gap, a saturated bit, a reading outside its quad, a segment going stale (and
     two frames of one segment): the compiled tick declines and the general path
     counts (as in the reference)."""
-    s0 = mapper.update(mapper.initial_state(), [frame(mapper, i, 2.5, 2.5, 1.0, 0)
+    s0 = mapper.ingest(mapper.initial_state(), [frame(mapper, i, 2.5, 2.5, 1.0, 0)
                                                 for i in range(4)], 0.001)
     cases = [
         [frame(mapper, 0, 2.5, 2.5, 1.0, 3)],  # gap
@@ -530,17 +533,17 @@ def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
         [frame(mapper, 0, 2.5, 2.5, 1.0, 1), frame(mapper, 0, 2.7, 2.5, 1.0, 2)],  # twice
     ]
     for k, frames in enumerate(cases):
-        assert mapper._update_compiled(s0, frames, 0.002) is None
-        got = mapper.update(s0, frames, 0.002)
-        want = _numpy_only(SegmentMapper(LAYOUT, CONFIG)).update(s0, frames, 0.002)
+        assert mapper._ingest_compiled(s0, frames, 0.002) is None
+        got = mapper.ingest(s0, frames, 0.002)
+        want = _numpy_only(SegmentMapper(LAYOUT, CONFIG)).ingest(s0, frames, 0.002)
         _assert_close_states([got], [want])
         assert (got.diagnostics.counts.sum() > 0) == (k < 3)  # two frames: nothing to count
     late = [frame(mapper, 0, 2.5, 2.5, 1.0, 1)]
-    assert mapper._update_compiled(s0, late, 0.3) is None  # 1..3 go stale: counted
-    assert mapper.update(s0, late, 0.3).diagnostics.count(FaultKind.STALE) == 3
+    assert mapper._ingest_compiled(s0, late, 0.3) is None  # 1..3 go stale: counted
+    assert mapper.ingest(s0, late, 0.3).diagnostics.count(FaultKind.STALE) == 3
     # A state whose contacts were replaced (not the compiled tick's blocks) still works.
     other = replace(s0, contacts=s0.contacts.copy())
-    _assert_close_states([mapper.update(other, late, 0.002)], [mapper.update(s0, late, 0.002)])
+    _assert_close_states([mapper.ingest(other, late, 0.002)], [mapper.ingest(s0, late, 0.002)])
 
 
 @settings(derandomize=True, max_examples=200, deadline=None)

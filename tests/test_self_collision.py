@@ -8,6 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles.self_collision_reference import (
+    link_wrenches_from_point_forces,
+    pair_point_forces,
+    repulsion_magnitude,
+    self_collision_wrenches,
+)
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 
@@ -32,13 +38,9 @@ from drake_skin.controller.self_collision.model import (
 )
 from drake_skin.controller.self_collision.repulsion import (
     SelfCollisionWrenches,
-    link_wrenches_from_point_forces,
-    pair_point_forces,
-    repulsion_idle,
-    repulsion_magnitude,
     self_collision_wrench_numbers,
-    self_collision_wrenches,
 )
+from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import ConfigError
 from drake_skin.model import robot_model
 from drake_skin.run.builder import build_controller, build_diagram
@@ -48,6 +50,10 @@ from drake_skin.signals import (
     BASE_SLICE,
     NUM_ARM_JOINTS,
     NUM_ROBOT_DOFS,
+    PORT_ARM_DESIRED_STATE,
+    PORT_BASE_TWIST,
+    PORT_JOINT_TORQUES,
+    PORT_ROBOT_STATE,
     PORT_SELF_COLLISION_DISTANCE,
     PORT_SELF_COLLISION_STATUS,
     PORT_SELF_COLLISION_WRENCHES,
@@ -245,11 +251,13 @@ def test_gripper_internal_pairs_are_ignored(model):
 
 
 def _torques(kinematics, wrenches, q) -> np.ndarray:
-    jt = JacobianTransposeTorque(kinematics, "robot", wrench_input_names=["self_collision"])
+    jt = StageSystem(JacobianTransposeTorque(kinematics, "robot",
+                                             wrench_input_names=["self_collision"]))
     context = jt.CreateDefaultContext()
-    jt.state_input.FixValue(context, np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]))
-    jt.get_wrench_input_port(0).FixValue(context, wrenches)
-    return np.asarray(jt.joint_torques_output.Eval(context))
+    jt.GetInputPort(PORT_ROBOT_STATE).FixValue(context,
+                                               np.concatenate([q, np.zeros(NUM_ROBOT_DOFS)]))
+    jt.GetInputPort(jt.stage.wrench_input_names[0]).FixValue(context, wrenches)
+    return np.asarray(jt.GetOutputPort(PORT_JOINT_TORQUES).Eval(context))
 
 
 @pytest.mark.parametrize("arm, links", [
@@ -298,54 +306,59 @@ def test_elbow_wrench_magnitude_and_joints(model, kinematics):
 
 
 def test_wrench_system_holds_its_query_in_state(model):
-    system = SelfCollisionWrenches(model, CONFIG)
+    system = StageSystem(SelfCollisionWrenches(model, CONFIG))
+    wrenches_output = system.GetOutputPort(PORT_SELF_COLLISION_WRENCHES)
+    distance_output = system.GetOutputPort(PORT_SELF_COLLISION_DISTANCE)
     context = system.CreateDefaultContext()
-    fixed = system.state_input.FixValue(context, np.concatenate(
+    fixed = system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, np.concatenate(
         [robot_q(ELBOW_FOLDED), np.zeros(NUM_ROBOT_DOFS)]))
     system.ExecuteInitializationEvents(context)
-    value = system.link_wrenches_output.Eval(context)
+    value = wrenches_output.Eval(context)
     assert value.active.sum() == 2
-    d, n = system.distance_output.Eval(context)
+    d, n = distance_output.Eval(context)
     assert d == pytest.approx(0.0155, abs=5e-4) and n == 1
     # A new measured state changes nothing until the next periodic update (held).
     fixed.GetMutableData().get_mutable_value().SetFromVector(
         np.concatenate([robot_q(DEFAULT_ARM), np.zeros(NUM_ROBOT_DOFS)]))
-    assert system.link_wrenches_output.Eval(context).active.sum() == 2
+    assert wrenches_output.Eval(context).active.sum() == 2
     simulator = Simulator(system, context)
     simulator.AdvanceTo(CONFIG.query_period)
-    assert not system.link_wrenches_output.Eval(context).active.any()
-    assert system.distance_output.Eval(context)[0] == math.inf
+    assert not wrenches_output.Eval(context).active.any()
+    assert distance_output.Eval(context)[0] == math.inf
     # Non-finite q: no wrenches, NaN distance.
     fixed.GetMutableData().get_mutable_value().SetFromVector(np.full(2 * NUM_ROBOT_DOFS, np.nan))
     simulator.AdvanceTo(2 * CONFIG.query_period)
-    assert not system.link_wrenches_output.Eval(context).active.any()
-    assert math.isnan(system.distance_output.Eval(context)[0])
+    assert not wrenches_output.Eval(context).active.any()
+    assert math.isnan(distance_output.Eval(context)[0])
 
 
 # --------------------------------------------------------------------------- the guard
 
 
 class GuardBench:
-    """A guard with fixed inputs, stepped one control tick at a time."""
+    """A guard (``guard``, its system ``system``) with fixed inputs, stepped one
+    control tick at a time."""
 
     def __init__(self, model, arm, config=CONFIG):
         self.guard = SelfCollisionGuard(model, config, period=1e-3)
-        self.context = self.guard.CreateDefaultContext()
+        self.system = StageSystem(self.guard)
+        self.context = self.system.CreateDefaultContext()
         self.q = robot_q(arm)
-        self.state = self.guard.state_input.FixValue(
+        self.state = self.system.GetInputPort(PORT_ROBOT_STATE).FixValue(
             self.context, np.concatenate([self.q, np.zeros(NUM_ROBOT_DOFS)]))
-        self.guard.ExecuteInitializationEvents(self.context)  # set-point = measured q
+        self.system.ExecuteInitializationEvents(self.context)  # set-point = measured q
 
     def tick(self, q_c, v_c, twist=(0.3, -0.2)):
-        g = self.guard
-        g.arm_desired_state_input.FixValue(self.context, np.concatenate([q_c, v_c]))
-        g.base_twist_input.FixValue(self.context, np.asarray(twist, float))
+        g = self.system
+        g.GetInputPort(PORT_ARM_DESIRED_STATE).FixValue(self.context,
+                                                        np.concatenate([q_c, v_c]))
+        g.GetInputPort(PORT_BASE_TWIST).FixValue(self.context, np.asarray(twist, float))
         update = g.EvalUniquePeriodicDiscreteUpdate(self.context)
         self.context.get_mutable_discrete_state().SetFrom(update)
-        arm = np.asarray(g.arm_desired_state_output.Eval(self.context))
+        arm = np.asarray(g.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(self.context))
         return (arm[:NUM_ARM_JOINTS], arm[NUM_ARM_JOINTS:],
-                np.asarray(g.base_twist_output.Eval(self.context)),
-                np.asarray(g.status_output.Eval(self.context)))
+                np.asarray(g.GetOutputPort(PORT_BASE_TWIST).Eval(self.context)),
+                np.asarray(g.GetOutputPort(PORT_SELF_COLLISION_STATUS).Eval(self.context)))
 
     def distance(self, model, q_arm, reach=0.04):
         q = self.q.copy()
@@ -450,25 +463,22 @@ def test_guard_stops_on_non_finite_input(model):
 # --------------------------------------------------------------------------- diagram
 
 
-@pytest.mark.parametrize("fused", [False, True])
-def test_controller_ports_with_and_without_self_collision(fused):
-    with_it = build_controller(load_scenario(), fused=fused)
+def test_controller_ports_with_and_without_self_collision():
+    with_it = build_controller(load_scenario())
     names = {with_it.get_output_port(i).get_name() for i in range(with_it.num_output_ports())}
     assert {PORT_SELF_COLLISION_WRENCHES, PORT_SELF_COLLISION_DISTANCE,
             PORT_SELF_COLLISION_STATUS} <= names
-    without = build_controller(load_scenario(overrides="{self_collision: {enabled: false}}"),
-                               fused=fused)
+    without = build_controller(load_scenario(overrides="{self_collision: {enabled: false}}"))
     names = {without.get_output_port(i).get_name() for i in range(without.num_output_ports())}
     assert not any(n.startswith("self_collision.") for n in names)
-    if fused:
-        stages = with_it.GetSubsystemByName("fused_controller").stages
-        assert stages.repel is not None and stages.guard is not None
-        stages = without.GetSubsystemByName("fused_controller").stages
-        assert stages.repel is None and stages.guard is None
-    else:
-        jt = with_it.GetSubsystemByName("jacobian_transpose")
-        assert [p.get_name() for p in jt.wrench_inputs] == ["skin", "self_collision"]
-        assert not without.HasSubsystemNamed("self_collision_guard")
+    jt = with_it.GetSubsystemByName("jacobian_transpose")
+    assert list(jt.stage.wrench_input_names) == ["skin", "self_collision"]
+    assert [jt.get_input_port(i).get_name() for i in range(1, jt.num_input_ports())] == [
+        "skin", "self_collision"]
+    assert with_it.HasSubsystemNamed("self_collision_guard")
+    assert with_it.HasSubsystemNamed("self_collision_wrenches")
+    assert not without.HasSubsystemNamed("self_collision_guard")
+    assert not without.HasSubsystemNamed("self_collision_wrenches")
 
 
 def _closed_loop(overrides: str | None) -> dict:
@@ -744,64 +754,39 @@ def test_guard_kernel_path_is_bit_identical_to_the_python_path(model, start, vel
         for a, b, c in zip(out_fast, out_slow, out_plain, strict=True):
             np.testing.assert_array_equal(a, c)
             np.testing.assert_array_equal(b, c)
-        np.testing.assert_array_equal(fast.context.get_discrete_state(0).value(),
-                                      plain.context.get_discrete_state(0).value())
+        np.testing.assert_array_equal(fast.system.state_of(fast.context)["command"],
+                                      plain.system.state_of(plain.context)["command"])
     assert plain.guard._cache.skipped == 0
 
 
 def test_repulsion_does_nothing_while_the_bound_proves_nothing_near(model):
-    system = SelfCollisionWrenches(model, CONFIG)
+    repulsion = SelfCollisionWrenches(model, CONFIG)
+    system = StageSystem(repulsion)
     context = system.CreateDefaultContext()
     x = np.concatenate([robot_q(DEFAULT_ARM), np.zeros(NUM_ROBOT_DOFS)])
-    fixed = system.state_input.FixValue(context, x)
+    fixed = system.GetInputPort(PORT_ROBOT_STATE).FixValue(context, x)
     system.ExecuteInitializationEvents(context)
-    queries = system.queries
+    queries = repulsion.queries
     simulator = Simulator(system, context)
     for k in range(1, 20):
         x[4] += 1e-5
         fixed.GetMutableData().get_mutable_value().SetFromVector(x)
         simulator.AdvanceTo(k * CONFIG.query_period)
-    assert system.queries == queries  # every update skipped the query
-    assert not system.link_wrenches_output.Eval(context).active.any()
+    assert repulsion.queries == queries  # every update skipped the query
+    wrenches_output = system.GetOutputPort(PORT_SELF_COLLISION_WRENCHES)
+    assert not wrenches_output.Eval(context).active.any()
     # Near: the wrenches equal those of a direct query, the output a LinkWrenches.
     x[ARM_SLICE] = ELBOW_FOLDED
     fixed.GetMutableData().get_mutable_value().SetFromVector(x)
     simulator.AdvanceTo(20 * CONFIG.query_period)
-    value = system.link_wrenches_output.Eval(context)
+    value = wrenches_output.Eval(context)
     reference, d, n = SelfCollisionWrenches(model, CONFIG).calc_wrenches(x[:NUM_ROBOT_DOFS])
     np.testing.assert_array_equal(value.wrench, reference.wrench)
     np.testing.assert_array_equal(value.point, reference.point)
     np.testing.assert_array_equal(value.active, reference.active)
     assert value.body_names == reference.body_names
-    np.testing.assert_array_equal(system.distance_output.Eval(context), [d, n])
-
-
-@settings(max_examples=40, deadline=None)
-@given(arm=_ARM_POSE, direction=_STEP, size=st.sampled_from([0.0, 1e-3, 1e-2, 0.1]),
-       held=st.sampled_from([(math.inf, 0.0), (0.03, 1.0), (math.nan, 0.0)]),
-       fault=st.booleans())
-def test_repulsion_idle_exactly_when_the_query_would_do_nothing(model, arm, direction, size,
-                                                                held, fault):
-    # Two repulsions with the same history (one query at a pose ``size`` away):
-    # the compiled check on one says "idle" exactly when the other's query
-    # returns None without asking Drake.
-    x0 = np.concatenate([robot_q(arm), np.zeros(NUM_ROBOT_DOFS)])
-    x = x0.copy()
-    x[:NUM_ROBOT_DOFS] += size * np.asarray(direction)
-    x[11:NUM_ROBOT_DOFS] = np.clip(x[11:NUM_ROBOT_DOFS], 0.0, 0.05)
-    if fault:
-        x[4] = math.nan
-    checked, queried = SelfCollisionWrenches(model, CONFIG), SelfCollisionWrenches(model, CONFIG)
-    for system in (checked, queried):
-        system.query(x0, np.array([math.inf, 0.0]))
-    held = np.array(held)
-    idle = repulsion_idle(x, held, *checked.idle_constants())
-    before = queried.queries
-    result = queried.query(x, held)
-    assert idle == (result is None and queried.queries == before)
-    if idle:  # and the same bounds kept for the next tick
-        np.testing.assert_array_equal(checked._cache.d_ref, queried._cache.d_ref)
-        np.testing.assert_array_equal(checked._cache.q_ref, queried._cache.q_ref)
+    np.testing.assert_array_equal(system.GetOutputPort(PORT_SELF_COLLISION_DISTANCE).Eval(context),
+                                  [d, n])
 
 
 def test_repulsion_query_with_nothing_in_range_matches_calc_wrenches(model):

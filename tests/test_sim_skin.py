@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_skin.controller.segment_mapper import SegmentMapper
+from drake_skin.controller.stage import StageSystem
 from drake_skin.scenario import load_layout, load_scenario
 from drake_skin.signals import PORT_SKIN_FRAMES
 from drake_skin.skin.layout import SkinLayout
@@ -38,13 +39,13 @@ def _press(segment_id: int, distortion: float, *, true_calibration: bool):
     skin = station.GetSubsystemByName("sim_skin")
     if true_calibration:  # the mapper knows the skin's true voltage quads
         layout = SkinLayout(**{**layout.__dict__, "voltages": skin.true_voltages})
-    mapper = builder.AddSystem(SegmentMapper(layout))
-    builder.Connect(station.GetOutputPort(PORT_SKIN_FRAMES), mapper.frames_input)
+    mapper = builder.AddSystem(StageSystem(SegmentMapper(layout)))
+    builder.Connect(station.GetOutputPort(PORT_SKIN_FRAMES), mapper.GetInputPort(PORT_SKIN_FRAMES))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     simulator.AdvanceTo(0.8)
     context = simulator.get_context()
-    contacts = mapper.contacts_output.Eval(mapper.GetMyContextFromRoot(context))
+    contacts = mapper.GetOutputPort("skin.contacts").Eval(mapper.GetMyContextFromRoot(context))
     i = layout.index_of_id(segment_id)
     true_point, true_normal = contact_points(layout.corners[i], layout.normals[i], *SPOT,
                                              layout.bulge[i])

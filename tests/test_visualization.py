@@ -21,6 +21,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_skin.controller.modes import EVENT_SYMBOL, ModeEvent, ModeManager, SetMode
+from drake_skin.controller.stage import StageSystem
 from drake_skin.resources import MODELS_DIR
 from drake_skin.run.builder import build_controller, make_controller_plant
 from drake_skin.scenario import load_layout, load_scenario
@@ -467,12 +468,12 @@ def test_robot_drawing_from_state_only(meshcat, scenario):
 def test_mode_buttons_issue_set_mode_commands(meshcat, layout):
     builder = DiagramBuilder()
     buttons = add_mode_controls(builder, meshcat, layout, period=0.05)
-    modes = builder.AddSystem(ModeManager(layout))
-    builder.Connect(buttons.commands_output, modes.command_input)
+    modes = builder.AddSystem(StageSystem(ModeManager(layout)))
+    builder.Connect(buttons.commands_output, modes.GetInputPort("modes.command"))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     mctx = modes.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-    modes.contacts_input.FixValue(mctx, pressed(layout, {}))
+    modes.GetInputPort("skin.contacts").FixValue(mctx, pressed(layout, {}))
     bctx = buttons.GetMyContextFromRoot(simulator.get_context())
     try:
         assert "Skin mode: PULL" in buttons.button_names
@@ -487,7 +488,8 @@ def test_mode_buttons_issue_set_mode_commands(meshcat, layout):
         assert buttons.commands_output.Eval(bctx) == (SetMode(Mode.PULL, segments=(24,)),)
         simulator.AdvanceTo(0.16)
         assert buttons.commands_output.Eval(bctx) == ()
-        values = modes.modes_output.Eval(modes.GetMyContextFromRoot(simulator.get_context()))
+        values = modes.GetOutputPort("skin.modes").Eval(
+            modes.GetMyContextFromRoot(simulator.get_context()))
         assert values[layout.index_of_id(24)] == Mode.PULL
         assert np.sum(values == Mode.PULL) == 1
         # Slider at 0: all segments; a behaviour button in the same poll.
@@ -498,7 +500,8 @@ def test_mode_buttons_issue_set_mode_commands(meshcat, layout):
         assert buttons.commands_output.Eval(bctx) == (
             SetMode(Mode.OBSTACLE, segments="all"), "gripper_close")
         simulator.AdvanceTo(0.26)
-        values = modes.modes_output.Eval(modes.GetMyContextFromRoot(simulator.get_context()))
+        values = modes.GetOutputPort("skin.modes").Eval(
+            modes.GetMyContextFromRoot(simulator.get_context()))
         assert np.all(values == Mode.OBSTACLE)
     finally:
         buttons.delete_controls()

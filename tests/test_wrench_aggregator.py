@@ -10,6 +10,7 @@ from hypothesis.extra.numpy import arrays
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_skin.controller.config import ForceLawConfig, ForceLawOverride
+from drake_skin.controller.stage import StageSystem
 from drake_skin.controller.wrench_aggregator import (
     LinkWrenchAggregator,
     PullPhase,
@@ -23,7 +24,14 @@ from drake_skin.controller.wrench_aggregator import (
     usable_segments,
 )
 from drake_skin.errors import ConfigError
-from drake_skin.signals import LinkWrenches, Mode, SkinContacts
+from drake_skin.signals import (
+    PORT_LINK_WRENCHES,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_MODES,
+    LinkWrenches,
+    Mode,
+    SkinContacts,
+)
 from drake_skin.skin.layout import SkinLayout
 
 LINKS = ("arm_link1", "arm_link1", "arm_link2", "arm_link3", "arm_link2")
@@ -59,18 +67,18 @@ class Harness:
 
     def __init__(self, config: ForceLawConfig | None = None, links=LINKS):
         self.layout = make_layout(links)
-        self.system = LinkWrenchAggregator(self.layout, config)
+        self.system = StageSystem(LinkWrenchAggregator(self.layout, config))
         self.context = self.system.CreateDefaultContext()
         self.n = self.layout.num_segments
 
     def set(self, touches: dict[int, tuple], modes, contacts: SkinContacts | None = None):
         contacts = contacts or make_contacts(self.n, touches)
-        self.system.contacts_input.FixValue(self.context, contacts)
+        self.system.GetInputPort(PORT_SKIN_CONTACTS).FixValue(self.context, contacts)
         modes = np.broadcast_to(np.asarray(modes, float), (self.n,))
-        self.system.modes_input.FixValue(self.context, modes)
+        self.system.GetInputPort(PORT_SKIN_MODES).FixValue(self.context, modes)
 
     def output(self) -> LinkWrenches:
-        return self.system.link_wrenches_output.Eval(self.context)
+        return self.system.GetOutputPort(PORT_LINK_WRENCHES).Eval(self.context)
 
     def tick(self) -> LinkWrenches:
         """Output for the current inputs, then store the latch update."""
@@ -347,7 +355,7 @@ def test_the_system_matches_the_pure_functions_tick_by_tick():
     the pure functions applied step by step (whatever shortcut the system takes)."""
     rng = np.random.default_rng(8)
     h = Harness(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.0, p_min=0.5))
-    laws = h.system.laws
+    laws = h.system.stage.laws
     n = h.n
     phase, touching_prev = np.zeros(n, int), np.zeros(n, bool)
     modes = np.full(n, float(Mode.PUSH))
@@ -365,7 +373,7 @@ def test_the_system_matches_the_pure_functions_tick_by_tick():
                                 modes == Mode.PULL)
         forces, mask = motion_forces(contacts.pressure, contacts.normal, modes, touching,
                                      phase == PullPhase.ENGAGED, laws)
-        p, wrench, active = aggregate_link_wrenches(h.system._incidence, contacts.point,
+        p, wrench, active = aggregate_link_wrenches(h.system.stage._incidence, contacts.point,
                                                     forces, mask)
         touching_prev = touching
         out = h.tick()

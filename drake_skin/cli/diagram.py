@@ -20,9 +20,6 @@ def add_subparser(subparsers) -> None:
                    help="which diagram to draw (default: the whole one)")
     p.add_argument("--depth", type=int, default=1,
                    help="how many levels of sub-diagrams to expand (default: 1)")
-    p.add_argument("--fused", action="store_true",
-                   help="draw the controller as it runs by default (one FusedController) "
-                        "instead of one box per stage")
     p.set_defaults(handler=run)
 
 
@@ -51,9 +48,7 @@ def run(args) -> int:
 
     if args.out.suffix.lower() not in (".svg", ".png", ".pdf", ".dot"):
         raise ConfigError("the output must end in .svg, .png, .pdf or .dot", where=str(args.out))
-    # The stage diagram shows the pipeline; the fused controller runs the same stages.
-    fused = "true" if args.fused else "false"
-    scenario = load_scenario(args.scenario, overrides=f"{{controller: {{fused: {fused}}}}}")
+    scenario = load_scenario(args.scenario)
     if args.part == "controller":
         diagram = build_controller(scenario)
     elif args.part == "station":

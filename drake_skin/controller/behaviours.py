@@ -17,44 +17,40 @@ request is state, so it holds between commands.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
 from drake_skin.controller.modes import BehaviourCommands
+from drake_skin.controller.stage import Input, Output, Stage, Var
+from drake_skin.signals import PORT_BEHAVIOUR_COMMAND, PORT_GRIPPER_REQUEST, PORT_HANDOVER_COMMAND
+
+#: The inputs whose commands act, in this order within a tick.
+_SOURCES = (PORT_BEHAVIOUR_COMMAND, PORT_HANDOVER_COMMAND)
 
 
-class GripperBehaviour(LeafSystem):
+class GripperBehaviour(Stage):
     """Turns gripper behaviour commands into a held gap request."""
 
+    name = "gripper_behaviour"
+
     def __init__(self, *, open_gap: float, closed_gap: float = 0.0, period: float = 1e-3):
-        super().__init__()
         self._open, self._closed = float(open_gap), float(closed_gap)
-        # State: [requested gap, last seq acted on (behaviour.command),
-        #         last seq acted on (handover.command)].
-        self._state = self.DeclareDiscreteState(self.initial_value())
-        self.command_input = self.DeclareAbstractInputPort(
-            "behaviour.command", AbstractValue.Make(BehaviourCommands()))
-        self.handover_input = self.DeclareAbstractInputPort(
-            "handover.command", AbstractValue.Make(BehaviourCommands()))
-        self._ports = (self.command_input, self.handover_input)  # applied in this order
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_tick)
-        self.request_output = self.DeclareVectorOutputPort(
-            "gripper.request", 1, self._calc_request,
-            prerequisites_of_calc={self.xd_ticket()})
+        self.period = period
+        self.inputs = (Input(PORT_BEHAVIOUR_COMMAND, model=BehaviourCommands(), optional=True),
+                       Input(PORT_HANDOVER_COMMAND, model=BehaviourCommands(), optional=True))
+        # [requested gap, last seq acted on (behaviour.command), ... (handover.command)]
+        self.state = (Var("request", self.initial_value()),)
+        self.outputs = (Output(PORT_GRIPPER_REQUEST, size=1,
+                               calc=lambda state, inputs, out: state["request"][:1]),)
 
     def initial_value(self) -> np.ndarray:
         """The state before any command: the open gap, no command acted on."""
         return np.array([self._open, 0.0, 0.0])
 
-    def _on_tick(self, context, discrete_state):
-        # ``discrete_state`` starts as a copy of the current state: a tick without a
-        # new command (nearly every tick) writes nothing.
-        state = self.apply(context.get_discrete_state().get_value(self._state),
-                           [port.Eval(context) if port.HasValue(context) else None
-                            for port in self._ports])
-        if state is not None:
-            discrete_state.set_value(self._state, state)
-
+    def update(self, t, state, inputs) -> None:
+        # The state starts as a copy of the pre-tick one: a tick without a new
+        # command (nearly every tick) writes nothing.
+        new = self.apply(state["request"], [inputs[name] for name in _SOURCES])
+        if new is not None:
+            state["request"] = new
     def apply(self, state: np.ndarray, sources) -> list[float] | None:
         """The new ``[gap, seq, seq]`` after the commands of ``sources``
         (``BehaviourCommands`` or None per input, in input order); None: unchanged."""
@@ -77,6 +73,3 @@ class GripperBehaviour(LeafSystem):
                     new[0] = self._open
                 new[1 + k] = command.seq
         return new
-
-    def _calc_request(self, context, output):
-        output.SetAtIndex(0, context.get_discrete_state().get_value(self._state)[0])

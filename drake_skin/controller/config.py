@@ -280,7 +280,3 @@ class ControllerConfig:
     gripper_gap_max: float = 0.1  # [m] (the model's fingers travel 0..5 cm each)
     gripper_speed_max: float = 0.1  # [m/s]
     gripper_initial_gap: float = 0.06  # [m] commanded until a request arrives
-    # Run the controller's stages in one LeafSystem (drake_skin.controller.fused:
-    # the same numbers, a fraction of the per-tick overhead); false: the diagram
-    # of one LeafSystem per stage (to inspect or replace a stage).
-    fused: bool = True

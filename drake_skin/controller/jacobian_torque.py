@@ -32,11 +32,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from drake_skin.controller.stage import Input, Output, Stage
 from drake_skin.controller.wrench_aggregator import shift_wrench
 from drake_skin.jit import kernel
 from drake_skin.signals import PORT_JOINT_TORQUES, PORT_ROBOT_STATE, ROBOT_INSTANCE, LinkWrenches
@@ -384,7 +383,7 @@ def tree_torque(tree: KinematicTree, q: np.ndarray, wrench: np.ndarray,
 
 # --------------------------------------------------------------------------- system
 
-class JacobianTransposeTorque(LeafSystem):
+class JacobianTransposeTorque(Stage):
     """Superimposed ``J^T [M; F]`` over all links of all wrench sources.
 
     .. code-block:: text
@@ -404,13 +403,16 @@ class JacobianTransposeTorque(LeafSystem):
     - ``robot.joint_torques``: generalized forces over the robot instance's
       velocities (nv = 13 for the robot), columns of other instances dropped.
       Non-finite q gives a NaN output (the controller faults on it).
+
+    No state: a function of its inputs.
     """
+
+    name = "jacobian_transpose"
 
     def __init__(self, plant: MultibodyPlant,
                  model_instance: ModelInstanceIndex | str | None = None,
                  body_names: Sequence[str] | None = None, *, num_wrench_inputs: int = 1,
                  wrench_input_names: Sequence[str] | None = None):
-        super().__init__()
         if not plant.is_finalized():
             raise ValueError("the plant must be finalized")
         if wrench_input_names is None:
@@ -446,18 +448,12 @@ class JacobianTransposeTorque(LeafSystem):
         self._tree = kinematic_tree(plant, instance, self.body_names)
         self._last: tuple[tuple[str, ...] | None, np.ndarray | None] = (None, None)
 
-        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE,
-                                                       self._nq + nv)
-        model = AbstractValue.Make(LinkWrenches.zeros(()))
-        self.wrench_inputs = [self.DeclareAbstractInputPort(name, model)
-                              for name in wrench_input_names]
-        self.joint_torques_output = self.DeclareVectorOutputPort(
-            PORT_JOINT_TORQUES, nv, self._calc_joint_torques,
-            prerequisites_of_calc={self.all_input_ports_ticket()})
-
-    def get_wrench_input_port(self, i: int = 0):
-        """The i-th LinkWrenches input port."""
-        return self.wrench_inputs[i]
+        self.wrench_input_names = tuple(wrench_input_names)
+        model = LinkWrenches.zeros(())
+        self.inputs = (Input(PORT_ROBOT_STATE, size=self._nq + nv),
+                       *(Input(name, model=model) for name in self.wrench_input_names))
+        self.outputs = (Output(PORT_JOINT_TORQUES, size=nv, calc=self._calc_joint_torques,
+                               reads=(PORT_ROBOT_STATE, *self.wrench_input_names)),)
 
     def _rows(self, names: tuple[str, ...]) -> np.ndarray:
         """Our body index of each row of a value with these ``body_names``."""
@@ -499,10 +495,9 @@ class JacobianTransposeTorque(LeafSystem):
             self._stack_key = key
         return self._stack
 
-    def _calc_joint_torques(self, context: Context, output: BasicVector) -> None:
-        self.joint_torques(self.state_input.Eval(context),
-                           [port.Eval(context) for port in self.wrench_inputs],
-                           output.get_mutable_value())
+    def _calc_joint_torques(self, state, inputs, out: np.ndarray) -> None:
+        self.joint_torques(inputs[PORT_ROBOT_STATE],
+                           [inputs[name] for name in self.wrench_input_names], out)
 
     def one_source_constants(self, body_names: tuple[str, ...]) -> tuple | None:
         """``(nq, ints, floats, body_node, rows)`` for :func:`one_source_torque` of a

@@ -27,7 +27,7 @@ sustained press arrives 0.25 s late.  Exception: segments in a mode listed in
 once -- a collision must be reacted to without delay, and stopping on a tap is
 harmless.
 
-Pure logic (:class:`ModeMachine`, :func:`hold_back`) sits beside the LeafSystem
+Pure logic (:class:`ModeMachine`, :func:`hold_back`) sits beside the stage
 (:class:`ModeManager`) and is tested directly.  The settings
 (``ModeManagerConfig``, its phases and mode assignments) live in
 :mod:`drake_skin.controller.config`.
@@ -39,8 +39,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, EventStatus, LeafSystem, State
 
 from drake_skin.controller.alphabet import (
     BEHAVIOUR_COMMANDS,
@@ -50,6 +48,7 @@ from drake_skin.controller.alphabet import (
     parse_mode,
 )
 from drake_skin.controller.config import ModeAssignment, ModeManagerConfig, ModeName, PhaseConfig
+from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
     PORT_BEHAVIOUR_COMMAND,
@@ -567,14 +566,10 @@ def events_to_dicts(events: Sequence[ModeEvent]) -> list[dict]:
              "detail": e.detail} for e in events]
 
 
-# --------------------------------------------------------------------------- system
+# --------------------------------------------------------------------------- stage
 
 
-_DID_NOTHING = EventStatus.DidNothing()
-_SUCCEEDED = EventStatus.Succeeded()
-
-
-class ModeManager(LeafSystem):
+class ModeManager(Stage):
     """Per-segment modes, the tactile alphabet, task phases and the motion hold-back.
 
     .. code-block:: text
@@ -600,73 +595,64 @@ class ModeManager(LeafSystem):
       at once).  Taps never pass.
     - ``behaviour.command``: the last few :class:`BehaviourCommand` s, each with
       a sequence number, so downstream acts on each once.
-    - ``modes.events``: the event log (time, kind, segment ids, detail).
+    - ``modes.events``: the event log (time, kind, segment ids, detail);
+      :func:`events_to_dicts` makes it JSON-ready.
 
-    State: one abstract :class:`ModeState`, advanced by a periodic unrestricted
-    update every ``config.period`` (from t = 0); the modes, the phase and its
-    motion are mirrored in discrete (and string) state for their outputs.  All
-    outputs are computed from the state only (no direct feedthrough), so they
-    lag the inputs by one tick.
+    State, advanced by a periodic unrestricted update every ``config.period``
+    (from t = 0):
+
+    - ``mode_state``: the :class:`ModeState` (the machine's whole state);
+    - ``modes``: (N,) float, its modes (served as ``skin.modes``);
+    - ``phase``: ``[phase index]`` (-1: none) (served as ``modes.phase``);
+    - ``motion``: str, the phase's motion name (served as ``modes.motion``).
+
+    The last three mirror the ``mode_state``, so that their outputs are plain
+    state outputs.  All outputs are computed from the state only (no direct
+    feedthrough), so they lag the inputs by one tick.
     """
+
+    name = "mode_manager"
 
     def __init__(self, layout: SkinLayout, config: ModeManagerConfig | None = None, *,
                  where: str = "<modes>"):
-        super().__init__()
         self.machine = ModeMachine(layout, config, where=where)
         self.config = self.machine.config
         n = layout.num_segments
-
-        self.contacts_input = self.DeclareAbstractInputPort(
-            PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
-        self.command_input = self.DeclareAbstractInputPort(
-            PORT_MODES_COMMAND, AbstractValue.Make(()))
         initial = self.machine.initial_state()
-        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-        # The modes and the phase index also as discrete state (kept equal to the
-        # ModeState's), so that their outputs are plain state outputs.
-        self._modes_index = self.DeclareDiscreteState(initial.modes.astype(float))
-        self._phase_index = self.DeclareDiscreteState([float(initial.phase)])
-        # ... and the phase's motion name as a (C++ string) abstract state.
-        self._motion_index = self.DeclareAbstractState(AbstractValue.Make(
-            self._motion_of(initial.phase)))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._on_tick)
+        self.period = self.config.period
+        self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
+                       Input(PORT_MODES_COMMAND, model=(), optional=True))
+        self.state = (Var("mode_state", initial),
+                      Var("modes", initial.modes.astype(float)),
+                      Var("phase", np.array([float(initial.phase)])),
+                      Var("motion", self._motion_of(initial.phase)))
+        self.outputs = (
+            Output(PORT_SKIN_MODES, state="modes"),
+            Output(PORT_MOTION_CONTACTS, model=lambda: SkinContacts.zeros(n),
+                   calc=lambda state, inputs, out: self.motion_contacts_of(
+                       state["mode_state"])),
+            Output(PORT_BEHAVIOUR_COMMAND, model=BehaviourCommands(),
+                   calc=lambda state, inputs, out: state["mode_state"].behaviour_value),
+            Output(PORT_MODES_EVENTS, model=(),
+                   calc=lambda state, inputs, out: state["mode_state"].events),
+            Output(PORT_MODES_PHASE, state="phase"),
+            Output(PORT_MODES_MOTION, state="motion"),
+        )
 
-        state_only = {self.abstract_state_ticket(self._state_index)}
-        self.modes_output = self.DeclareStateOutputPort(PORT_SKIN_MODES, self._modes_index)
-        self.motion_contacts_output = self.DeclareAbstractOutputPort(
-            PORT_MOTION_CONTACTS, lambda: AbstractValue.Make(SkinContacts.zeros(n)),
-            self._calc_motion_contacts, prerequisites_of_calc=state_only)
-        self.behaviour_output = self.DeclareAbstractOutputPort(
-            PORT_BEHAVIOUR_COMMAND, lambda: AbstractValue.Make(BehaviourCommands()),
-            self._calc_behaviour, prerequisites_of_calc=state_only)
-        self.events_output = self.DeclareAbstractOutputPort(
-            PORT_MODES_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
-            prerequisites_of_calc=state_only)
-        self.phase_output = self.DeclareStateOutputPort(PORT_MODES_PHASE, self._phase_index)
-        self.motion_output = self.DeclareStateOutputPort(PORT_MODES_MOTION, self._motion_index)
-
-    # ---- update
-
-    def _on_tick(self, context: Context, state: State):
-        contacts = self.contacts_input.Eval(context)
-        commands = self.command_input.Eval(context) if self.command_input.HasValue(
-            context) else None
+    def update(self, t, state, inputs):
         # The simulator's copy of the context's state shares the ModeState (its
         # deepcopy is itself): replace it, never modify it.
-        old = self.mode_state(context)
-        new = self.step(old, context.get_time(), contacts, commands)
+        old = state["mode_state"]
+        new = self.step(old, t, inputs[PORT_SKIN_CONTACTS], inputs[PORT_MODES_COMMAND])
         if new is old:
-            return _DID_NOTHING  # the same contacts: the same state
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
+            return UNCHANGED  # the same contacts: the same state
+        state["mode_state"] = new
         if new.modes is not old.modes and not np.array_equal(new.modes, old.modes):
-            state.get_mutable_discrete_state(self._modes_index).SetFromVector(
-                new.modes.astype(float))
+            state["modes"] = new.modes.astype(float)
         if new.phase != old.phase:
-            state.get_mutable_discrete_state(self._phase_index).SetFromVector(
-                [float(new.phase)])
-            state.get_mutable_abstract_state(self._motion_index).set_value(
-                self._motion_of(new.phase))
-        return _SUCCEEDED
+            state["phase"] = [float(new.phase)]
+            state["motion"] = self._motion_of(new.phase)
+        return None
 
     def step(self, old: ModeState, t: float, contacts: SkinContacts, commands) -> ModeState:
         """The state after one tick at time t (``old`` is not changed; returned as it
@@ -682,11 +668,6 @@ class ModeManager(LeafSystem):
         machine.advance(new, t, contacts, commands)
         return new
 
-    # ---- outputs
-
-    def _calc_motion_contacts(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.motion_contacts_of(self.mode_state(context)))
-
     @staticmethod
     def motion_contacts_of(state: ModeState) -> SkinContacts:
         """The held-back contacts of a state, as the output hands them out."""
@@ -694,28 +675,8 @@ class ModeManager(LeafSystem):
         # Read-only contacts (advance's) are handed out as they are; others copied.
         return motion if not motion.active.flags.writeable else motion.copy()
 
-    def _calc_behaviour(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.mode_state(context).behaviour_value)
-
-    def _calc_events(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.mode_state(context).events)
-
     def _motion_of(self, phase: int) -> str:
         return self.config.phases[phase].motion if phase >= 0 else ""
-
-    # ---- accessors
-
-    def mode_state(self, context: Context) -> ModeState:
-        """The :class:`ModeState` in this system's context (do not modify it)."""
-        return context.get_abstract_state(self._state_index).get_value()
-
-    def events_as_dicts(self, context: Context) -> list[dict]:
-        """The event log for ``summary.json``; ``context``: this system's or the root's."""
-        try:
-            self.ValidateContext(context)
-        except RuntimeError:  # not this system's own context: the root's
-            context = self.GetMyContextFromRoot(context)
-        return events_to_dicts(self.mode_state(context).events)
 
 
 __all__ = [

@@ -25,9 +25,28 @@ Arm, every tick whatever the input (``dt`` = control period, per joint):
    cannot stop before the margin; then it brakes as hard as ``a_max`` allows,
    and the clamp of step 4 keeps it within ``[q_min, q_max]`` in every case.
 
-Base (non-holonomic, see :func:`base_twist_from_torque`): ``(v, omega)`` from the
-base's generalized forces with their own speed and acceleration limits; only
-``(v, omega)`` leave the controller.
+Base (non-holonomic): a unicycle twist ``(v, omega)`` from the base's
+generalized forces ``[tau_x, tau_y, tau_yaw]`` (the base_x / base_y joints
+along the world axes, base_yaw) at the measured heading ``yaw``, with its own
+speed and acceleration limits; only ``(v, omega)`` leave the controller.  The
+force splits into the forward component ``f = tau_x cos(yaw) + tau_y
+sin(yaw)`` and the sideways one ``s = -tau_x sin(yaw) + tau_y cos(yaw)``
+(toward the base's left):
+
+- ``v = k_v * f``: the base drives along the push;
+- ``omega = k_omega * tau_yaw + k_lateral * |s| * d``.
+
+The sideways force is the part a differential drive cannot follow: a point of
+the base can only move sideways by turning about the wheel axis, and it moves
+away from the push when the base turns the way the push's yaw moment says, so
+``d = sign(tau_yaw)`` whenever the push is clearly off the wheel axis
+(``|tau_yaw| > LATERAL_LEVER_MIN * |s|``: the front half of a side turns the
+front away, the rear half the rear).  Near the wheel axis no turn moves the
+pushed point away; there the base turns the end nearer the push direction
+toward it -- ``d = -1`` when the push points clearly backward (``f < -|s| /
+2``), else ``d = +1``, signed like ``s`` -- and then drives off along the push
+once the turn gives it a forward part.  A nearly sideways push does not flip
+this choice tick by tick.
 
 Gripper: the requested gap (optional input) clamped to its range and rate-limited.
 
@@ -39,19 +58,20 @@ soon as the inputs are finite again.  This stop deliberately ignores the
 acceleration limit: with non-finite data there is no trustworthy state to
 decelerate along.  Hold (``controller.enable`` < 0.5) is a *controlled* stop:
 zero velocity demand through all the limits.
+
+The tick is one compiled kernel (:func:`controller_tick_kernel`).
 """
 
-import math
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from drake_skin.controller.config import ControllerConfig
 from drake_skin.controller.jacobian_torque import resolve_model_instance
+from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.jit import kernel
 from drake_skin.signals import (
     ARM_JOINTS,
@@ -89,15 +109,19 @@ class Status(IntEnum):
 
 NUM_STATUS = len(Status)
 
-# Plain ints for the per-tick code (IntEnum members index slowly).
-_FAULT, _FAULT_BITS, _HELD, _FAULT_TICKS = (int(Status.FAULT), int(Status.FAULT_BITS),
-                                            int(Status.HELD), int(Status.FAULT_TICKS))
-_ARM_VEL, _ARM_POS, _ARM_ACC, _ARM_TRACK = (
-    int(Status.ARM_VELOCITY_SATURATED), int(Status.ARM_POSITION_SATURATED),
-    int(Status.ARM_ACCELERATION_SATURATED), int(Status.ARM_TRACKING_SATURATED))
-_BASE_VEL, _BASE_ACC, _GRIP = (int(Status.BASE_VELOCITY_SATURATED),
-                               int(Status.BASE_ACCELERATION_SATURATED),
-                               int(Status.GRIPPER_SATURATED))
+# The status entries as plain ints: the kernels index with these (numba reads
+# module-level ints as compile-time constants; IntEnum members index slowly).
+_FAULT = int(Status.FAULT)
+_FAULT_BITS = int(Status.FAULT_BITS)
+_HELD = int(Status.HELD)
+_FAULT_TICKS = int(Status.FAULT_TICKS)
+_ARM_VEL = int(Status.ARM_VELOCITY_SATURATED)
+_ARM_POS = int(Status.ARM_POSITION_SATURATED)
+_ARM_ACC = int(Status.ARM_ACCELERATION_SATURATED)
+_ARM_TRACK = int(Status.ARM_TRACKING_SATURATED)
+_BASE_VEL = int(Status.BASE_VELOCITY_SATURATED)
+_BASE_ACC = int(Status.BASE_ACCELERATION_SATURATED)
+_GRIP = int(Status.GRIPPER_SATURATED)
 
 
 class FaultBit(IntEnum):
@@ -107,6 +131,16 @@ class FaultBit(IntEnum):
     STATE = 2
     GRIPPER_REQUEST = 4
     ENABLE = 8
+
+
+# The fault bits as plain ints, for the kernel.
+_BIT_TORQUE = int(FaultBit.TORQUE)
+_BIT_STATE = int(FaultBit.STATE)
+_BIT_GRIPPER_REQUEST = int(FaultBit.GRIPPER_REQUEST)
+_BIT_ENABLE = int(FaultBit.ENABLE)
+# Where the kernel reads the base and the arm in tau and in x = [q; v].
+_BASE_X, _BASE_Y, _BASE_YAW = BASE_SLICE.start, BASE_SLICE.start + 1, BASE_SLICE.start + 2
+_ARM_START = ARM_SLICE.start
 
 
 # --------------------------------------------------------------------------- config
@@ -164,122 +198,19 @@ def arm_limits_from_plant(plant: MultibodyPlant, config: ControllerConfig | None
                          _per_joint(config.arm_a_max, "arm_a_max")))
 
 
-# --------------------------------------------------------------------------- math
+# --------------------------------------------------------------------------- kernels
 
 
 def _clip(x, lo, hi):
-    """``np.clip`` without its per-call overhead (this runs every tick)."""
+    """``np.clip`` without its per-call overhead."""
     return np.minimum(np.maximum(x, lo), hi)
 
 
-def _all_finite(x: np.ndarray) -> bool:
-    return np.count_nonzero(np.isfinite(x)) == x.size
-
-
-def braking_speed(distance: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
-    """Largest speed toward a limit ``distance`` away that can still stop before it.
-
-    Solves ``v dt + v^2 / (2 a) = max(distance, 0)`` (this tick's step at v, then
-    deceleration at ``a_max`` in steps of ``dt``, whose distance is at most
-    ``v^2 / (2 a)``).  Infinite distance gives an infinite bound.
-    """
-    ad = a_max * dt
-    return np.sqrt(ad * ad + 2.0 * a_max * np.maximum(distance, 0.0)) - ad
-
-
-def reanchor(q_d: np.ndarray, q_measured: np.ndarray, bound: float,
-             limits: ArmLimits) -> tuple[np.ndarray, bool]:
-    """Pull ``q_d`` to within ``bound`` of the measured q (and into the limits).
-
-    Returns the new ``q_d`` and whether it moved.
-    """
-    q_new = _clip(q_measured + _clip(q_d - q_measured, -bound, bound),
-                    limits.q_min, limits.q_max)
-    return q_new, np.count_nonzero(q_new != q_d) > 0
-
-
-def arm_velocity_step(v_des: np.ndarray, v_prev: np.ndarray, q_d: np.ndarray,
-                      limits: ArmLimits, margin: float, dt: float
-                      ) -> tuple[np.ndarray, np.ndarray, tuple[bool, bool, bool]]:
-    """One tick of the arm's limited velocity command.
-
-    Returns ``(v, q_d_next, (velocity_saturated, position_saturated,
-    acceleration_saturated))``.  Order: velocity limit, braking bound toward
-    ``[q_min + margin, q_max - margin]``, acceleration limit, integrate, clamp to
-    ``[q_min, q_max]``.  With ``|v_prev| <= v_max`` the result has
-    ``|v| <= v_max`` and ``|v - v_prev| <= a_max dt`` always; when the state is
-    feasible (it can stop before the margin) the braking bound is met too.
-    """
-    v1 = _clip(v_des, -limits.v_max, limits.v_max)
-    # The braking bounds toward both limits in one call (rows: up, down).
-    distance = np.empty((2,) + np.shape(q_d))
-    np.subtract(limits.q_max - margin, q_d, out=distance[0])
-    np.subtract(q_d, limits.q_min + margin, out=distance[1])
-    up, down = braking_speed(distance, limits.a_max, dt)
-    v2 = _clip(v1, -down, up)
-    step = limits.a_max * dt
-    v = _clip(v2, v_prev - step, v_prev + step)
-    q_free = q_d + v * dt
-    q_next = _clip(q_free, limits.q_min, limits.q_max)
-    flags = (np.count_nonzero(v1 != v_des) > 0,
-             np.count_nonzero((v2 != v1) | (q_next != q_free)) > 0,
-             np.count_nonzero(v != v2) > 0)
-    return v, q_next, flags
-
-
-def rate_limit(x_des: float, x_prev: float, x_max: float, rate_max: float,
-               dt: float) -> tuple[float, bool, bool]:
-    """``x`` with ``|x| <= x_max`` and ``|x - x_prev| <= rate_max dt``; and the two
-    saturation flags (value, rate)."""
-    x1 = min(max(x_des, -x_max), x_max)
-    step = rate_max * dt
-    x = min(max(x1, x_prev - step), x_prev + step)
-    return x, x1 != x_des, x != x1
-
-
 #: [m] A sideways push whose yaw moment has at least this lever about the wheel axis
-#: turns the base the way of the moment (see base_twist_from_torque).
+#: turns the base the way of the moment (see the module docstring).
 LATERAL_LEVER_MIN = 0.05
 
-
-def base_twist_from_torque(tau_base: np.ndarray, yaw: float, k_v: float, k_omega: float,
-                           k_lateral: float) -> tuple[float, float]:
-    """Unicycle twist ``(v, omega)`` from the base's generalized forces.
-
-    ``tau_base = [tau_x, tau_y, tau_yaw]`` on the base_x / base_y (world axes) and
-    base_yaw joints, ``yaw`` the measured heading.  The force splits into the
-    forward component ``f = tau_x cos(yaw) + tau_y sin(yaw)`` and the sideways
-    one ``s = -tau_x sin(yaw) + tau_y cos(yaw)`` (toward the base's left):
-
-    - ``v = k_v * f``: the base drives along the push;
-    - ``omega = k_omega * tau_yaw + k_lateral * |s| * d``.
-
-    The sideways force is the part a differential drive cannot follow: a point
-    of the base can only move sideways by turning about the wheel axis, and it
-    moves away from the push when the base turns the way the push's yaw moment
-    says, so ``d = sign(tau_yaw)`` whenever the push is clearly off the wheel
-    axis (``|tau_yaw| > LATERAL_LEVER_MIN * |s|``: the front half of a side turns
-    the front away, the rear half the rear).  Near the wheel axis no turn moves
-    the pushed point away; there the base turns the end nearer the push
-    direction toward it -- ``d = -1`` when the push points clearly backward
-    (``f < -|s| / 2``), else ``d = +1``, signed like ``s`` -- and then drives off
-    along the push once the turn gives it a forward part.  A nearly sideways
-    push does not flip this choice tick by tick.
-    """
-    tau_x, tau_y, tau_yaw = (float(t) for t in tau_base[:3])  # Python floats: fast scalars
-    c, s_yaw = math.cos(yaw), math.sin(yaw)
-    forward = tau_x * c + tau_y * s_yaw
-    sideways = -tau_x * s_yaw + tau_y * c
-    if abs(tau_yaw) > LATERAL_LEVER_MIN * abs(sideways):
-        turn = math.copysign(abs(sideways), tau_yaw)
-    else:
-        turn = -sideways if forward < -0.5 * abs(sideways) else sideways
-    return float(k_v * forward), float(k_omega * tau_yaw + k_lateral * turn)
-
-
-# --------------------------------------------------------------------------- kernels
-# The per-tick form of the math above, compiled and allocation-free.  The functions
-# above stay the reference (tests compare the two); the helpers reproduce numpy's
+# The per-tick math, compiled and allocation-free.  The helpers reproduce numpy's
 # (NaN-propagating) and Python's (first-argument) min / max exactly.
 
 
@@ -315,9 +246,18 @@ ARM_VELOCITY_BIT, ARM_POSITION_BIT, ARM_ACCELERATION_BIT = 1, 2, 4
 @kernel
 def arm_velocity_step_kernel(v_des, v_prev, q_d, q_min, q_max, v_max, a_max, margin, dt,
                              v_out, q_out):
-    """:func:`arm_velocity_step` into ``v_out`` / ``q_out`` (which may alias ``v_prev``
-    / ``q_d``); returns the saturation flags as bits (velocity 1, position 2,
-    acceleration 4)."""
+    """One tick of the arm's limited velocity command, into ``v_out`` / ``q_out``
+    (which may alias ``v_prev`` / ``q_d``).
+
+    Order: velocity limit, braking bound toward ``[q_min + margin, q_max -
+    margin]``, acceleration limit, integrate, clamp to ``[q_min, q_max]``.
+    With ``|v_prev| <= v_max`` the result has ``|v| <= v_max`` and ``|v -
+    v_prev| <= a_max dt`` always; when the state is feasible (it can stop
+    before the margin) the braking bound is met too.  Returns the saturation
+    flags as bits: :data:`ARM_VELOCITY_BIT` (v_max clipped a joint),
+    :data:`ARM_POSITION_BIT` (the braking bound or the clamp acted),
+    :data:`ARM_ACCELERATION_BIT` (a_max clipped a joint).
+    """
     flags = 0
     for i in range(v_des.shape[0]):
         a = a_max[i]
@@ -333,11 +273,11 @@ def arm_velocity_step_kernel(v_des, v_prev, q_d, q_min, q_max, v_max, a_max, mar
         q_free = q + v * dt
         q_next = _np_clip(q_free, q_min[i], q_max[i])
         if v1 != v_des[i]:
-            flags |= 1
+            flags |= ARM_VELOCITY_BIT
         if v2 != v1 or q_next != q_free:
-            flags |= 2
+            flags |= ARM_POSITION_BIT
         if v != v2:
-            flags |= 4
+            flags |= ARM_ACCELERATION_BIT
         v_out[i] = v
         q_out[i] = q_next
     return flags
@@ -345,6 +285,8 @@ def arm_velocity_step_kernel(v_des, v_prev, q_d, q_min, q_max, v_max, a_max, mar
 
 @kernel
 def _rate_limit(x_des, x_prev, x_max, rate_max, dt):
+    """``x`` with ``|x| <= x_max`` and ``|x - x_prev| <= rate_max dt``; and the two
+    saturation flags (value, rate)."""
     x1 = _py_min(_py_max(x_des, -x_max), x_max)
     step = rate_max * dt
     x = _py_min(_py_max(x1, x_prev - step), x_prev + step)
@@ -362,7 +304,7 @@ _J_GAIN, _J_Q_MIN, _J_Q_MAX, _J_V_MAX, _J_A_MAX = range(5)
 def controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, has_request,
                            enable, auto, joints, params):
     """One periodic update of :class:`ReactiveController`, in place on its state
-    groups ``arm = [q_d; v_d]``, ``status``, ``twist = [v; omega]``, ``gap`` (1,)
+    variables ``arm = [q_d; v_d]``, ``status``, ``twist = [v; omega]``, ``gap`` (1,)
     and ``anchored`` (1,), from this tick's inputs.
 
     ``request`` is the gripper request (ignored unless ``has_request``), ``enable``
@@ -378,57 +320,58 @@ def controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, h
     bits = 0
     for i in range(tau.shape[0]):
         if not np.isfinite(tau[i]):
-            bits |= 1
+            bits |= _BIT_TORQUE
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
-            bits |= 2
+            bits |= _BIT_STATE
     if not np.isfinite(request):
-        bits |= 4
+        bits |= _BIT_GRIPPER_REQUEST
     if not np.isfinite(enable):
-        bits |= 8
+        bits |= _BIT_ENABLE
     for i in range(auto.shape[0]):
         if not np.isfinite(auto[i]):
-            bits |= 1
-    status[1] = float(bits)
-    status[0] = 1.0 if bits != 0 else 0.0
+            bits |= _BIT_TORQUE
+    status[_FAULT_BITS] = float(bits)
+    status[_FAULT] = 1.0 if bits != 0 else 0.0
     if bits != 0:  # zero command at once: q_d frozen, velocities and twist zero, gap held
         arm[na:] = 0.0
         twist[:] = 0.0
-        status[3] += 1.0
+        status[_FAULT_TICKS] += 1.0
         return
     dt = params[_P_DT]
     held = enable < 0.5
-    status[2] = 1.0 if held else 0.0
+    status[_HELD] = 1.0 if held else 0.0
     q_d = arm[:na]
     v_d = arm[na:]
     q_min, q_max = joints[_J_Q_MIN], joints[_J_Q_MAX]
     if anchored[0] < 0.5:  # not anchored yet (no initialization event)
         for i in range(na):
-            q_d[i] = _np_clip(x[3 + i], q_min[i], q_max[i])
+            q_d[i] = _np_clip(x[_ARM_START + i], q_min[i], q_max[i])
             v_d[i] = 0.0
         anchored[0] = 1.0
-    # Arm: reanchor, then the limited velocity step.
+    # Arm: q_d pulled to within the tracking bound of the measured q, then the
+    # limited velocity step.
     bound = params[_P_BOUND]
     tracking = False
     v_des = np.empty(na)
     for i in range(na):
-        q_meas = x[3 + i]
+        q_meas = x[_ARM_START + i]
         q_new = _np_clip(q_meas + _np_clip(q_d[i] - q_meas, -bound, bound), q_min[i], q_max[i])
         if q_new != q_d[i]:
             tracking = True
         q_d[i] = q_new
-        v_des[i] = 0.0 if held else joints[_J_GAIN, i] * tau[3 + i] + auto[i]
+        v_des[i] = 0.0 if held else joints[_J_GAIN, i] * tau[_ARM_START + i] + auto[i]
     flags = arm_velocity_step_kernel(v_des, v_d, q_d, q_min, q_max, joints[_J_V_MAX],
                                      joints[_J_A_MAX], params[_P_MARGIN], dt, v_d, q_d)
-    status[4] += 1.0 if flags & 1 else 0.0
-    status[5] += 1.0 if flags & 2 else 0.0
-    status[6] += 1.0 if flags & 4 else 0.0
-    status[7] += 1.0 if tracking else 0.0
-    # Base (base_twist_from_torque).
+    status[_ARM_VEL] += 1.0 if flags & ARM_VELOCITY_BIT else 0.0
+    status[_ARM_POS] += 1.0 if flags & ARM_POSITION_BIT else 0.0
+    status[_ARM_ACC] += 1.0 if flags & ARM_ACCELERATION_BIT else 0.0
+    status[_ARM_TRACK] += 1.0 if tracking else 0.0
+    # Base: the unicycle twist of the module docstring.
     v_des_b, w_des = 0.0, 0.0
     if not held:
-        tau_x, tau_y, tau_yaw = tau[0], tau[1], tau[2]
-        yaw = x[2]
+        tau_x, tau_y, tau_yaw = tau[_BASE_X], tau[_BASE_Y], tau[_BASE_YAW]
+        yaw = x[_BASE_YAW]
         c, s_yaw = np.cos(yaw), np.sin(yaw)
         forward = tau_x * c + tau_y * s_yaw
         sideways = -tau_x * s_yaw + tau_y * c
@@ -442,19 +385,20 @@ def controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, h
     w_b, w_sat, w_acc = _rate_limit(w_des, twist[1], params[_P_OMEGA_MAX],
                                     params[_P_ALPHA_MAX], dt)
     twist[0], twist[1] = v_b, w_b
-    status[8] += 1.0 if (v_sat or w_sat) else 0.0
-    status[9] += 1.0 if (v_acc or w_acc) else 0.0
+    status[_BASE_VEL] += 1.0 if (v_sat or w_sat) else 0.0
+    status[_BASE_ACC] += 1.0 if (v_acc or w_acc) else 0.0
     # Gripper: held at its current gap while the controller holds.
     target = gap_now if held else request
     clamped = _py_min(_py_max(target, params[_P_GAP_MIN]), params[_P_GAP_MAX])
     step = params[_P_GAP_SPEED] * dt
     gap[0] = _py_min(_py_max(clamped, gap_now - step), gap_now + step)
-    status[10] += 1.0 if (clamped != target or gap[0] != clamped) else 0.0
+    status[_GRIP] += 1.0 if (clamped != target or gap[0] != clamped) else 0.0
 
 
-# --------------------------------------------------------------------------- system
+# --------------------------------------------------------------------------- the stage
 
-# Layout of the command state (discrete group 0).
+# Layout of a command vector (initial_value, initial_command): the state
+# variables arm = [q_d; v_d], twist, gap and anchored, in this order.
 _QD = slice(0, NUM_ARM_JOINTS)
 _VD = slice(NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS)
 _ARM = slice(0, 2 * NUM_ARM_JOINTS)
@@ -462,11 +406,14 @@ _TWIST = slice(2 * NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS + 2)
 _GAP = 2 * NUM_ARM_JOINTS + 2
 _ANCHORED = _GAP + 1
 _NUM_COMMAND = _ANCHORED + 1
+#: The state variables of a command vector, in its order.
+_COMMAND_VARS = (("arm", _ARM), ("twist", _TWIST), ("gap", slice(_GAP, _GAP + 1)),
+                 ("anchored", slice(_ANCHORED, _ANCHORED + 1)))
 _NO_AUTONOMY = np.zeros(NUM_ARM_JOINTS + 2)
 _NO_AUTONOMY.setflags(write=False)
 
 
-class ReactiveController(LeafSystem):
+class ReactiveController(Stage):
     """Proportional reactive controller with limits; outputs from state only.
 
     .. code-block:: text
@@ -493,18 +440,21 @@ class ReactiveController(LeafSystem):
     - ``gripper.position_command`` (1): finger gap [m].
     - ``controller.status`` (:data:`NUM_STATUS`): see :class:`Status`.
 
-    State: discrete groups 0 ``[q_d; v_d]``, 1 the status, 2 ``[v; omega]``, 3
-    ``[gap]`` and 4 ``[anchored]``, updated by a periodic discrete update every
-    ``config.period`` (a zero-order hold); the four outputs are these groups
-    (state output ports: no Python callback when they are evaluated).  An
-    initialization event anchors ``q_d`` to the measured q; a context that skipped
-    it is anchored on its first tick.
+    State (numeric): ``arm`` = ``[q_d; v_d]``, ``status`` (the
+    :class:`Status` vector), ``twist`` = ``[v; omega]``, ``gap`` = ``[gap]``
+    and ``anchored`` = ``[1 once q_d is anchored to the measured q, else 0]``,
+    advanced every ``config.period`` (a zero-order hold) by
+    :func:`controller_tick_kernel`; the four outputs are ``arm``, ``twist``,
+    ``gap`` and ``status`` as they are (state output ports: no Python callback
+    when they are evaluated).  The initialization anchors ``q_d`` to the
+    measured q; a context that skipped it is anchored on its first tick.
     """
+
+    name = "reactive_controller"
 
     def __init__(self, limits: ArmLimits | MultibodyPlant,
                  config: ControllerConfig | None = None, *,
                  model_instance: ModelInstanceIndex | str | None = None):
-        super().__init__()
         self.config = config = config or ControllerConfig()
         if isinstance(limits, MultibodyPlant):
             limits = arm_limits_from_plant(limits, config, model_instance)
@@ -537,34 +487,23 @@ class ReactiveController(LeafSystem):
              config.gripper_gap_max, config.gripper_speed_max, LATERAL_LEVER_MIN], float)
 
         initial = self.initial_value()
-
-        self.joint_torques_input = self.DeclareVectorInputPort(PORT_JOINT_TORQUES,
-                                                               NUM_ROBOT_DOFS)
-        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        self.gripper_request_input = self.DeclareVectorInputPort(PORT_GRIPPER_REQUEST, 1)
-        self.enable_input = self.DeclareVectorInputPort(PORT_CONTROLLER_ENABLE, 1)
-        self.autonomy_input = self.DeclareVectorInputPort(PORT_AUTONOMY_VELOCITY,
-                                                          NUM_ARM_JOINTS + 2)
-        self._arm_index = self.DeclareDiscreteState(initial[_ARM])
-        self._status_index = self.DeclareDiscreteState(NUM_STATUS)
-        self._twist_index = self.DeclareDiscreteState(initial[_TWIST])
-        self._gap_index = self.DeclareDiscreteState(initial[_GAP:_GAP + 1])
-        self._anchored_index = self.DeclareDiscreteState(initial[_ANCHORED:])
-        self._groups = (self._arm_index, self._twist_index, self._gap_index,
-                        self._anchored_index)  # the command, in _NUM_COMMAND order
-        self.arm_desired_state_output = self.DeclareStateOutputPort(PORT_ARM_DESIRED_STATE,
-                                                                    self._arm_index)
-        self.base_twist_output = self.DeclareStateOutputPort(PORT_BASE_TWIST,
-                                                             self._twist_index)
-        self.gripper_command_output = self.DeclareStateOutputPort(PORT_GRIPPER_COMMAND,
-                                                                  self._gap_index)
-        self.status_output = self.DeclareStateOutputPort(PORT_CONTROLLER_STATUS,
-                                                         self._status_index)
-        self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._on_tick)
+        self.period = dt
+        self.inputs = (Input(PORT_JOINT_TORQUES, size=NUM_ROBOT_DOFS),
+                       Input(PORT_ROBOT_STATE, size=2 * NUM_ROBOT_DOFS),
+                       Input(PORT_GRIPPER_REQUEST, size=1, optional=True),
+                       Input(PORT_CONTROLLER_ENABLE, size=1, optional=True),
+                       Input(PORT_AUTONOMY_VELOCITY, size=NUM_ARM_JOINTS + 2, optional=True))
+        self.state = (Var("arm", initial[_ARM].copy()),
+                      Var("status", np.zeros(NUM_STATUS)),
+                      *(Var(name, initial[part].copy()) for name, part in _COMMAND_VARS[1:]))
+        self.outputs = (Output(PORT_ARM_DESIRED_STATE, state="arm"),
+                        Output(PORT_BASE_TWIST, state="twist"),
+                        Output(PORT_GRIPPER_COMMAND, state="gap"),
+                        Output(PORT_CONTROLLER_STATUS, state="status"))
 
     def initial_value(self) -> np.ndarray:
-        """The command before the initialization event: joints mid-range of the margin."""
+        """The command vector ``[q_d; v_d; v; omega; gap; anchored]`` before the
+        initialization: joints mid-range of the margin."""
         limits = self.limits
         initial = np.zeros(_NUM_COMMAND)
         initial[_QD] = _clip(0.0, limits.q_min + self._margin, limits.q_max - self._margin)
@@ -575,15 +514,8 @@ class ReactiveController(LeafSystem):
         c = self.config
         return float(_clip(c.gripper_initial_gap, c.gripper_gap_min, c.gripper_gap_max))
 
-    # -- events
-
-    def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        values = self.initial_command(self.state_input.Eval(context))
-        if values is not None:
-            self._store_command(discrete_state, values)
-
     def initial_command(self, x: np.ndarray) -> np.ndarray | None:
-        """The command anchored at the measured state x (None: x not finite)."""
+        """The command vector anchored at the measured state x (None: x not finite)."""
         x = np.asarray(x)
         if not np.all(np.isfinite(x)):
             return None
@@ -593,139 +525,29 @@ class ReactiveController(LeafSystem):
         values[_ANCHORED] = 1.0
         return values
 
-    def command_groups(self, command: np.ndarray) -> tuple[np.ndarray, ...]:
-        """A command vector split into the state groups ``(arm, twist, gap, anchored)``."""
-        return (command[_ARM], command[_TWIST], command[_GAP:_GAP + 1],
-                command[_ANCHORED:_ANCHORED + 1])
+    def initialize(self, state, inputs) -> None:
+        """Anchors the command at the measured state (unchanged when it is not finite)."""
+        values = self.initial_command(inputs[PORT_ROBOT_STATE])
+        if values is not None:
+            for name, part in _COMMAND_VARS:
+                state[name] = values[part]
 
-    def _read_optional(self, port, context: Context, default: float) -> float:
-        return float(port.Eval(context)[0]) if port.HasValue(context) else default
-
-    def _fault_bits(self, tau: np.ndarray, x: np.ndarray, request: float, enable: float,
-                    auto: np.ndarray) -> int:
-        """The :class:`FaultBit` set of this tick's inputs (0: all finite)."""
-        if (math.isfinite(request) and math.isfinite(enable) and _all_finite(tau)
-                and _all_finite(x) and _all_finite(auto)):
-            return 0  # the common case
-        return ((FaultBit.TORQUE if not np.isfinite(tau).all() else 0)
-                | (FaultBit.STATE if not np.isfinite(x).all() else 0)
-                | (FaultBit.GRIPPER_REQUEST if not np.isfinite(request) else 0)
-                | (FaultBit.ENABLE if not np.isfinite(enable) else 0)
-                | (FaultBit.TORQUE if not np.isfinite(auto).all() else 0))
-
-    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
-        request_port, enable_port, auto_port = (self.gripper_request_input,
-                                                self.enable_input, self.autonomy_input)
-        has_request = request_port.HasValue(context)
-        request = float(request_port.Eval(context)[0]) if has_request else 0.0
-        enable = float(enable_port.Eval(context)[0]) if enable_port.HasValue(context) else 1.0
-        auto = auto_port.Eval(context) if auto_port.HasValue(context) else _NO_AUTONOMY
-        # discrete_state starts as a copy of the current state: updated in place.
-        value = discrete_state.get_mutable_value
-        self.tick(value(self._arm_index), value(self._status_index), value(self._twist_index),
-                  value(self._gap_index), value(self._anchored_index),
-                  self.joint_torques_input.Eval(context), self.state_input.Eval(context),
-                  request, has_request, enable, auto)
-
-    def kernel_constants(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(joints, params)``: the constant arguments of :func:`controller_tick_kernel`."""
-        return self._joint_rows, self._params
-
-    def tick(self, arm: np.ndarray, status: np.ndarray, twist: np.ndarray, gap: np.ndarray,
-             anchored: np.ndarray, tau: np.ndarray, x: np.ndarray, request: float,
-             has_request: bool, enable: float, auto: np.ndarray) -> None:
-        """One controller tick on the state groups, in place (the kernel)."""
-        controller_tick_kernel(arm, status, twist, gap, anchored, tau, x, request, has_request,
-                               enable, auto, self._joint_rows, self._params)
-
-    def _on_tick_reference(self, context: Context, discrete_state: DiscreteValues) -> None:
-        """The tick in numpy from the pure functions above (the kernel's reference)."""
-        c, limits, dt = self.config, self.limits, self._dt
-        xd = context.get_discrete_state()
-        command = np.concatenate([xd.get_value(i) for i in self._groups])
-        status = context.get_discrete_state(self._status_index).value().tolist()
-        tau = np.asarray(self.joint_torques_input.Eval(context))
-        x = np.asarray(self.state_input.Eval(context))
-        gap_now, twist_now = float(command[_GAP]), command[_TWIST].tolist()
-        request = self._read_optional(self.gripper_request_input, context, gap_now)
-        enable = self._read_optional(self.enable_input, context, 1.0)
-        auto = (np.asarray(self.autonomy_input.Eval(context))
-                if self.autonomy_input.HasValue(context) else _NO_AUTONOMY)
-
-        bits = self._fault_bits(tau, x, request, enable, auto)
-        status[_FAULT_BITS] = float(bits)
-        status[_FAULT] = float(bits != 0)
-        if bits:
-            # Zero command at once: q_d frozen, velocities and twist zero, gap held.
-            command[_VD] = 0.0
-            command[_TWIST] = 0.0
-            status[_FAULT_TICKS] += 1
-            self._store(discrete_state, command, status)
-            return
-
-        held = enable < 0.5
-        status[_HELD] = float(held)
-        q_meas = x[ARM_SLICE]
-        if command[_ANCHORED] < 0.5:
-            command[_QD] = _clip(q_meas, limits.q_min, limits.q_max)
-            command[_VD] = 0.0
-            command[_ANCHORED] = 1.0
-
-        # Arm.
-        q_d, tracking = reanchor(command[_QD], q_meas, self._bound, limits)
-        v_des = (np.zeros(NUM_ARM_JOINTS) if held
-                 else self._gain * tau[ARM_SLICE] + auto[:NUM_ARM_JOINTS])
-        v, q_next, (vel_sat, pos_sat, acc_sat) = arm_velocity_step(
-            v_des, command[_VD], q_d, limits, self._margin, dt)
-        command[_QD], command[_VD] = q_next, v
-        status[_ARM_VEL] += vel_sat
-        status[_ARM_POS] += pos_sat
-        status[_ARM_ACC] += acc_sat
-        status[_ARM_TRACK] += tracking
-
-        # Base.
-        v_des_b, w_des = (0.0, 0.0) if held else base_twist_from_torque(
-            tau[BASE_SLICE], float(x[BASE_SLICE.start + 2]), c.base_k_v, c.base_k_omega,
-            c.base_k_lateral)
-        if not held:
-            v_des_b = v_des_b + float(auto[NUM_ARM_JOINTS])
-            w_des = w_des + float(auto[NUM_ARM_JOINTS + 1])
-        v_b, v_sat, v_acc = rate_limit(v_des_b, twist_now[0], c.base_v_max, c.base_a_max, dt)
-        w_b, w_sat, w_acc = rate_limit(w_des, twist_now[1], c.base_omega_max,
-                                       c.base_alpha_max, dt)
-        command[_TWIST.start], command[_TWIST.start + 1] = v_b, w_b
-        status[_BASE_VEL] += v_sat or w_sat
-        status[_BASE_ACC] += v_acc or w_acc
-
-        # Gripper: held at its current gap while the controller holds.
-        target = gap_now if held else request
-        gap, range_sat, rate_sat = self._gripper_step(target, gap_now)
-        command[_GAP] = gap
-        status[_GRIP] += range_sat or rate_sat
-        self._store(discrete_state, command, status)
-
-    def _gripper_step(self, target: float, gap: float) -> tuple[float, bool, bool]:
-        c = self.config
-        clamped = min(max(target, c.gripper_gap_min), c.gripper_gap_max)
-        step = c.gripper_speed_max * self._dt
-        new = min(max(clamped, gap - step), gap + step)
-        return new, clamped != target, new != clamped
-
-    def _store_command(self, discrete_state: DiscreteValues, command: np.ndarray) -> None:
-        for index, part in zip(self._groups, (_ARM, _TWIST, slice(_GAP, _GAP + 1),
-                                              slice(_ANCHORED, _ANCHORED + 1)), strict=True):
-            discrete_state.set_value(index, command[part])
-
-    def _store(self, discrete_state: DiscreteValues, command: np.ndarray,
-               status: np.ndarray) -> None:
-        self._store_command(discrete_state, command)
-        discrete_state.set_value(self._status_index, np.asarray(status, float))
+    def update(self, t, state, inputs) -> None:
+        # The state starts as a copy of the pre-tick one: the kernel updates it in place.
+        request = inputs[PORT_GRIPPER_REQUEST]
+        enable = inputs[PORT_CONTROLLER_ENABLE]
+        auto = inputs[PORT_AUTONOMY_VELOCITY]
+        controller_tick_kernel(
+            state["arm"], state["status"], state["twist"], state["gap"], state["anchored"],
+            inputs[PORT_JOINT_TORQUES], inputs[PORT_ROBOT_STATE],
+            0.0 if request is None else float(request[0]), request is not None,
+            1.0 if enable is None else float(enable[0]),
+            _NO_AUTONOMY if auto is None else auto, self._joint_rows, self._params)
 
 
 __all__ = [
+    "ARM_ACCELERATION_BIT", "ARM_POSITION_BIT", "ARM_VELOCITY_BIT", "LATERAL_LEVER_MIN",
     "NUM_STATUS", "PORT_CONTROLLER_STATUS",
     "ArmLimits", "ControllerConfig", "FaultBit", "ReactiveController", "Status",
-    "arm_limits_from_plant", "arm_velocity_step", "arm_velocity_step_kernel",
-    "base_twist_from_torque", "braking_speed", "controller_tick_kernel", "rate_limit",
-    "reanchor",
+    "arm_limits_from_plant", "arm_velocity_step_kernel", "controller_tick_kernel",
 ]

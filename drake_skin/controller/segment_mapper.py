@@ -49,10 +49,9 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
 from drake_skin.controller.config import MapperConfig
+from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
 from drake_skin.signals import (
@@ -180,7 +179,7 @@ class SkinDiagnostics:
 class MapperState:
     """The mapper's abstract state.  Never mutated once stored in a context, so
     copying it (Drake copies abstract state often) shares it.  The arrays of
-    the contacts that :meth:`SegmentMapper.update` returns are read-only: the
+    the contacts that :meth:`SegmentMapper.ingest` returns are read-only: the
     ``skin.contacts`` output hands out this very object (no copy per tick)."""
 
     contacts: SkinContacts
@@ -291,7 +290,7 @@ def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_
     active, stale, fault, ``counter (N,)`` the last counters; writes the new
     blocks from the old ones and returns 1 (2 if ``b`` differs from ``old_b``).
 
-    It does what :meth:`SegmentMapper.update` does for such a batch when nothing
+    It does what :meth:`SegmentMapper.ingest` does for such a batch when nothing
     is counted: every frame good (a segment's id, voltages in range, no fault or
     saturated bit, the counter one up from the last or the first one, one frame
     per segment, a reading INSIDE or CLAMPED) or an idle keep-alive, and no
@@ -418,10 +417,10 @@ def _copy_contacts(c: SkinContacts) -> SkinContacts:
                         c.stamp.copy())
 
 
-# --------------------------------------------------------------------------- the system
+# --------------------------------------------------------------------------- the stage
 
 
-class SegmentMapper(LeafSystem):
+class SegmentMapper(Stage):
     """Skin frames to per-segment contact points and forces.
 
     .. code-block:: text
@@ -432,13 +431,16 @@ class SegmentMapper(LeafSystem):
                      │  state)       │
                      └───────────────┘
 
-    ``SegmentMapper(layout, config)``: a periodic unrestricted update
-    (``config.period``) ingests the tick's frames (:meth:`update`); the
-    outputs are computed from the state only.  See the module docstring.
+    ``SegmentMapper(layout, config)``.  State: ``mapper_state``, one
+    :class:`MapperState` (an object, so the step is a periodic unrestricted
+    update), replaced every ``config.period`` by :meth:`update`, which ingests
+    the tick's frames (:meth:`ingest`).  The outputs are computed from the
+    state only (no direct feedthrough).  See the module docstring.
     """
 
+    name = "segment_mapper"
+
     def __init__(self, layout: SkinLayout, config: MapperConfig | None = None):
-        super().__init__()
         self.layout = layout
         self.config = config or MapperConfig()
         self.config.validate()
@@ -475,36 +477,23 @@ class SegmentMapper(LeafSystem):
         for table in (self._codes, self._table, self._settings):
             table.setflags(write=False)
 
-        self._state_index = self.DeclareAbstractState(AbstractValue.Make(self.initial_state()))
-        self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
-                                                          AbstractValue.Make(FrameList()))
-        state_ticket = {self.abstract_state_ticket(self._state_index)}
-        self.contacts_output = self.DeclareAbstractOutputPort(
-            PORT_SKIN_CONTACTS, lambda: AbstractValue.Make(SkinContacts.zeros(n)),
-            self._calc_contacts, prerequisites_of_calc=state_ticket)
-        self.diagnostics_output = self.DeclareAbstractOutputPort(
-            PORT_SKIN_DIAGNOSTICS, lambda: AbstractValue.Make(SkinDiagnostics.zeros(n)),
-            self._calc_diagnostics, prerequisites_of_calc=state_ticket)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.config.period, 0.0, self._on_tick)
+        self.period = self.config.period
+        self.inputs = (Input(PORT_SKIN_FRAMES, model=FrameList()),)
+        self.state = (Var("mapper_state", self.initial_state()),)
+        self.outputs = (
+            # The state's contacts themselves: replaced every tick, never mutated.
+            Output(PORT_SKIN_CONTACTS, model=lambda: SkinContacts.zeros(n),
+                   calc=lambda state, inputs, out: state["mapper_state"].contacts),
+            Output(PORT_SKIN_DIAGNOSTICS, model=lambda: SkinDiagnostics.zeros(n),
+                   calc=lambda state, inputs, out: state["mapper_state"].diagnostics.copy()),
+        )
 
-    # ------------------------------------------------------------------ Drake callbacks
-
-    def _on_tick(self, context, state) -> None:
-        old = context.get_abstract_state(self._state_index).get_value()
-        frames = self.frames_input.Eval(context)
-        t = context.get_time()
-        # The common tick straight to the compiled path (update() would do the same).
-        new = (len(frames) and self._update_compiled(old, frames, t)) or self.update(
-            old, frames, t)
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
-
-    def _calc_contacts(self, context, output) -> None:
-        # The state's contacts themselves: replaced every tick, never mutated.
-        output.set_value(context.get_abstract_state(self._state_index).get_value().contacts)
-
-    def _calc_diagnostics(self, context, output) -> None:
-        output.set_value(context.get_abstract_state(self._state_index).get_value()
-                         .diagnostics.copy())
+    def update(self, t, state, inputs) -> None:
+        old = state["mapper_state"]
+        frames = inputs[PORT_SKIN_FRAMES]
+        # The common tick straight to the compiled path (ingest() would do the same).
+        state["mapper_state"] = (len(frames) and self._ingest_compiled(old, frames, t)
+                                 ) or self.ingest(old, frames, t)
 
     # ------------------------------------------------------------------ the per-tick step
 
@@ -516,14 +505,14 @@ class SegmentMapper(LeafSystem):
             array.setflags(write=False)  # like every state's contacts (see MapperState)
         return MapperState(contacts, SkinDiagnostics.zeros(n), np.full(n, -1, np.int16))
 
-    def update(self, state: MapperState, frames, t: float) -> MapperState:
+    def ingest(self, state: MapperState, frames, t: float) -> MapperState:
         """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed)."""
         old = state.contacts
         if len(frames) == 0:
             if stale_unchanged(t, old.stamp, self.config.stale_timeout, old.stale):
                 return state  # nothing happened
         else:
-            new_state = self._update_compiled(state, frames, t)
+            new_state = self._ingest_compiled(state, frames, t)
             if new_state is not None:
                 return new_state
         d = self.codec.decode_batch(frames)
@@ -564,8 +553,8 @@ class SegmentMapper(LeafSystem):
             array.setflags(write=False)
         return MapperState(new, diagnostics, last_counter)
 
-    def _update_compiled(self, state: MapperState, frames, t: float) -> MapperState | None:
-        """:meth:`update` by the compiled :func:`ingest_plain_frames` (the common tick:
+    def _ingest_compiled(self, state: MapperState, frames, t: float) -> MapperState | None:
+        """:meth:`ingest` by the compiled :func:`ingest_plain_frames` (the common tick:
         nothing to count); None if the batch needs the general path."""
         plain = self.codec.frame_data(frames)
         if plain is None:

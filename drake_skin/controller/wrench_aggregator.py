@@ -29,10 +29,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, DiscreteValues, LeafSystem
 
 from drake_skin.controller.config import ForceLawConfig, ForceLawOverride
+from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
 from drake_skin.signals import (
@@ -333,7 +332,7 @@ def pull_latch_kernel(active, stale, fault, point, normal, pressure, modes, latc
 # --------------------------------------------------------------------------- system
 
 
-class LinkWrenchAggregator(LeafSystem):
+class LinkWrenchAggregator(Stage):
     """Per-segment force laws by mode, summed into one wrench per skin link.
 
     .. code-block:: text
@@ -349,19 +348,18 @@ class LinkWrenchAggregator(LeafSystem):
     - ``skin.link_wrenches``: abstract :class:`LinkWrenches` over
       ``layout.link_names`` (link frame, ``[M; F]`` about the control point).
 
-    State: the Pull latch, discrete ``[phase (N); touching_prev (N)]``, advanced by
-    a periodic discrete update every ``period`` seconds.  The output applies the
-    same latch step to the current inputs without storing it (the step is
-    idempotent), so it is consistent with the inputs it is computed from.  Each
-    is one compiled kernel (:func:`aggregator_tick_kernel` for the output,
-    :func:`pull_latch_kernel` in place for the update; the numpy functions above
-    are their tested reference): two Python callbacks per tick, where a shared
-    cache entry would add a third.
+    State: the Pull latch ``latch = [phase (N); touching_prev (N)]``, advanced
+    every ``period`` seconds.  The output applies the same latch step to the
+    current inputs without storing it (the step is idempotent), so it is
+    consistent with the inputs it is computed from.  Each is one compiled
+    kernel (:func:`aggregator_tick_kernel` for the output,
+    :func:`pull_latch_kernel` in place for the update).
     """
+
+    name = "wrench_aggregator"
 
     def __init__(self, layout: SkinLayout, config: ForceLawConfig | None = None, *,
                  period: float = 1e-3):
-        super().__init__()
         if not period > 0.0:
             raise ValueError(f"period must be > 0 (got {period})")
         self.layout = layout
@@ -374,31 +372,27 @@ class LinkWrenchAggregator(LeafSystem):
         self._law_rows = np.ascontiguousarray(
             [self.laws.g_push, self.laws.g_pull, self.laws.p_ref, self.laws.p_min], float)
 
-        self.contacts_input = self.DeclareAbstractInputPort(
-            PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
-        self.modes_input = self.DeclareVectorInputPort(PORT_SKIN_MODES, n)
-        self._latch_index = self.DeclareDiscreteState(2 * n)
         # Work arrays for the kernel's results a callback does not keep (reused).
         self._scratch_latch = np.zeros(2 * n)
         self._scratch_forces = np.zeros((n, 3))
         self._scratch_mask = np.zeros(n, bool)
-        self.link_wrenches_output = self.DeclareAbstractOutputPort(
-            PORT_LINK_WRENCHES,
-            lambda: AbstractValue.Make(LinkWrenches.zeros(self.link_names)),
-            self._calc_link_wrenches,
-            prerequisites_of_calc={self.all_input_ports_ticket(),
-                                   self.discrete_state_ticket(self._latch_index)})
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_tick)
+        self.period = period
+        self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
+                       Input(PORT_SKIN_MODES, size=n))
+        self.state = (Var("latch", np.zeros(2 * n)),)
+        self.outputs = (Output(PORT_LINK_WRENCHES,
+                               model=lambda: LinkWrenches.zeros(self.link_names),
+                               calc=self._calc_link_wrenches,
+                               reads=(PORT_SKIN_CONTACTS, PORT_SKIN_MODES)),)
 
-    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # discrete_state starts as a copy of the current state: advanced in place.
-        self.advance_latch(self.contacts_input.Eval(context), self.modes_input.Eval(context),
-                           discrete_state.get_mutable_value(self._latch_index))
+    def update(self, t, state, inputs) -> None:
+        # The latch starts as a copy of the pre-tick one: advanced in place.
+        self.advance_latch(inputs[PORT_SKIN_CONTACTS], inputs[PORT_SKIN_MODES],
+                           state["latch"])
 
-    def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
-        self.link_wrenches(self.contacts_input.Eval(context), self.modes_input.Eval(context),
-                           context.get_discrete_state().get_value(self._latch_index),
-                           output.get_mutable_value())
+    def _calc_link_wrenches(self, state, inputs, out: LinkWrenches) -> None:
+        self.link_wrenches(inputs[PORT_SKIN_CONTACTS], inputs[PORT_SKIN_MODES],
+                           state["latch"], out)
 
     def advance_latch(self, contacts: SkinContacts, modes: np.ndarray,
                       latch: np.ndarray) -> None:

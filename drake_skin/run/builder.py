@@ -1,21 +1,12 @@
 """The whole diagram: station + controller (+ sim hand, obstacles, visualization).
 
-``build_controller(scenario)`` wires the paper's pipeline into one Diagram::
-
-    skin.frames ─► SegmentMapper ─► ModeManager ─► LinkWrenchAggregator ─┐ skin
-                                     │    │                              ▼
-                  AutonomousMotion ◄─┘    └─► GripperBehaviour       JᵀTorque ◄─ SelfCollision-
-                  (phase motions, obstacle,   (+ HandoverBehaviour)     │        Wrenches
-                   exploration, env. model)          │                  ▼
-                        └── autonomy.velocity ──► ReactiveController (limits)
-                                                     │
-                                   SelfCollisionGuard ─► arm / base / gripper commands
-
-(every stage that needs kinematics reads ``robot.state_measured``).
-``build_diagram(scenario)`` connects it to the simulated station and returns a
-:class:`BuiltDiagram` with handles to the parts; the hardware station is
-connected the same way by :func:`drake_skin.run.hardware.build_hardware_diagram`
-(both through :func:`connect_closed_loop`).
+``build_controller(scenario)`` builds the controller from its stage table
+(:func:`drake_skin.controller.pipeline.controller_table`: one LeafSystem per
+stage); ``build_diagram(scenario)`` connects it to the simulated station and
+returns a :class:`BuiltDiagram` with handles to the parts; the hardware
+station is connected the same way by
+:func:`drake_skin.run.hardware.build_hardware_diagram` (both through
+:func:`connect_closed_loop`).
 """
 
 from __future__ import annotations
@@ -25,12 +16,10 @@ from pathlib import Path
 
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import Selector, SelectorParams
 
 from drake_skin.bus.sources import FrameRecorder, LogFrameSource, PressedSkin
-from drake_skin.controller.modes import PORT_MODES_PHASE
-from drake_skin.controller.p_controller import PORT_CONTROLLER_STATUS
-from drake_skin.controller.wrench_aggregator import PORT_LINK_WRENCHES
+from drake_skin.controller.pipeline import controller_table
+from drake_skin.controller.stage import build_stage_diagram
 from drake_skin.model import robot_model
 from drake_skin.run.monitors.wiring import add_monitors
 from drake_skin.run.recording import TimeSeriesLogs, add_time_series
@@ -38,26 +27,18 @@ from drake_skin.scenario import Scenario, load_layout, resolve_model_path
 from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
-    PORT_BEHAVIOUR_COMMAND,
     PORT_GRIPPER_COMMAND,
     PORT_JOINT_TORQUES,
+    PORT_LINK_WRENCHES,
     PORT_MODES_COMMAND,
     PORT_MODES_EVENTS,
-    PORT_MOTION_CONTACTS,
     PORT_ROBOT_STATE,
     PORT_SKIN_CONTACTS,
-    PORT_SKIN_DIAGNOSTICS,
     PORT_SKIN_FRAMES,
     PORT_SKIN_MODES,
 )
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.station.build import build_station, station_plant
-
-#: Outputs of the controller diagram besides the three commands.
-CONTROLLER_OUTPUTS = (PORT_SKIN_CONTACTS, PORT_MOTION_CONTACTS, PORT_SKIN_MODES,
-                      PORT_SKIN_DIAGNOSTICS, PORT_LINK_WRENCHES, PORT_JOINT_TORQUES,
-                      PORT_CONTROLLER_STATUS, PORT_MODES_EVENTS, PORT_MODES_PHASE,
-                      PORT_BEHAVIOUR_COMMAND)
 
 
 def export_outputs(builder: DiagramBuilder, *systems) -> None:
@@ -96,97 +77,30 @@ def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
 
 
 def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
-                     plant: MultibodyPlant | None = None, fused: bool | None = None) -> Diagram:
+                     plant: MultibodyPlant | None = None) -> Diagram:
     """The controller: skin frames and measured state in, robot commands out.
 
-    Inputs ``skin.frames``, ``robot.state_measured`` and ``modes.command``
-    (optional: Python API / keyboard commands); outputs the three command
-    ports of the station plus :data:`CONTROLLER_OUTPUTS`, the autonomy's (see
-    :func:`add_autonomy`) and, with ``scenario.self_collision.enabled``,
-    ``self_collision.link_wrenches``, ``self_collision.distance`` (repulsion)
-    and ``self_collision.status`` (guard).
-
-    ``fused`` (default ``scenario.controller.fused``, true): the stages run in
-    one :class:`~drake_skin.controller.fused.FusedController` (same ports, same
-    numbers, less overhead); false: one LeafSystem per stage, wired as drawn
-    in the module docstring.
+    One LeafSystem per stage, built from
+    :func:`~drake_skin.controller.pipeline.controller_table` (see there for
+    its stages and ports): inputs ``skin.frames``, ``robot.state_measured``
+    and ``modes.command`` (optional: Python API / keyboard commands); outputs
+    the three command ports of the station and the stages' outputs
+    (contacts, modes, wrenches, torques, status, events, the autonomy's and,
+    with ``scenario.self_collision.enabled``, the self-collision ones).
+    ``layout`` / ``plant`` default to the scenario's skin layout and
+    :func:`make_controller_plant`.
     """
-    from drake_skin.controller.fused import Stages
     from drake_skin.controller.self_collision.model import make_self_collision_model
 
     layout = layout if layout is not None else load_layout(scenario)
     plant = plant if plant is not None else make_controller_plant(scenario)
     avoid = scenario.self_collision
-    repulsion = avoid.enabled and avoid.repulsion
-    guarded = avoid.enabled and avoid.guard
     # The self-collision model: the controller's own plant + SceneGraph of the robot,
     # built once and shared by the repulsion and the guard.
     collision_model = (make_self_collision_model(resolve_model_path(scenario.robot.model), avoid)
-                       if repulsion or guarded else None)
-    if fused if fused is not None else scenario.controller.fused:
-        check_phase_motions(scenario)  # (the stage diagram's add_autonomy checks them)
-        return _fused_controller(scenario, layout, plant, collision_model)
-    stages = Stages(scenario, layout, plant, collision_model)
-    builder = DiagramBuilder()
-    # 1. Frames -> per-segment contacts.
-    mapper = builder.AddNamedSystem("segment_mapper", stages.mapper)
-    # 2. Modes, the alphabet and the hold-back of young presses.
-    modes = builder.AddNamedSystem("mode_manager", stages.modes)
-    builder.Connect(mapper.contacts_output, modes.contacts_input)
-    # 3. Force laws and per-link wrenches (eqs. 10-14).
-    aggregator = builder.AddNamedSystem("wrench_aggregator", stages.aggregator)
-    builder.Connect(modes.motion_contacts_output, aggregator.contacts_input)
-    builder.Connect(modes.modes_output, aggregator.modes_input)
-    # 3b. Self-collision: repulsive wrenches.
-    extra = []
-    if repulsion:
-        repel = builder.AddNamedSystem("self_collision_wrenches", stages.repel)
-        extra.append(repel)
-    # 4. Jacobian transpose (eq. 15), superposition of all wrench sources.
-    jt = builder.AddNamedSystem("jacobian_transpose", stages.jt)
-    builder.Connect(aggregator.link_wrenches_output, jt.get_wrench_input_port(0))
-    if repulsion:
-        builder.Connect(repel.link_wrenches_output, jt.get_wrench_input_port(1))
-    # 5. The P-controller with limits, and the gripper behaviour.
-    controller = builder.AddNamedSystem("reactive_controller", stages.controller)
-    builder.Connect(jt.joint_torques_output, controller.joint_torques_input)
-    gripper = builder.AddNamedSystem("gripper_behaviour", stages.gripper)
-    builder.Connect(modes.behaviour_output, gripper.command_input)
-    builder.Connect(gripper.request_output, controller.gripper_request_input)
-    # 5b. The pre-command self-collision check between controller and station.
-    arm_out, base_out = controller.arm_desired_state_output, controller.base_twist_output
-    if guarded:
-        guard = builder.AddNamedSystem("self_collision_guard", stages.guard)
-        builder.Connect(arm_out, guard.arm_desired_state_input)
-        builder.Connect(base_out, guard.base_twist_input)
-        arm_out, base_out = guard.arm_desired_state_output, guard.base_twist_output
-        extra.append(guard)
-    # 6. Exported ports.
-    builder.ExportInput(mapper.frames_input, PORT_SKIN_FRAMES)
-    builder.ExportInput(jt.state_input, PORT_ROBOT_STATE)
-    builder.ConnectToSame(jt.state_input, controller.state_input)
-    for system in extra:
-        builder.ConnectToSame(jt.state_input, system.state_input)
-    builder.ExportInput(modes.command_input, PORT_MODES_COMMAND)
-    builder.ExportOutput(arm_out, PORT_ARM_DESIRED_STATE)
-    builder.ExportOutput(base_out, PORT_BASE_TWIST)
-    builder.ExportOutput(controller.gripper_command_output, PORT_GRIPPER_COMMAND)
-    for system in (mapper, modes, aggregator, jt, controller):
-        for i in range(system.num_output_ports()):
-            port = system.get_output_port(i)
-            if port.get_name() in CONTROLLER_OUTPUTS:
-                builder.ExportOutput(port, port.get_name())
-    for system in extra:
-        for i in range(system.num_output_ports()):
-            port = system.get_output_port(i)
-            if port.get_name().startswith("self_collision."):
-                builder.ExportOutput(port, port.get_name())
-    add_autonomy(builder, scenario, layout=layout, plant=plant, mapper=mapper, modes=modes,
-                 controller=controller, gripper=gripper,
-                 systems=(stages.autonomy, stages.handover, stages.environment))
-    diagram = builder.Build()
-    diagram.set_name("controller")
-    return diagram
+                       if avoid.enabled and (avoid.repulsion or avoid.guard) else None)
+    return build_stage_diagram(controller_table(scenario, layout, plant, collision_model),
+                               "controller")
 
 
 def controller_on_pressed_skin(scenario: Scenario, *, layout: SkinLayout | None = None,
@@ -245,114 +159,6 @@ def warm_up_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     finally:
         quiet.setLevel(level)
     return time.perf_counter() - t0
-
-
-def check_phase_motions(scenario: Scenario) -> None:
-    """Every task phase's ``motion`` must be one of ``autonomy.motions`` (ConfigError)."""
-    from drake_skin.errors import ConfigError
-
-    motions = scenario.autonomy.motions
-    for k, phase in enumerate(scenario.modes.phases):
-        if phase.motion and phase.motion not in motions:
-            raise ConfigError(f"names motion {phase.motion!r}, which autonomy.motions does not "
-                              f"define ({', '.join(motions) or 'none defined'})",
-                              item=f"modes.phases[{k}] ({phase.name})", field="motion")
-
-
-def _slices_selector(size: int, slices: dict[str, tuple[int, int]]) -> Selector:
-    """A C++ Selector with one input of ``size`` and an output ``name`` per
-    ``[start, stop)`` slice of it."""
-    params = SelectorParams()
-    params.inputs = [SelectorParams.InputPortParams(name="u0", size=size)]
-    params.outputs = [SelectorParams.OutputPortParams(name=name, selections=[
-        SelectorParams.OutputSelection(input_port_index=0, input_offset=k)
-        for k in range(start, stop)]) for name, (start, stop) in slices.items()]
-    return Selector(params)
-
-
-def _fused_controller(scenario: Scenario, layout: SkinLayout, plant: MultibodyPlant,
-                      collision_model) -> Diagram:
-    """The controller diagram around one FusedController, with the same exported ports."""
-    from drake_skin.controller.fused import FusedController
-    from drake_skin.signals import PORT_NUMBERS
-
-    builder = DiagramBuilder()
-    fused = builder.AddNamedSystem("fused_controller", FusedController(
-        scenario, layout=layout, plant=plant, collision_model=collision_model))
-    for i in range(fused.num_input_ports()):
-        builder.ExportInput(fused.get_input_port(i), fused.get_input_port(i).get_name())
-    # The commands and the status ports are slices of the fused system's numbers: a
-    # C++ Selector serves them (the same values as its own ports, without a Python
-    # calculation per tick).
-    numbers = fused.GetOutputPort(PORT_NUMBERS)
-    selector = builder.AddNamedSystem("numbers", _slices_selector(numbers.size(),
-                                                                  fused.number_slices()))
-    builder.Connect(numbers, selector.get_input_port(0))
-    for i in range(fused.num_output_ports()):
-        name = fused.get_output_port(i).get_name()
-        if name != PORT_NUMBERS:
-            builder.ExportOutput(selector.GetOutputPort(name) if selector.HasOutputPort(name)
-                                 else fused.get_output_port(i), name)
-    diagram = builder.Build()
-    diagram.set_name("controller")
-    return diagram
-
-
-def add_autonomy(builder: DiagramBuilder, scenario: Scenario, *, layout: SkinLayout,
-                 plant: MultibodyPlant, mapper, modes, controller, gripper,
-                 systems=None) -> dict:
-    """Adds the autonomy (paper 4.2-4.3) to a controller diagram being built.
-
-    ``AutonomousMotion`` (the phase's motion, Obstacle Detection, Exploration)
-    and, with ``scenario.autonomy.handover.enabled``, the ``HandoverBehaviour``
-    (summed by an Adder) drive the controller's ``autonomy.velocity``; the
-    recorded world contacts feed the ``EnvironmentModelSystem``; the hand-over's
-    ``gripper_open`` goes to the gripper behaviour's ``handover.command``.
-    Exports ``autonomy.velocity`` / ``.events`` / ``.status`` /
-    ``.recorded_contacts``, ``environment.model`` and ``handover.velocity`` /
-    ``.events`` / ``.status``.  ``systems``: the three systems to add
-    (default :func:`~drake_skin.controller.fused.autonomy_stages` of the
-    scenario).  Returns the added systems by name.
-    """
-    from pydrake.systems.primitives import Adder
-
-    from drake_skin.controller.autonomy.state import NUM_AUTONOMY_VELOCITY
-    from drake_skin.controller.fused import autonomy_stages
-
-    check_phase_motions(scenario)
-    auto_system, handover_system, environment_system = (
-        systems if systems is not None else autonomy_stages(scenario, layout, plant))
-    added = {}
-    auto = added["autonomous_motion"] = builder.AddNamedSystem("autonomous_motion",
-                                                               auto_system)
-    builder.Connect(modes.motion_output, auto.motion_input)
-    builder.Connect(modes.phase_output, auto.phase_input)
-    builder.Connect(mapper.contacts_output, auto.contacts_input)
-    builder.Connect(modes.modes_output, auto.modes_input)
-    builder.ConnectToSame(controller.state_input, auto.state_input)
-    velocity = auto.velocity_output
-    exported = [auto.velocity_output, auto.events_output, auto.status_output,
-                auto.recorded_contacts_output]
-    if handover_system is not None:
-        handover = added["handover"] = builder.AddNamedSystem("handover", handover_system)
-        builder.Connect(mapper.contacts_output, handover.contacts_input)
-        builder.Connect(modes.behaviour_output, handover.behaviour_input)
-        builder.ConnectToSame(controller.state_input, handover.state_input)
-        builder.Connect(handover.command_output, gripper.handover_input)
-        adder = added["autonomy_sum"] = builder.AddNamedSystem(
-            "autonomy_sum", Adder(2, NUM_AUTONOMY_VELOCITY))
-        builder.Connect(auto.velocity_output, adder.get_input_port(0))
-        builder.Connect(handover.velocity_output, adder.get_input_port(1))
-        velocity = adder.get_output_port()
-        exported += [handover.velocity_output, handover.events_output, handover.status_output]
-    builder.Connect(velocity, controller.autonomy_input)
-    environment = added["environment_model"] = builder.AddNamedSystem("environment_model",
-                                                                      environment_system)
-    builder.Connect(auto.recorded_contacts_output, environment.contacts_input)
-    exported.append(environment.model_output)
-    for port in exported:
-        builder.ExportOutput(port, port.get_name())
-    return added
 
 
 @dataclass

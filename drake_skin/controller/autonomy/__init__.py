@@ -16,7 +16,7 @@ controller adds to its reactive command before all its limits.
 - ``exploration``: the runner of Exploration;
 - ``supervisor``: ``AutonomyMachine``, which runs the phase's motion and
   applies Obstacle Detection (stop, tap, collision, reverse, pause);
-- ``system``: ``AutonomousMotion``, the LeafSystem around the machine;
+- ``system``: ``AutonomousMotion``, the stage around the machine;
 - ``environment_model``: the surface model built from the recorded contacts;
 - ``handover``: the grasp and hand-over dialogue;
 - ``summary``: the autonomy's part of ``summary.json`` and the PLY export.

@@ -31,8 +31,8 @@ curved object becomes a set of small facets (lower ``normal_angle_deg``).
 Export: :meth:`EnvironmentModel.write_ply` writes an ASCII PLY (vertex
 position and normal, faces as vertex-index lists); :func:`read_ply` reads such
 a file back.  :class:`EnvironmentModelSystem` keeps the model in a Drake
-diagram (abstract state, fed by recorded world contacts); export the file after
-the simulation, from the state (:meth:`EnvironmentModelSystem.model`).
+diagram (a stage: abstract state, fed by recorded world contacts); export the
+file after the simulation, from its ``environment.model`` output.
 The settings are :class:`~drake_skin.controller.autonomy.config.EnvironmentModelConfig`.
 """
 
@@ -42,10 +42,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, EventStatus, LeafSystem, State
 
 from drake_skin.controller.autonomy.config import EnvironmentModelConfig
+from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
 from drake_skin.signals import PORT_ENVIRONMENT_MODEL, PORT_RECORDED_CONTACTS
 
 
@@ -356,14 +355,10 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- system
 
 
-_DID_NOTHING = EventStatus.DidNothing()
-_SUCCEEDED = EventStatus.Succeeded()
-
-
 class _ModelState:
-    """The system's abstract state: the model and how many records it has taken in.
+    """The stage's state: the model and how many records it has taken in.
 
-    Copy-on-write: the system never modifies one stored in a context (it inserts
+    Copy-on-write: the stage never modifies one stored in a context (it inserts
     into a copy), so Drake's copies of the abstract state share it.
     """
 
@@ -374,7 +369,7 @@ class _ModelState:
         return self
 
 
-class EnvironmentModelSystem(LeafSystem):
+class EnvironmentModelSystem(Stage):
     """Keeps an :class:`EnvironmentModel` fed by the recorded world contacts.
 
     .. code-block:: text
@@ -384,36 +379,36 @@ class EnvironmentModelSystem(LeafSystem):
                                    └────────────────────────┘
 
     - ``autonomy.recorded_contacts``: abstract ``tuple[WorldContact, ...]``, the
-      cumulative record (new entries are appended; the system remembers how
+      cumulative record (new entries are appended; the stage remembers how
       many it has inserted).
     - ``environment.model``: the :class:`EnvironmentModel` (from state; call
       ``to_triangles()`` on it, do not modify it).
 
-    State: one abstract value, updated every ``config.update_period``.
+    State: ``model``, an object holding the :class:`EnvironmentModel` (``.model``)
+    and how many records it has taken in (``.consumed``), replaced when a new
+    record comes in; a periodic unrestricted update every
+    ``config.update_period``.
     """
 
+    name = "environment_model"
+
     def __init__(self, config: EnvironmentModelConfig | None = None):
-        super().__init__()
         self.config = config = config or EnvironmentModelConfig()
         if not config.update_period > 0:
             raise ValueError(f"EnvironmentModelConfig.update_period must be > 0, "
                              f"got {config.update_period}")
-        self.contacts_input = self.DeclareAbstractInputPort(
-            PORT_RECORDED_CONTACTS, AbstractValue.Make(()))
-        self._state_index = self.DeclareAbstractState(AbstractValue.Make(self.initial_state()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._on_update)
-        self.model_output = self.DeclareAbstractOutputPort(
-            PORT_ENVIRONMENT_MODEL, lambda: AbstractValue.Make(EnvironmentModel(config)),
-            self._calc_model,
-            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self.period = config.update_period
+        self.inputs = (Input(PORT_RECORDED_CONTACTS, model=()),)
+        self.state = (Var("model", self.initial_state()),)
+        self.outputs = (Output(PORT_ENVIRONMENT_MODEL, model=self.empty_model,
+                               calc=lambda state, inputs, out: state["model"].model),)
 
-    def _on_update(self, context: Context, state: State):
-        new = self.step(context.get_abstract_state(self._state_index).get_value(),
-                        self.contacts_input.Eval(context))
+    def update(self, t, state, inputs):
+        new = self.step(state["model"], inputs[PORT_RECORDED_CONTACTS])
         if new is None:
-            return _DID_NOTHING
-        state.get_mutable_abstract_state(self._state_index).set_value(new)
-        return _SUCCEEDED
+            return UNCHANGED
+        state["model"] = new
+        return None
 
     def initial_state(self) -> _ModelState:
         """The state before any record: an empty model."""
@@ -430,17 +425,6 @@ class EnvironmentModelSystem(LeafSystem):
         new.model.insert_contacts(records[new.consumed:])
         new.consumed = len(records)
         return new
-
-    def _calc_model(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.model(context))
-
-    def model(self, context: Context) -> EnvironmentModel:
-        """The model in this system's context (or the root's)."""
-        try:
-            self.ValidateContext(context)
-        except RuntimeError:
-            context = self.GetMyContextFromRoot(context)
-        return context.get_abstract_state(self._state_index).get_value().model
 
 
 __all__ = [

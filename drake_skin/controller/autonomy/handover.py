@@ -31,7 +31,7 @@ within one second) has closed the gripper:
   elsewhere (the ``modes.command`` port) aborts the dialogue at any step.
 
 The pure logic is :class:`HandoverMachine`; :class:`HandoverBehaviour` is the
-LeafSystem around it.  The settings are
+stage around it.  The settings are
 :class:`~drake_skin.controller.autonomy.config.HandoverConfig`.
 """
 
@@ -39,17 +39,17 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem, State
 
 from drake_skin.controller.autonomy.config import HandoverConfig
 from drake_skin.controller.modes import BehaviourCommand, BehaviourCommands
+from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
     ARM_JOINTS,
     FINGER_SLICE,
     NUM_ARM_JOINTS,
     NUM_ROBOT_DOFS,
+    PORT_BEHAVIOUR_COMMAND,
     PORT_HANDOVER_COMMAND,
     PORT_HANDOVER_EVENTS,
     PORT_HANDOVER_STATUS,
@@ -281,8 +281,8 @@ class HandoverMachine:
         state.events = (*state.events, HandoverEvent(t, kind, detail))
 
 
-class HandoverBehaviour(LeafSystem):
-    """The hand-over dialogue as a system; outputs from state only.
+class HandoverBehaviour(Stage):
+    """The hand-over dialogue as a stage; outputs from state only.
 
     .. code-block:: text
 
@@ -296,75 +296,53 @@ class HandoverBehaviour(LeafSystem):
     - ``behaviour.command``: the mode manager's behaviour commands (to see the
       grasp's ``gripper_close``, or an outside ``gripper_open``).
     - ``handover.velocity``: ``[q̇_arm (8); v; ω]`` added to the autonomous motion.
-    - ``handover.command``: ``gripper_open`` with this system's own sequence
+    - ``handover.command``: ``gripper_open`` with this stage's own sequence
       numbers, for :class:`~drake_skin.controller.behaviours.GripperBehaviour`.
 
-    State: one abstract :class:`HandoverState`, periodic unrestricted update
-    (velocity and status mirrored in discrete state for their outputs).
+    State: ``handover``, the :class:`HandoverState` (an object, replaced every
+    tick); ``velocity`` (10) and ``status`` (2), numeric copies of its velocity
+    and status for the state outputs.  A periodic unrestricted update every
+    ``period`` advances them.
     """
 
-    def __init__(self, config: HandoverConfig, layout: SkinLayout, *, period: float = 1e-3):
-        super().__init__()
-        self.machine = HandoverMachine(config, layout, period)
-        n = layout.num_segments
-        self.contacts_input = self.DeclareAbstractInputPort(
-            PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
-        self.behaviour_input = self.DeclareAbstractInputPort(
-            "behaviour.command", AbstractValue.Make(BehaviourCommands()))
-        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        initial = self.machine.initial_state()
-        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-        # The velocity and the status also as discrete state (kept equal to the
-        # HandoverState's), so that their outputs are plain state outputs.
-        self._velocity_index = self.DeclareDiscreteState(initial.velocity)
-        self._status_index = self.DeclareDiscreteState(_status(initial))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._on_tick)
-        state_only = {self.abstract_state_ticket(self._state_index)}
-        self.velocity_output = self.DeclareStateOutputPort(PORT_HANDOVER_VELOCITY,
-                                                           self._velocity_index)
-        self.command_output = self.DeclareAbstractOutputPort(
-            PORT_HANDOVER_COMMAND, lambda: AbstractValue.Make(BehaviourCommands()),
-            self._calc_command, prerequisites_of_calc=state_only)
-        self.events_output = self.DeclareAbstractOutputPort(
-            PORT_HANDOVER_EVENTS, lambda: AbstractValue.Make(()), self._calc_events,
-            prerequisites_of_calc=state_only)
-        self.status_output = self.DeclareStateOutputPort(PORT_HANDOVER_STATUS,
-                                                         self._status_index)
+    name = "handover"
 
-    def _on_tick(self, context: Context, state: State) -> None:
-        # The simulator's copy of the state shares the context's HandoverState (its
-        # deepcopy is itself): update a copy.
-        old = self.handover_state(context)
-        handover = self.step(old, context.get_time(), self.contacts_input.Eval(context),
-                             self.behaviour_input.Eval(context), self.state_input.Eval(context))
-        state.get_mutable_abstract_state(self._state_index).set_value(handover)
+    def __init__(self, config: HandoverConfig, layout: SkinLayout, *, period: float = 1e-3):
+        self.machine = HandoverMachine(config, layout, period)
+        self.period = period
+        n = layout.num_segments
+        self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
+                       Input(PORT_BEHAVIOUR_COMMAND, model=BehaviourCommands()),
+                       Input(PORT_ROBOT_STATE, size=2 * NUM_ROBOT_DOFS))
+        initial = self.machine.initial_state()
+        self.state = (Var("handover", initial),
+                      Var("velocity", np.array(initial.velocity, float)),
+                      Var("status", np.array(_status(initial))))
+        self.outputs = (
+            Output(PORT_HANDOVER_VELOCITY, state="velocity"),
+            Output(PORT_HANDOVER_COMMAND, model=BehaviourCommands,
+                   calc=lambda state, inputs, out: state["handover"].command_value),
+            Output(PORT_HANDOVER_EVENTS, model=(),
+                   calc=lambda state, inputs, out: state["handover"].events),
+            Output(PORT_HANDOVER_STATUS, state="status"))
+
+    def update(self, t, state, inputs) -> None:
+        old = state["handover"]
+        handover = self.step(old, t, inputs[PORT_SKIN_CONTACTS],
+                             inputs[PORT_BEHAVIOUR_COMMAND], inputs[PORT_ROBOT_STATE])
+        state["handover"] = handover
         if handover.velocity is not old.velocity:
-            state.get_mutable_discrete_state(self._velocity_index).SetFromVector(
-                handover.velocity)
+            state["velocity"] = handover.velocity
         if handover.stage != old.stage or len(handover.load_times) != len(old.load_times):
-            state.get_mutable_discrete_state(self._status_index).SetFromVector(
-                _status(handover))
+            state["status"] = _status(handover)
 
     def step(self, old: HandoverState, t: float, contacts, behaviour, x) -> HandoverState:
         """The state after one tick at time t (``old`` is not changed)."""
+        # The simulator's copy of the state shares the context's HandoverState (its
+        # deepcopy is itself): update a copy.
         handover = old.copy()
         self.machine.advance(handover, t, contacts, behaviour, x)
         return handover
-
-    @staticmethod
-    def status_of(state: HandoverState) -> list[float]:
-        """The ``handover.status`` values of a state."""
-        return _status(state)
-
-    def _calc_command(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.handover_state(context).command_value)
-
-    def _calc_events(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.handover_state(context).events)
-
-    def handover_state(self, context: Context) -> HandoverState:
-        """The :class:`HandoverState` in this system's context (do not modify it)."""
-        return context.get_abstract_state(self._state_index).get_value()
 
 
 def _status(state: HandoverState) -> list[float]:

@@ -1,7 +1,7 @@
 """The autonomy's supervisor, :class:`AutonomyMachine`: runs the phase's motion
 and applies Obstacle Detection (pure Python over a
 :class:`~drake_skin.controller.autonomy.kinematics.RobotKinematics`, its own
-plant context; the LeafSystem is
+plant context; the stage around it is
 :class:`~drake_skin.controller.autonomy.system.AutonomousMotion`).
 
 **Obstacle Detection** (paper 4.3: "each contact in the direction of motion is

@@ -3,7 +3,7 @@
 "A collision detection system is running in the background.  Potential
 self-collisions are detected by the system before the arm moves.  The collision
 detection system and the tactile interaction system are based on the same
-principle of generating forces acting on the robot."  Two systems do this, both
+principle of generating forces acting on the robot."  Two stages do this, both
 evaluated from the *measured* robot state only (they run on hardware too), on
 the controller's own model of the robot (:class:`~.model.RobotCollisionModel`: a
 MultibodyPlant + SceneGraph of the robot alone, one Diagram built once, by
@@ -13,7 +13,7 @@ distances as the detailed geometry on this robot, 3-7 times cheaper):
 1. :class:`~.repulsion.SelfCollisionWrenches` -- repulsive *virtual* forces.  For
    every pair of robot links whose geometries (link cores and skin patches) come
    closer than ``d_influence``, the closest pair of their geometries gives one
-   force of magnitude :func:`~.repulsion.repulsion_magnitude` on each link at its
+   force of magnitude ``f(d)`` (the force law below) on each link at its
    witness point, along the separating direction (A is pushed away from B and B
    from A).  The result is a :class:`~drake_skin.signals.LinkWrenches` value of
    the skin's form (control point = mean of the link's witness points, moment
@@ -102,7 +102,7 @@ The modules:
   pairs, levers and compiled pair shapes) and its query results,
   :class:`~.model.LinkPairDistances`;
 - ``cache``: :class:`~.cache.PairDistanceCache`, the queries the bounds skip;
-- ``repulsion``: the force law, the repulsive wrenches (numpy and compiled) and
+- ``repulsion``: the repulsive wrenches (compiled) and
   :class:`~.repulsion.SelfCollisionWrenches`;
 - ``guard_tick``: the guard's state layout and its compiled tick
   (:func:`~.guard_tick.guard_tick_fast`);

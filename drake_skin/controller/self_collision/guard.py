@@ -14,7 +14,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from drake_skin.controller.self_collision.bounds import distance_slack
 from drake_skin.controller.self_collision.cache import PairDistanceCache
@@ -48,6 +47,7 @@ from drake_skin.controller.self_collision.guard_tick import (
     guard_tick_fast,
 )
 from drake_skin.controller.self_collision.model import RobotCollisionModel
+from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.signals import (
     ARM_SLICE,
     NUM_ARM_JOINTS,
@@ -79,7 +79,7 @@ def largest_safe_scale(is_safe: Callable[[float], bool], steps: int) -> float:
     return lo
 
 
-class SelfCollisionGuard(LeafSystem):
+class SelfCollisionGuard(Stage):
     """Pre-command self-collision check: scales arm commands that would collide.
 
     .. code-block:: text
@@ -131,15 +131,22 @@ class SelfCollisionGuard(LeafSystem):
     :data:`HOLD_RECHECK` of those of the tick that last decided to hold holds
     again without a query (a held arm under a steady push costs nothing).
 
+    State (numeric): ``command``, the issued ``[q (8); v (8); twist (2)]``
+    followed by ``[anchored, recovering, held, the held tick's step (8), its
+    measured q (13)]`` (the layout of
+    :mod:`~drake_skin.controller.self_collision.guard_tick`), and ``status``
+    (:class:`GuardStatus`), advanced every ``period`` by :meth:`step`.
     Outputs are state (one control period of delay on arm and base commands,
-    no direct feedthrough, no algebraic loop).  An initialization event
+    no direct feedthrough, no algebraic loop): the command ports are slices of
+    ``command``, ``self_collision.status`` is ``status``.  The initialization
     anchors the set-point to the measured q; a non-finite input holds the last
     set-point with zero velocity and twist.
     """
 
+    name = "self_collision_guard"
+
     def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None,
                  *, period: float = 1e-3):
-        super().__init__()
         self.config = config = config if config is not None else SelfCollisionConfig()
         validate_self_collision_config(config)
         if not (math.isfinite(period) and period > 0):
@@ -151,7 +158,7 @@ class SelfCollisionGuard(LeafSystem):
         # The checks from the measured q (b) get their own bounds: with a tracking
         # error they lie too far from the set-point's (a) for one reference per pair.
         self._cache_measured = PairDistanceCache(model)
-        #: False: every tick takes the Python path (the kernel's reference)
+        #: False: every tick takes the Python path (:meth:`_tick`), without the kernel
         self.fast_path = model.pair_levers.shape[1] == NUM_ROBOT_DOFS
         self._joint_reach = np.ascontiguousarray(model.joint_reach, dtype=float)
         self._params = np.zeros(6)
@@ -169,43 +176,18 @@ class SelfCollisionGuard(LeafSystem):
                                 measured.q_ref, self._q_b, self._q_p, self._step,
                                 model.pair_shapes, cache.n_ref, measured.n_ref)
 
-        self.arm_desired_state_input = self.DeclareVectorInputPort(PORT_ARM_DESIRED_STATE,
-                                                                   2 * NUM_ARM_JOINTS)
-        self.base_twist_input = self.DeclareVectorInputPort(PORT_BASE_TWIST, 2)
-        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        self._command_index = self.DeclareDiscreteState(_NUM_COMMAND)
-        self._status_index = self.DeclareDiscreteState(self.initial_status())
-        ticket = {self.discrete_state_ticket(self._command_index)}
-        self.arm_desired_state_output = self.DeclareVectorOutputPort(
-            PORT_ARM_DESIRED_STATE, 2 * NUM_ARM_JOINTS, self._calc_arm_desired_state,
-            prerequisites_of_calc=ticket)
-        self.base_twist_output = self.DeclareVectorOutputPort(
-            PORT_BASE_TWIST, 2, self._calc_base_twist, prerequisites_of_calc=ticket)
-        self.status_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_STATUS,
-                                                         self._status_index)
-        self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._on_tick)
-
-    # -- outputs (from state only)
-
-    def _calc_arm_desired_state(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_ARM])
-
-    def _calc_base_twist(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command_index).value()[_TWIST])
-
-    #: size of the command state vector (:meth:`step`'s ``command``)
-    num_command = _NUM_COMMAND
-
-    @staticmethod
-    def arm_command_of(command: np.ndarray) -> np.ndarray:
-        """The issued ``[q; v]`` arm command in a command state vector."""
-        return command[_ARM]
-
-    @staticmethod
-    def twist_command_of(command: np.ndarray) -> np.ndarray:
-        """The issued base twist in a command state vector."""
-        return command[_TWIST]
+        self.period = period
+        self.inputs = (Input(PORT_ARM_DESIRED_STATE, size=2 * NUM_ARM_JOINTS),
+                       Input(PORT_BASE_TWIST, size=2),
+                       Input(PORT_ROBOT_STATE, size=2 * NUM_ROBOT_DOFS))
+        self.state = (Var("command", np.zeros(_NUM_COMMAND)),
+                      Var("status", self.initial_status()))
+        self.outputs = (
+            Output(PORT_ARM_DESIRED_STATE, size=2 * NUM_ARM_JOINTS,
+                   calc=lambda state, inputs, out: state["command"][_ARM]),
+            Output(PORT_BASE_TWIST, size=2,
+                   calc=lambda state, inputs, out: state["command"][_TWIST]),
+            Output(PORT_SELF_COLLISION_STATUS, state="status"))
 
     # -- the distance of a predicted arm configuration
 
@@ -226,12 +208,13 @@ class SelfCollisionGuard(LeafSystem):
         Lipschitz bound of the :class:`PairDistanceCache` answers the others)."""
         return self._cache.queries + self._cache_measured.queries
 
-    # -- events
+    # -- the step
 
-    def _on_initialize(self, context: Context, discrete_state: DiscreteValues) -> None:
-        command = self.initial_command(self.state_input.Eval(context))
+    def initialize(self, state, inputs) -> None:
+        """Anchors the set-point at the measured state (unchanged when it is not finite)."""
+        command = self.initial_command(inputs[PORT_ROBOT_STATE])
         if command is not None:
-            discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
+            state["command"] = command
 
     def initial_command(self, x: np.ndarray) -> np.ndarray | None:
         """The command state anchored at the measured x (None: x not finite)."""
@@ -244,44 +227,31 @@ class SelfCollisionGuard(LeafSystem):
         return command
 
     def initial_status(self) -> np.ndarray:
-        """The status group's initial value."""
+        """The ``status`` variable's initial value."""
         status = np.zeros(NUM_GUARD_STATUS)
         status[[GuardStatus.MIN_DISTANCE, GuardStatus.LOWEST_DISTANCE]] = math.inf
         status[GuardStatus.SCALE] = 1.0
         status[GuardStatus.THRESHOLD] = self.config.d_min
         return status
 
-    def _on_tick(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # Drake hands the update the current discrete state to modify in place.
-        self.step(self.arm_desired_state_input.Eval(context),
-                  self.base_twist_input.Eval(context), self.state_input.Eval(context),
-                  discrete_state.get_mutable_vector(self._command_index).get_mutable_value(),
-                  discrete_state.get_mutable_vector(self._status_index).get_mutable_value())
+    def update(self, t, state, inputs) -> None:
+        # The state starts as a copy of the pre-tick one: stepped in place.
+        self.step(inputs[PORT_ARM_DESIRED_STATE], inputs[PORT_BASE_TWIST],
+                  inputs[PORT_ROBOT_STATE], state["command"], state["status"])
 
     def step(self, arm: np.ndarray, twist: np.ndarray, x: np.ndarray, command: np.ndarray,
              status: np.ndarray) -> None:
-        """One guard tick on the ``command`` / ``status`` state vectors, in place."""
-        if self.fast_ready():
-            outcome = guard_tick_fast(arm, twist, x, command, status, command, status,
-                                       *self.fast_constants())
-            self.after_fast(outcome, arm, twist, x, command, status)
+        """One guard tick on the ``command`` / ``status`` state vectors, in place.
+
+        Compiled (:func:`guard_tick_fast`) but for the distance queries; the
+        Python path :meth:`_tick` when :attr:`fast_path` is off or the cache
+        disabled (the same numbers).
+        """
+        if not (self.fast_path and self._cache.enabled):
+            self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
             return
-        self._tick(arm, twist, x, command.copy(), status.copy(), (command, status))
-
-    def fast_ready(self) -> bool:
-        """Whether :meth:`step` starts with the compiled :func:`guard_tick_fast`."""
-        return self.fast_path and self._cache.enabled
-
-    def fast_constants(self) -> tuple[np.ndarray, ...]:
-        """The arguments of :func:`guard_tick_fast` after ``(arm, twist, x,
-        old_command, old_status, command, status)``: arrays owned by the guard and
-        its caches, changed in place only (the same objects every tick)."""
-        return self._fast_constants
-
-    def after_fast(self, outcome: int, arm: np.ndarray, twist: np.ndarray, x: np.ndarray,
-                   command: np.ndarray, status: np.ndarray) -> None:
-        """The rest of :meth:`step` after :func:`guard_tick_fast` returned ``outcome``
-        (the query and the epilogue when it needs one)."""
+        outcome = guard_tick_fast(arm, twist, x, command, status, command, status,
+                                  *self._fast_constants)
         if outcome != _TICK_SLOW:
             if outcome == _TICK_PASS:
                 self._cache.skipped += 1
@@ -293,7 +263,7 @@ class SelfCollisionGuard(LeafSystem):
                            s, d_s, threshold, True)
 
     def _tick(self, arm, twist, x, command, status, out) -> None:
-        """The tick in Python (the reference of :func:`guard_tick_fast`; queries)."""
+        """The tick in Python, with the queries (bit-identical to the compiled path)."""
         c, dt = self.config, self._dt
         arm, twist, x = np.asarray(arm), np.asarray(twist), np.asarray(x)
         if not (np.isfinite(arm).all() and np.isfinite(twist).all() and np.isfinite(x).all()):

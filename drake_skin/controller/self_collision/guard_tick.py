@@ -34,7 +34,7 @@ class GuardStatus(IntEnum):
 
 NUM_GUARD_STATUS = len(GuardStatus)
 
-# Layout of the guard's command state (discrete group 0).
+# Layout of the guard's ``command`` state variable.
 _Q = slice(0, NUM_ARM_JOINTS)
 _V = slice(NUM_ARM_JOINTS, 2 * NUM_ARM_JOINTS)
 _ARM = slice(0, 2 * NUM_ARM_JOINTS)
@@ -63,7 +63,7 @@ _TICK_SLOW, _TICK_FAULT, _TICK_HOLD, _TICK_PASS = range(4)
 def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joint_reach,
                      params, d_ref, q_ref, levers, q_a, mask, d_ref_b, q_ref_b, q_b, q_p, step,
                      shapes, n_ref, n_ref_b):
-    """The guard's tick (:meth:`SelfCollisionGuard._on_tick`) in the cases that need
+    """The guard's tick (:meth:`SelfCollisionGuard.step`) in the cases that need
     no distance query: a non-finite input, a hold that nothing changed, a
     command the Lipschitz bound proves safe (s = 1, nothing within the first
     query's range).  Writes ``command`` / ``status`` and returns the outcome,

@@ -2,8 +2,8 @@
 
 For every pair of robot links whose geometries come closer than
 ``d_influence``, the closest pair of their geometries gives one force of
-magnitude :func:`repulsion_magnitude` on each link at its witness point, along
-the separating direction (A is pushed away from B and B from A), as a
+magnitude ``f(d)`` on each link at its witness point, along the separating
+direction (A is pushed away from B and B from A), as a
 :class:`~drake_skin.signals.LinkWrenches` value of the skin's form (control
 point = mean of the link's witness points, moment about it, link frame) which
 :class:`~drake_skin.controller.jacobian_torque.JacobianTransposeTorque`
@@ -14,27 +14,24 @@ superimposes with the skin's wrenches, exactly like a touch.  The force law
     f(d) = 0                                              for d >= d_influence
     f(d) = force_max                                      for d <= 0 (penetration)
 
-One force per *link pair* (the pair's closest geometries), not per geometry
-pair.  The numpy reference (:func:`self_collision_wrenches`), its compiled
-twin (:func:`self_collision_wrench_numbers`), the system and
-:func:`repulsion_idle` (its "nothing to do" decision compiled, for the fused
-controller); see :mod:`drake_skin.controller.self_collision` for the defaults.
+(0 at contact when ``gain`` is 0; a NaN distance or an undefined separating
+direction gives no force).  One force per *link pair* (the pair's closest
+geometries), not per geometry pair.  The wrenches are one compiled kernel
+(:func:`self_collision_wrench_numbers`); see
+:mod:`drake_skin.controller.self_collision` for the defaults.
 """
 
 import math
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, DiscreteValues, EventStatus, LeafSystem
 
-from drake_skin.controller.self_collision.bounds import BOUND_TOLERANCE, _pairs_possibly_within
 from drake_skin.controller.self_collision.cache import PairDistanceCache
 from drake_skin.controller.self_collision.config import (
     SelfCollisionConfig,
     validate_self_collision_config,
 )
 from drake_skin.controller.self_collision.model import LinkPairDistances, RobotCollisionModel
-from drake_skin.controller.wrench_aggregator import aggregate_link_wrenches
+from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
 from drake_skin.jit import kernel
 from drake_skin.signals import (
     NUM_ROBOT_DOFS,
@@ -45,82 +42,20 @@ from drake_skin.signals import (
 )
 
 
-def repulsion_magnitude(distance, d_influence: float, gain: float,
-                        force_max: float) -> np.ndarray:
-    """The repulsive force [N] of a link pair at signed distance ``distance`` [m].
-
-    ``min(gain (1/d - 1/d_influence), force_max)`` inside the influence zone,
-    0 at and beyond ``d_influence``, ``force_max`` at contact or penetration
-    (d <= 0; 0 if ``gain`` is 0); NaN distances give 0.  Vectorised over ``distance``.
-    """
-    d = np.asarray(distance, dtype=float)
-    ramp = gain * (1.0 / np.maximum(d, 1e-12) - 1.0 / d_influence)
-    contact = force_max if gain > 0.0 else 0.0  # the limit d -> 0+
-    f = np.where(d <= 0.0, contact, np.minimum(ramp, force_max))
-    return np.where((d < d_influence) & ~np.isnan(d), f, 0.0)
-
-
-def pair_point_forces(magnitude: np.ndarray, nhat_BA_W: np.ndarray, R_WA: np.ndarray,
-                      R_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The two forces of each pair, in their links' frames: ``(F_A (P, 3), F_B (P, 3))``.
-
-    ``nhat_BA_W`` is the unit separating direction (from B toward A, world);
-    A is pushed along it, B against it: ``F_A = f R_WA^T n``, ``F_B = -f R_WB^T n``.
-    """
-    f_W = magnitude[:, None] * nhat_BA_W
-    return np.einsum("pji,pj->pi", R_WA, f_W), -np.einsum("pji,pj->pi", R_WB, f_W)
-
-
-def link_wrenches_from_point_forces(num_links: int, link: np.ndarray, point: np.ndarray,
-                                    force: np.ndarray
-                                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point forces on links to per-link ``(p (L, 3), [M; F] (L, 6), active (L,))``.
-
-    ``link`` (K,) the link index of each force, ``point`` / ``force`` (K, 3) in
-    that link's frame.  Control point = mean of the link's points, moment about
-    it (eqs. 10-13 of the paper, as for the skin).
-    """
-    incidence = np.zeros((num_links, len(link)))
-    incidence[link, np.arange(len(link))] = 1.0
-    return aggregate_link_wrenches(incidence, point, force, np.ones(len(link), bool))
-
-
-def self_collision_wrenches(pairs: LinkPairDistances, body_names: tuple[str, ...],
-                            config: SelfCollisionConfig) -> LinkWrenches:
-    """The repulsive :class:`LinkWrenches` of the link pairs (see the module docstring).
-
-    Pairs with an undefined separating direction contribute nothing.
-    """
-    n = len(body_names)
-    ok = np.isfinite(pairs.normal).all(axis=1)
-    magnitude = repulsion_magnitude(pairs.distance[ok], config.d_influence, config.gain,
-                                    config.force_max)
-    live = magnitude > 0.0
-    if not live.any():
-        return LinkWrenches.zeros(body_names)
-    sel = np.flatnonzero(ok)[live]
-    f_A, f_B = pair_point_forces(magnitude[live], pairs.normal[sel], pairs.rotation_a[sel],
-                                 pairs.rotation_b[sel])
-    link = np.concatenate([pairs.link_a[sel], pairs.link_b[sel]])
-    point = np.concatenate([pairs.point_a[sel], pairs.point_b[sel]])
-    force = np.concatenate([f_A, f_B])
-    p, wrench, active = link_wrenches_from_point_forces(n, link, point, force)
-    return LinkWrenches(tuple(body_names), p, wrench, active)
-
-
 @kernel
 def _repulsion_numbers(link_a, link_b, distance, point_a, point_b, normal, rotation_a,
                        rotation_b, d_influence, gain, force_max, out):
-    """:func:`self_collision_wrenches` compiled, as the wrench numbers ``out`` (10 L,
-    overwritten): ``[p (L, 3); [M; F] (L, 6); active (L)]`` flattened, the layout of
-    :class:`SelfCollisionWrenches`' state.  The arrays are those of a
-    :class:`LinkPairDistances` (int64 / float64).  Returns the number of pairs
-    with a force.
+    """The repulsive link wrenches of the link pairs (the module docstring) as the
+    wrench numbers ``out`` (10 L, overwritten): ``[p (L, 3); [M; F] (L, 6); active
+    (L)]`` flattened, the layout of :class:`SelfCollisionWrenches`' state.  The
+    arrays are those of a :class:`LinkPairDistances` (int64 / float64).  Returns
+    the number of pairs with a force.
 
-    The same operations in the same order as the numpy reference
-    (:func:`repulsion_magnitude`, :func:`pair_point_forces`,
-    :func:`link_wrenches_from_point_forces`): each link's sums run over the
-    A forces, then the B forces, in pair order (bit-identical).
+    Each pair pushes A along the separating direction ``n`` (B toward A, world)
+    and B against it: ``F_A = f R_WA^T n``, ``F_B = -f R_WB^T n`` in the links'
+    frames.  A link's control point is the mean of its witness points and its
+    moment is about it (eqs. 10-13 of the paper, as for the skin); each link's
+    sums run over the A forces, then the B forces, in pair order.
     """
     n = out.shape[0] // 10
     num_pairs = distance.shape[0]
@@ -200,8 +135,8 @@ def _repulsion_numbers(link_a, link_b, distance, point_a, point_b, normal, rotat
 
 def self_collision_wrench_numbers(pairs: LinkPairDistances, num_links: int,
                                   config: SelfCollisionConfig) -> np.ndarray:
-    """:func:`self_collision_wrenches` as the (10 L,) numbers ``[p; [M; F]; active]``
-    (flattened, the repulsion's state layout), by the compiled kernel."""
+    """The repulsive link wrenches of ``pairs`` as the (10 L,) numbers ``[p; [M; F];
+    active]`` (flattened, the repulsion's state layout), by the compiled kernel."""
     out = np.empty(10 * num_links)
     _repulsion_numbers(np.asarray(pairs.link_a, dtype=np.int64),
                        np.asarray(pairs.link_b, dtype=np.int64),
@@ -216,23 +151,7 @@ def self_collision_wrench_numbers(pairs: LinkPairDistances, num_links: int,
     return out
 
 
-@kernel
-def repulsion_idle(x, held, d_ref, q_ref, levers, mask, shapes, n_ref, limit) -> bool:
-    """Whether :meth:`SelfCollisionWrenches.query` at state ``x`` given the held
-    ``[d, n]`` would return None without a Drake call: q finite, nothing held
-    (``[inf, 0]``) and the bounds prove no pair within ``limit`` (the cache's
-    arrays, :meth:`SelfCollisionWrenches.idle_constants`; a separation bound
-    that clears a pair becomes its reference, as in the query)."""
-    nq = levers.shape[1]
-    for i in range(nq):
-        if not math.isfinite(x[i]):
-            return False
-    if held[1] != 0.0 or held[0] != math.inf:
-        return False
-    return _pairs_possibly_within(d_ref, q_ref, levers, x[:nq], limit, mask, shapes, n_ref) == 0
-
-
-class SelfCollisionWrenches(LeafSystem):
+class SelfCollisionWrenches(Stage):
     """Repulsive link wrenches between robot links, from the measured state.
 
     .. code-block:: text
@@ -244,26 +163,28 @@ class SelfCollisionWrenches(LeafSystem):
                               └───────────────────────┘
 
     - ``robot.state_measured`` (26): ``[q; v]`` of the robot; only q is used,
-      set on the system's own context of ``model`` (created once).
+      set on the stage's own context of ``model`` (created once).
     - ``self_collision.link_wrenches``: abstract :class:`LinkWrenches` over
-      ``model.body_names`` (a second input of the J^T system).
+      ``model.body_names`` (a second input of the J^T stage).
     - ``self_collision.distance`` (2): ``[smallest link-pair distance (inf when
       none is within d_influence), number of link pairs within d_influence]``.
 
-    Both outputs come from discrete state (the wrenches' numbers; the
-    :class:`LinkWrenches` value is rebuilt only when they change), refreshed by
-    an initialization event and a periodic discrete update every
-    ``config.query_period`` (held in between: a zero-order hold, no direct
-    feedthrough).  Non-finite q gives zero wrenches and a NaN distance.
+    State (numeric): ``wrenches``, the wrenches' numbers ``[p (L, 3); [M; F]
+    (L, 6); active (L)]`` flattened (no deepcopy per update, unlike a Python
+    object; the :class:`LinkWrenches` value is rebuilt from them), and
+    ``distance``, the ``self_collision.distance`` output as it is.  Both are
+    refreshed by the initialization and every ``config.query_period`` (held in
+    between: a zero-order hold, no direct feedthrough).  Non-finite q gives
+    zero wrenches and a NaN distance.
 
     The query goes through a :class:`PairDistanceCache`: while nothing was in
     range and its bounds prove nothing can be now, the update does nothing at
-    all (no Drake call, no state change; :func:`repulsion_idle` is that
-    decision compiled, for the fused controller's kernel).
+    all (no Drake call, no state change: :data:`UNCHANGED`).
     """
 
+    name = "self_collision_wrenches"
+
     def __init__(self, model: RobotCollisionModel, config: SelfCollisionConfig | None = None):
-        super().__init__()
         self.config = config = config if config is not None else SelfCollisionConfig()
         validate_self_collision_config(config)
         self.model = model
@@ -273,20 +194,14 @@ class SelfCollisionWrenches(LeafSystem):
         n = len(self.body_names)
         self._num_links = n
         self._zero_numbers = np.zeros(10 * n)  # the wrench numbers of no wrench
-        self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE, 2 * NUM_ROBOT_DOFS)
-        # The wrenches as numbers ([p (L, 3); [M; F] (L, 6); active (L)], flattened):
-        # discrete state costs no deepcopy per update, unlike a Python object.
-        self._wrench_index = self.DeclareDiscreteState(10 * n)
-        self._distance_index = self.DeclareDiscreteState(np.array([math.inf, 0.0]))
-        zeros = LinkWrenches.zeros(self.body_names)
-        self.link_wrenches_output = self.DeclareAbstractOutputPort(
-            PORT_SELF_COLLISION_WRENCHES, lambda: AbstractValue.Make(zeros),
-            self._calc_link_wrenches,
-            prerequisites_of_calc={self.discrete_state_ticket(self._wrench_index)})
-        self.distance_output = self.DeclareStateOutputPort(PORT_SELF_COLLISION_DISTANCE,
-                                                           self._distance_index)
-        self.DeclareInitializationDiscreteUpdateEvent(self._on_query)
-        self.DeclarePeriodicDiscreteUpdateEvent(config.query_period, 0.0, self._on_query)
+        self.period = config.query_period
+        self.inputs = (Input(PORT_ROBOT_STATE, size=2 * NUM_ROBOT_DOFS),)
+        self.state = (Var("wrenches", np.zeros(10 * n)),
+                      Var("distance", np.array([math.inf, 0.0])))
+        self.outputs = (
+            Output(PORT_SELF_COLLISION_WRENCHES, model=LinkWrenches.zeros(self.body_names),
+                   calc=lambda state, inputs, out: self.wrenches_from_state(state["wrenches"])),
+            Output(PORT_SELF_COLLISION_DISTANCE, state="distance"))
 
     @property
     def queries(self) -> int:
@@ -298,23 +213,21 @@ class SelfCollisionWrenches(LeafSystem):
         pairs = self._cache.link_pair_distances(q, self.config.d_influence)
         if not len(pairs.distance):
             return LinkWrenches.zeros(self.body_names), math.inf, 0
-        # The compiled builder (the numpy reference: self_collision_wrenches).
         wrenches = self.wrenches_from_state(
             self_collision_wrench_numbers(pairs, self._num_links, self.config))
         return wrenches, float(pairs.distance.min()), len(pairs.distance)
 
-    def _calc_link_wrenches(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(self.wrenches_from_state(
-            context.get_discrete_state(self._wrench_index).value()))
-
-    def _on_query(self, context: Context, discrete_state: DiscreteValues):
-        result = self.query(self.state_input.Eval(context),
-                            context.get_discrete_state(self._distance_index).value())
+    def update(self, t, state, inputs):
+        # The state starts as a copy of the pre-tick one: ``distance`` is the held [d, n].
+        result = self.query(inputs[PORT_ROBOT_STATE], state["distance"])
         if result is None:
-            return EventStatus.DidNothing()
-        discrete_state.get_mutable_vector(self._wrench_index).SetFromVector(result[0])
-        discrete_state.get_mutable_vector(self._distance_index).SetFromVector(result[1])
+            return UNCHANGED
+        state["wrenches"], state["distance"] = result
         return None
+
+    def initialize(self, state, inputs):
+        """The same query as :meth:`update`, when a simulation is initialized."""
+        return self.update(0.0, state, inputs)
 
     def query(self, x: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, list] | None:
         """The update without a context: the new ``(wrench numbers, [d, n])`` at state x
@@ -334,32 +247,11 @@ class SelfCollisionWrenches(LeafSystem):
                     [float(found.distance.min()), len(found.distance)])
         return self._zero_numbers.copy(), [math.nan, 0]
 
-    def idle_constants(self) -> tuple:
-        """The arguments of :func:`repulsion_idle` after ``(x, held)``: the cache's
-        arrays (changed in place only) and the query's limit."""
-        c = self._cache
-        return (c.d_ref, c.q_ref, c._levers, c._mask, c._shapes, c.n_ref,
-                self.config.d_influence + BOUND_TOLERANCE)
-
-    def count_idle(self) -> None:
-        """Count an update that :func:`repulsion_idle` skipped (as the cache counts
-        the query it skips)."""
-        self._cache.skipped += 1
-
     def wrenches_from_state(self, numbers: np.ndarray) -> LinkWrenches:
         """The :class:`LinkWrenches` of the state's wrench numbers."""
         n = self._num_links
         return LinkWrenches(self.body_names, numbers[:3 * n].reshape(n, 3).copy(),
                             numbers[3 * n:9 * n].reshape(n, 6).copy(), numbers[9 * n:] > 0.5)
 
-    @property
-    def num_state(self) -> int:
-        """Size of the wrench numbers (the first discrete group)."""
-        return 10 * self._num_links
 
-
-__all__ = [
-    "SelfCollisionWrenches",
-    "link_wrenches_from_point_forces", "pair_point_forces", "repulsion_idle",
-    "repulsion_magnitude", "self_collision_wrench_numbers", "self_collision_wrenches",
-]
+__all__ = ["SelfCollisionWrenches", "self_collision_wrench_numbers"]
