@@ -15,15 +15,14 @@ from drake_skin.skin.segments import (
     QuadInverse,
     ReadingStatus,
     bilinear,
-    closed_form_reference,
     contact_points,
     contact_rows,
     inverse_bilinear,
     locate,
-    locate_on_patch,
     locate_rows,
     quad_is_valid,
 )
+from tests.oracles.segments_reference import closed_form_reference, locate_on_patch
 
 N_POINTS = 100_000
 N_SEGMENTS = 45

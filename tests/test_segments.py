@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles.segments_reference import closed_form_reference, locate_on_patch
 
 from drake_skin.errors import CalibrationError
 from drake_skin.signals import DEFAULT_OUTSIDE_TOL
@@ -15,14 +16,12 @@ from drake_skin.skin.segments import (
     ReadingStatus,
     bilinear,
     check_quads,
-    closed_form_reference,
     contact_forces,
     contact_points,
     contact_rows,
     corner_jacobians,
     inverse_bilinear,
     locate,
-    locate_on_patch,
     locate_rows,
     quad_is_valid,
 )

@@ -96,7 +96,8 @@ def _layout():
 def test_locate_touches_matches_locate_on_patch_and_contact_points():
     """The feel kernel against the numpy reference (segments.locate_on_patch, clamp,
     segments.contact_points): spots within 1 cm of every patch, some beside it."""
-    from drake_skin.skin.segments import locate_on_patch
+    from oracles.segments_reference import locate_on_patch
+
     from drake_skin.station.sim_skin import locate_touches, patch_tables
 
     layout = _layout()

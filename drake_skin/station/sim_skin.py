@@ -28,7 +28,8 @@ Cost: the state is one discrete vector and a tick is one compiled kernel
 from the state (cached by Drake); the per-segment
 math (locating the spot, the readings) runs in compiled kernels
 (:func:`locate_touches`, :func:`readings`), tested against the numpy
-reference (``segments.locate_on_patch`` / ``contact_points``).
+reference (``locate_on_patch`` of ``tests/oracles/segments_reference.py``,
+``segments.contact_points``).
 """
 
 from dataclasses import dataclass
@@ -73,7 +74,7 @@ _SATURATED, _IDLE = int(Status.SATURATED), int(Status.IDLE)
 # --------------------------------------------------------------------------- the sensor's math
 #
 # ``feel`` maps each touched segment's force-weighted contact spot (link frame)
-# to (λ, α) on its patch as ``segments.locate_on_patch`` (the tested reference)
+# to (λ, α) on its patch as the oracle ``locate_on_patch`` (tests/oracles/)
 # does, then clamps to [0, 1]² and takes the patch normal there
 # (``segments.contact_points``).  For the few segments a contact touches, numpy's
 # per-call overhead dominates, so the same arithmetic runs compiled, per
