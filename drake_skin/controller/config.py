@@ -280,3 +280,6 @@ class ControllerConfig:
     gripper_gap_max: float = 0.1  # [m] (the model's fingers travel 0..5 cm each)
     gripper_speed_max: float = 0.1  # [m/s]
     gripper_initial_gap: float = 0.06  # [m] commanded until a request arrives
+    # Run the stage table in one LeafSystem (drake_skin.controller.fused.FusedStages:
+    # the same numbers, less per-tick dispatch) instead of one LeafSystem per stage.
+    fused: bool = False

@@ -16,16 +16,18 @@ Every stage that needs kinematics reads ``robot.state_measured``.
 :func:`controller_table` lists the stages of a scenario (each configured from
 it, the self-collision ones and the hand-over only when enabled) and their
 connections; :func:`drake_skin.controller.stage.build_stage_diagram` builds the
-Diagram, one LeafSystem per stage
-(:func:`drake_skin.run.builder.build_controller` does both).
+Diagram, one LeafSystem per stage (the default of
+:func:`drake_skin.run.builder.build_controller`), and
+:class:`drake_skin.controller.fused.FusedStages` runs the same table in one
+system (``controller: {fused: true}``).
 """
 
 from __future__ import annotations
 
 import typing
 
+import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.primitives import Adder
 
 from drake_skin.controller.autonomy.environment_model import EnvironmentModelSystem
 from drake_skin.controller.autonomy.handover import HandoverBehaviour
@@ -38,7 +40,7 @@ from drake_skin.controller.p_controller import ReactiveController
 from drake_skin.controller.segment_mapper import SegmentMapper
 from drake_skin.controller.self_collision.guard import SelfCollisionGuard
 from drake_skin.controller.self_collision.repulsion import SelfCollisionWrenches
-from drake_skin.controller.stage import Stage, StageTable
+from drake_skin.controller.stage import Input, Output, Stage, StageTable
 from drake_skin.controller.wrench_aggregator import LinkWrenchAggregator
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
@@ -74,6 +76,17 @@ WRENCH_INPUT_SKIN, WRENCH_INPUT_SELF_COLLISION = "skin", "self_collision"
 _INTERNAL = (PORT_GRIPPER_REQUEST, PORT_MODES_MOTION)
 
 
+class VectorSum(Stage):
+    """``sum = u0 + u1``: two vectors of one size added (no state)."""
+
+    def __init__(self, size: int, *, name: str = "sum"):
+        self.name = name
+        self.inputs = (Input("u0", size=size), Input("u1", size=size))
+        self.outputs = (Output("sum", size=size, reads=("u0", "u1"),
+                               calc=lambda state, inputs, out: np.add(
+                                   inputs["u0"], inputs["u1"], out=out)),)
+
+
 def check_phase_motions(scenario: Scenario) -> None:
     """Every task phase's ``motion`` must be one of ``autonomy.motions`` (ConfigError)."""
     motions = scenario.autonomy.motions
@@ -94,7 +107,10 @@ def controller_table(scenario: Scenario, layout: SkinLayout, plant: MultibodyPla
     diagram's inputs are ``skin.frames``, ``robot.state_measured`` and
     ``modes.command`` (optional); its outputs are the commands and every
     stage output but the internal ``gripper.request`` and ``modes.motion``
-    (the guard's commands in place of the controller's when it is on).
+    (the guard's commands in place of the controller's when it is on).  Every
+    entry is a :class:`~drake_skin.controller.stage.Stage`, so both forms can
+    run the table (the stage diagram and
+    :class:`~drake_skin.controller.fused.FusedStages`).
     """
     check_phase_motions(scenario)
     period = scenario.controller.period
@@ -133,13 +149,13 @@ def controller_table(scenario: Scenario, layout: SkinLayout, plant: MultibodyPla
     environment = add(EnvironmentModelSystem(auto.environment))
     connect(autonomy, PORT_RECORDED_CONTACTS, environment)
     velocity = (autonomy, PORT_AUTONOMY_VELOCITY)
-    handover = None
+    handover = total_name = None
     if auto.handover.enabled:
         handover = add(HandoverBehaviour(auto.handover, layout, period=auto.period),
                        name="handover")
         connect(mapper, PORT_SKIN_CONTACTS, handover)
         connect(modes, PORT_BEHAVIOUR_COMMAND, handover)
-        total = add(Adder(2, NUM_AUTONOMY_VELOCITY), name="autonomy_sum")
+        total = total_name = add(VectorSum(NUM_AUTONOMY_VELOCITY, name="autonomy_sum"))
         connect(autonomy, PORT_AUTONOMY_VELOCITY, total, "u0")
         connect(handover, PORT_HANDOVER_VELOCITY, total, "u1")
         velocity = (total, "sum")
@@ -164,17 +180,16 @@ def controller_table(scenario: Scenario, layout: SkinLayout, plant: MultibodyPla
     # 8. The diagram's inputs and outputs.
     table.export_input(PORT_SKIN_FRAMES, (mapper, PORT_SKIN_FRAMES))
     table.export_input(PORT_ROBOT_STATE, *(
-        (name, PORT_ROBOT_STATE) for name, entry in table.systems.items()
-        if isinstance(entry, Stage) and any(spec.name == PORT_ROBOT_STATE
-                                            for spec in entry.inputs)))
+        (name, PORT_ROBOT_STATE) for name, stage in table.systems.items()
+        if any(spec.name == PORT_ROBOT_STATE for spec in stage.inputs)))
     table.export_input(PORT_MODES_COMMAND, (modes, PORT_MODES_COMMAND))
     for name in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST):
         table.export_output(commands, name)
-    for name, entry in table.systems.items():
-        if name != gripper and isinstance(entry, Stage):
+    for name in table.systems:
+        if name not in (gripper, total_name):
             table.export_all_outputs(name, skip=(*_INTERNAL, *table.outputs))
     return table
 
 
-__all__ = ["WRENCH_INPUT_SELF_COLLISION", "WRENCH_INPUT_SKIN", "check_phase_motions",
-           "controller_table"]
+__all__ = ["WRENCH_INPUT_SELF_COLLISION", "WRENCH_INPUT_SKIN", "VectorSum",
+           "check_phase_motions", "controller_table"]

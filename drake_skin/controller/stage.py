@@ -118,23 +118,23 @@ class Stage:
         raise NotImplementedError(f"{type(self).__name__} has a period but no update")
 
 
-class _Inputs:
-    """``inputs[name]``: an input's value in one context (None: unconnected optional)."""
+class InputReader:
+    """``inputs[name]``: an input's value in one context, by a function of the
+    context per input name (None for an unconnected optional input)."""
 
-    __slots__ = ("_ports", "_context")
+    __slots__ = ("_readers", "_context")
 
-    def __init__(self, ports: dict, context: Context):
-        self._ports, self._context = ports, context
+    def __init__(self, readers: dict[str, Callable[[Context], Any]], context: Context):
+        self._readers, self._context = readers, context
 
     def __getitem__(self, name: str):
-        port, optional = self._ports[name]
-        if optional and not port.HasValue(self._context):
-            return None
-        return port.Eval(self._context)
+        return self._readers[name](self._context)
 
 
-class _ContextState:
-    """The state variables as a context holds them (read only: outputs)."""
+class StateReader:
+    """A stage's variables as a context holds them, by name (read only: outputs).
+
+    ``variables``: name -> (numeric, state index); the same for the targets below."""
 
     __slots__ = ("_vars", "_context")
 
@@ -148,7 +148,7 @@ class _ContextState:
         return self._context.get_abstract_state(index).get_value()
 
 
-class _DiscreteTarget:
+class DiscreteTarget:
     """The numeric variables being updated (a discrete update's DiscreteValues)."""
 
     __slots__ = ("_vars", "_target")
@@ -163,7 +163,7 @@ class _DiscreteTarget:
         self._target.get_mutable_value(self._vars[name][1])[:] = value
 
 
-class _StateTarget:
+class StateTarget:
     """Every variable being updated (an unrestricted update's State)."""
 
     __slots__ = ("_vars", "_target")
@@ -185,7 +185,14 @@ class _StateTarget:
             self._target.get_mutable_abstract_state(index).set_value(value)
 
 
-def _allocator(model) -> Callable[[], AbstractValue]:
+def optional_reader(port) -> Callable[[Context], Any]:
+    """A reader of an optional input port: its value, or None when it has none."""
+    return lambda context: port.Eval(context) if port.HasValue(context) else None
+
+
+def allocator(model) -> Callable[[], AbstractValue]:
+    """A function making a fresh AbstractValue of ``model`` (a value, or a function
+    making one)."""
     if callable(model):
         return lambda: AbstractValue.Make(model())
     return lambda: AbstractValue.Make(model)
@@ -209,13 +216,15 @@ class StageSystem(LeafSystem):
         super().__init__()
         self.stage = stage
         self.set_name(stage.name)
-        self._ports: dict[str, tuple] = {}
+        self._ports: dict[str, object] = {}
+        self._readers: dict[str, Callable[[Context], Any]] = {}
         for spec in stage.inputs:
             if spec.size is not None:
                 port = self.DeclareVectorInputPort(spec.name, spec.size)
             else:
-                port = self.DeclareAbstractInputPort(spec.name, _allocator(spec.model)())
-            self._ports[spec.name] = (port, spec.optional)
+                port = self.DeclareAbstractInputPort(spec.name, allocator(spec.model)())
+            self._ports[spec.name] = port
+            self._readers[spec.name] = optional_reader(port) if spec.optional else port.Eval
         self._vars: dict[str, tuple[bool, int]] = {}
         for var in stage.state:
             if var.numeric:
@@ -243,7 +252,7 @@ class StageSystem(LeafSystem):
             numeric, index = self._vars[name]
             return (self.discrete_state_ticket(index) if numeric
                     else self.abstract_state_ticket(index))
-        return self.input_port_ticket(self._ports[name][0].get_index())
+        return self.input_port_ticket(self._ports[name].get_index())
 
     def _declare_output(self, spec: Output) -> None:
         if spec.state is not None:
@@ -254,11 +263,11 @@ class StageSystem(LeafSystem):
         if not prerequisites:
             prerequisites = {self.nothing_ticket()}
         calc = spec.calc
-        variables, ports = self._vars, self._ports
+        variables, readers = self._vars, self._readers
         if spec.size is not None:
             def vector(context: Context, output) -> None:
                 out = output.get_mutable_value()
-                value = calc(_ContextState(variables, context), _Inputs(ports, context), out)
+                value = calc(StateReader(variables, context), InputReader(readers, context), out)
                 if value is not None:
                     out[:] = value
 
@@ -267,28 +276,28 @@ class StageSystem(LeafSystem):
             return
 
         def abstract(context: Context, output: AbstractValue) -> None:
-            value = calc(_ContextState(variables, context), _Inputs(ports, context),
+            value = calc(StateReader(variables, context), InputReader(readers, context),
                          output.get_mutable_value())
             if value is not None:
                 output.set_value(value)
 
-        self.DeclareAbstractOutputPort(spec.name, _allocator(spec.model), abstract,
+        self.DeclareAbstractOutputPort(spec.name, allocator(spec.model), abstract,
                                        prerequisites_of_calc=prerequisites)
 
     def _on_discrete(self, context: Context, discrete_state: DiscreteValues):
-        return self.stage.update(context.get_time(), _DiscreteTarget(self._vars, discrete_state),
-                          _Inputs(self._ports, context))
+        return self.stage.update(context.get_time(), DiscreteTarget(self._vars, discrete_state),
+                          InputReader(self._readers, context))
 
     def _on_unrestricted(self, context: Context, state: State):
-        return self.stage.update(context.get_time(), _StateTarget(self._vars, state),
-                          _Inputs(self._ports, context))
+        return self.stage.update(context.get_time(), StateTarget(self._vars, state),
+                          InputReader(self._readers, context))
 
     def _on_init_discrete(self, context: Context, discrete_state: DiscreteValues) -> None:
-        self.stage.initialize(_DiscreteTarget(self._vars, discrete_state),
-                              _Inputs(self._ports, context))
+        self.stage.initialize(DiscreteTarget(self._vars, discrete_state),
+                              InputReader(self._readers, context))
 
     def _on_init_unrestricted(self, context: Context, state: State) -> None:
-        self.stage.initialize(_StateTarget(self._vars, state), _Inputs(self._ports, context))
+        self.stage.initialize(StateTarget(self._vars, state), InputReader(self._readers, context))
 
     def state_of(self, context: Context):
         """The stage's variables in this system's context (or its root's), read only:
@@ -297,7 +306,7 @@ class StageSystem(LeafSystem):
             self.ValidateContext(context)
         except RuntimeError:
             context = self.GetMyContextFromRoot(context)
-        return _ContextState(self._vars, context)
+        return StateReader(self._vars, context)
 
 
 _SYSTEM_CLASSES: dict[type, type] = {}
@@ -386,5 +395,6 @@ def build_stage_diagram(table: StageTable, name: str = "diagram") -> Diagram:
     return diagram
 
 
-__all__ = ["UNCHANGED", "Input", "Output", "Stage", "StageSystem", "StageTable", "Var",
-           "build_stage_diagram"]
+__all__ = ["UNCHANGED", "DiscreteTarget", "Input", "InputReader", "Output", "Stage",
+           "StageSystem", "StageTable", "StateReader", "StateTarget", "Var", "allocator",
+           "build_stage_diagram", "optional_reader"]

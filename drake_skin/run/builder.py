@@ -18,6 +18,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from drake_skin.bus.sources import FrameRecorder, LogFrameSource, PressedSkin
+from drake_skin.controller.fused import FusedStages
 from drake_skin.controller.pipeline import controller_table
 from drake_skin.controller.stage import build_stage_diagram
 from drake_skin.model import robot_model
@@ -77,7 +78,7 @@ def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
 
 
 def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
-                     plant: MultibodyPlant | None = None) -> Diagram:
+                     plant: MultibodyPlant | None = None, fused: bool | None = None) -> Diagram:
     """The controller: skin frames and measured state in, robot commands out.
 
     One LeafSystem per stage, built from
@@ -88,7 +89,10 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     (contacts, modes, wrenches, torques, status, events, the autonomy's and,
     with ``scenario.self_collision.enabled``, the self-collision ones).
     ``layout`` / ``plant`` default to the scenario's skin layout and
-    :func:`make_controller_plant`.
+    :func:`make_controller_plant`.  ``fused`` (default
+    ``scenario.controller.fused``, false): the same table run by one
+    :class:`~drake_skin.controller.fused.FusedStages` system (same ports, same
+    numbers), inside the returned Diagram.
     """
     from drake_skin.controller.self_collision.model import make_self_collision_model
 
@@ -99,8 +103,18 @@ def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,
     # built once and shared by the repulsion and the guard.
     collision_model = (make_self_collision_model(resolve_model_path(scenario.robot.model), avoid)
                        if avoid.enabled and (avoid.repulsion or avoid.guard) else None)
-    return build_stage_diagram(controller_table(scenario, layout, plant, collision_model),
-                               "controller")
+    table = controller_table(scenario, layout, plant, collision_model)
+    if not (fused if fused is not None else scenario.controller.fused):
+        return build_stage_diagram(table, "controller")
+    builder = DiagramBuilder()
+    system = builder.AddSystem(FusedStages(table, name="fused_stages"))
+    for i in range(system.num_input_ports()):
+        builder.ExportInput(system.get_input_port(i), system.get_input_port(i).get_name())
+    for i in range(system.num_output_ports()):
+        builder.ExportOutput(system.get_output_port(i), system.get_output_port(i).get_name())
+    diagram = builder.Build()
+    diagram.set_name("controller")
+    return diagram
 
 
 def controller_on_pressed_skin(scenario: Scenario, *, layout: SkinLayout | None = None,
