@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from oracles.wrench_aggregator_reference import aggregate_link_wrenches
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
@@ -16,7 +17,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_skin.controller.jacobian_torque import JacobianTransposeTorque, torque_from_wrenches
 from drake_skin.controller.stage import StageSystem
-from drake_skin.controller.wrench_aggregator import aggregate_link_wrenches, link_incidence
+from drake_skin.controller.wrench_aggregator import link_incidence
 from drake_skin.signals import (
     NUM_ROBOT_DOFS,
     PORT_JOINT_TORQUES,

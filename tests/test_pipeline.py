@@ -55,8 +55,9 @@ def test_self_collision_and_the_handover_add_their_stages():
     systems = _subsystems(controller)
     assert set(systems) == {*CORE, "self_collision_wrenches", "self_collision_guard",
                             "handover", "autonomy_sum"}
-    stages = [name for name, system in systems.items() if isinstance(system, StageSystem)]
-    assert "autonomy_sum" not in stages  # a C++ Adder: velocity of autonomy + hand-over
+    assert all(isinstance(system, StageSystem) for system in systems.values())
+    # The controller's autonomy velocity is the sum of the autonomy's and the hand-over's.
+    assert systems["autonomy_sum"].stage.inputs[0].size == 10
     # The guard's commands leave the controller, not the P-controller's.
     guard = systems["self_collision_guard"]
     ctrl = systems["reactive_controller"]

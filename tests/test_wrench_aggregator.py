@@ -7,6 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from oracles.wrench_aggregator_reference import (
+    aggregate_link_wrenches,
+    motion_forces,
+    pull_latch_step,
+    usable_segments,
+)
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_skin.controller.config import ForceLawConfig, ForceLawOverride
@@ -14,14 +20,10 @@ from drake_skin.controller.stage import StageSystem
 from drake_skin.controller.wrench_aggregator import (
     LinkWrenchAggregator,
     PullPhase,
-    aggregate_link_wrenches,
     cross3,
     link_incidence,
-    motion_forces,
-    pull_latch_step,
     resolve_force_laws,
     shift_wrench,
-    usable_segments,
 )
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
@@ -400,7 +402,7 @@ some_floats = st.one_of(st.floats(-2.0, 2.0), st.sampled_from([np.nan, np.inf, -
        touching_prev=arrays(bool, 5))
 def test_tick_kernel_matches_the_pure_functions(modes, pressure, active, stale, fault, points,
                                                 normals, phase, touching_prev):
-    from drake_skin.controller.wrench_aggregator import aggregator_tick_kernel, pull_latch_kernel
+    from drake_skin.controller.wrench_aggregator import aggregator_tick_kernel
 
     layout = make_layout()
     laws = resolve_force_laws(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.5, p_min=0.5,
@@ -430,9 +432,6 @@ def test_tick_kernel_matches_the_pure_functions(modes, pressure, active, stale, 
                                    contacts.pressure, modes, latch, rows,
                                    np.argmax(incidence, axis=0), *out)
     np.testing.assert_array_equal(out[0], np.concatenate([new_phase, touching]))
-    pull_latch_kernel(active, stale, fault, contacts.point, contacts.normal, contacts.pressure,
-                      modes, latch, laws.p_min)  # in place
-    np.testing.assert_array_equal(latch, out[0])
     np.testing.assert_array_equal(out[2], mask)
     assert count == np.count_nonzero(mask)
     np.testing.assert_array_equal(out[1][mask], forces[mask])

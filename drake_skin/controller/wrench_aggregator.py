@@ -9,9 +9,11 @@ by its mode's force law (``docs/errata.md``, "Push and Pull"):
 - **Pull** (follow a retracting touch): ``F_cmd = g_pull * (p_ref - p) * n_out``
   while the segment is in contact (``p > p_min``).  Below ``p_ref`` the surface
   moves toward the finger, above it away, at ``p_ref`` it rests.  Once contact is
-  lost the segment is *latched silent* until a new touch starts (see
-  :func:`pull_latch_step`), so a finger that retracts faster than the robot can
-  follow makes the robot stop rather than hunt.  The naive sign flip
+  lost the segment is *latched silent* until a new touch starts (the latch:
+  only a touch that starts in Pull arms a segment; it engages once ``p > p_min``
+  and goes silent when contact is lost, until the next touch), so a finger
+  that retracts faster than the robot can follow makes the robot stop rather
+  than hunt.  The naive sign flip
   ``+g p n_out`` is positive feedback and is deliberately not offered.
 - Every other mode (Off, Obstacle, Explore, Grasp, Calibrate) contributes nothing
   here; stale, faulted, inactive or non-finite segments contribute nothing.
@@ -22,7 +24,10 @@ wrench is stored in Drake order ``[M_link; F_link]``, in the link frame.  The
 choice of ``p`` does not change the joint torques (``J_p^T [M; F] = sum
 J_v(c_n)^T F_n``); see :func:`shift_wrench`.
 
-Pure functions carry the math; :class:`LinkWrenchAggregator` is the LeafSystem.
+One compiled kernel carries the math (:func:`aggregator_tick_kernel`, with
+:func:`add_point_force` and :func:`link_wrenches_from_sums`, which the
+self-collision repulsion uses too); :class:`LinkWrenchAggregator` is the stage.
+Its numpy oracle is ``tests/oracles/wrench_aggregator_reference.py``.
 """
 
 from dataclasses import dataclass
@@ -117,58 +122,11 @@ class PullPhase(IntEnum):
 
 # Plain ints for the per-tick array code (numpy converts enum members slowly).
 _ARMED, _ENGAGED = int(PullPhase.ARMED), int(PullPhase.ENGAGED)
-_OFF, _PUSH, _PULL = int(Mode.OFF), int(Mode.PUSH), int(Mode.PULL)
-
-
-def pull_latch_step(phase: np.ndarray, touching_prev: np.ndarray, touching: np.ndarray,
-                    in_contact: np.ndarray, is_pull: np.ndarray) -> np.ndarray:
-    """Advance the Pull latch of every segment by one tick; return the new phase.
-
-    ``touching``: the segment reports a usable touch (active, not stale/faulted);
-    ``in_contact``: touching with ``p > p_min``; ``is_pull``: the mode is Pull.
-    A touch *starts* when ``touching`` rises.  Only a touch that starts while the
-    segment is in Pull mode arms it (a mode change never starts motion by
-    itself); it engages once ``p > p_min`` and goes silent when contact is lost,
-    and stays silent -- even if the pressure rises again -- until the next touch.
-    The step is idempotent for unchanged inputs once ``touching_prev`` has been
-    updated to ``touching``.
-    """
-    keep = is_pull & touching  # leaving Pull or ending the touch silences
-    armed = keep & ((phase == _ARMED) | ~touching_prev)  # ~prev & touching: a new touch
-    engaged = keep & in_contact & ((phase == _ENGAGED) | armed)
-    return _ENGAGED * engaged + _ARMED * (armed & ~in_contact)
-
-
-def _all_finite(x: np.ndarray) -> bool:
-    return np.count_nonzero(np.isfinite(x)) == x.size
-
-
-def usable_segments(contacts: SkinContacts) -> np.ndarray:
-    """(N,) bool: active, not stale, not faulted, and finite point/normal/pressure."""
-    usable = contacts.active & ~contacts.stale & ~contacts.fault
-    if _all_finite(contacts.point) and _all_finite(contacts.normal) and _all_finite(
-            contacts.pressure):
-        return usable  # the common case: no per-row check needed
-    return (usable & np.isfinite(contacts.pressure)
-            & np.isfinite(contacts.point).all(axis=1)
-            & np.isfinite(contacts.normal).all(axis=1))
-
-
-def motion_forces(pressure: np.ndarray, normal: np.ndarray, modes: np.ndarray,
-                  touching: np.ndarray, pull_engaged: np.ndarray,
-                  laws: ForceLawArrays) -> tuple[np.ndarray, np.ndarray]:
-    """Per-segment motion force (N, 3) by mode, and the mask of contributing segments.
-
-    ``normal`` is the outward unit normal; ``pull_engaged`` the Pull latch
-    (already advanced for this tick, and implying ``p > p_min``).
-    """
-    push = touching & (modes == _PUSH)
-    pull = touching & (modes == _PULL) & pull_engaged
-    scale = np.where(push, -laws.g_push * pressure, 0.0)
-    if np.count_nonzero(pull):
-        scale = np.where(pull, laws.g_pull * (laws.p_ref - pressure), scale)
-        push = push | pull
-    return scale[:, None] * normal, push
+_PUSH, _PULL = int(Mode.PUSH), int(Mode.PULL)
+#: ... as the floats the kernel stores and compares.
+_SILENT_F, _ARMED_F, _ENGAGED_F = (float(PullPhase.SILENT), float(PullPhase.ARMED),
+                                   float(PullPhase.ENGAGED))
+_OFF_F = float(Mode.OFF)
 
 
 def link_incidence(segment_links: tuple[str, ...], link_names: tuple[str, ...]) -> np.ndarray:
@@ -177,29 +135,6 @@ def link_incidence(segment_links: tuple[str, ...], link_names: tuple[str, ...]) 
     incidence = np.zeros((len(link_names), len(segment_links)))
     incidence[[index[name] for name in segment_links], np.arange(len(segment_links))] = 1.0
     return incidence
-
-
-def aggregate_link_wrenches(incidence: np.ndarray, points: np.ndarray, forces: np.ndarray,
-                            mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Combine per-segment contacts into per-link wrenches (eqs. 10-13).
-
-    Returns the control points ``p`` (L, 3) (mean of the link's contributing
-    contact points; 0 for a link without any), the wrenches ``[M; F]`` (L, 6)
-    about ``p`` and the ``active`` mask (L,).  Uses ``sum (c - p) x F = sum c x F
-    - p x sum F``, so the segment sums are one matrix product.
-    """
-    columns = np.zeros((len(mask), 10))  # [mask, c, c x F, F] of the contributing segments
-    columns[:, 0] = mask
-    rows = mask[:, None]
-    np.copyto(columns[:, 1:4], points, where=rows)
-    np.copyto(columns[:, 7:10], forces, where=rows)
-    columns[:, 4:7] = cross3(columns[:, 1:4], columns[:, 7:10])
-    sums = incidence @ columns  # (L, 10)
-    counts = sums[:, 0]
-    p = sums[:, 1:4] / np.maximum(counts, 1.0)[:, None]
-    wrench = sums[:, 4:]
-    wrench[:, :3] -= cross3(p, wrench[:, 3:])
-    return p, wrench, counts > 0.0
 
 
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
@@ -233,43 +168,41 @@ def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
                            link_active):
     """One tick of the whole aggregator, allocation-free, over N segments and L links.
 
-    The compiled form of :func:`usable_segments`, :func:`pull_latch_step`,
-    :func:`motion_forces` and :func:`aggregate_link_wrenches` (which stay the
-    reference): ``modes`` (N,) float (rounded; non-finite counts as Off),
-    ``latch`` (2N,) the stored ``[phase; touching_prev]``, ``laws`` (4, N) the rows
-    ``[g_push, g_pull, p_ref, p_min]``, ``segment_link`` (N,) each segment's link
-    row.  Writes ``next_latch`` (2N,), ``forces`` (N, 3), ``mask`` (N,) and the
-    per-link ``link_point`` (L, 3), ``link_wrench`` (L, 6) ``[M; F]`` about the
-    control point and ``link_active`` (L,).  Returns the number of contributing
-    segments.
+    A segment contributes when it is usable (active, not stale or faulted,
+    finite point, normal and pressure) and its mode's force law gives a force
+    (Push; Pull when its latch is engaged).  ``modes`` (N,) float (rounded;
+    non-finite counts as Off); ``latch`` (2N,) the stored ``[phase;
+    touching_prev]``; ``laws`` (4, N) the rows ``[g_push, g_pull, p_ref,
+    p_min]``; ``segment_link`` (N,) each segment's link row.  Writes
+    ``next_latch`` (2N,), ``forces`` (N, 3), ``mask`` (N,) and the per-link
+    ``link_point`` (L, 3), ``link_wrench`` (L, 6) ``[M; F]`` about the control
+    point and ``link_active`` (L,).  Returns the number of contributing segments.
     """
     n = pressure.shape[0]
-    link_point[:] = 0.0
-    link_wrench[:] = 0.0  # first [c x F, F] sums, then [M; F] about p
-    link_active[:] = False
-    count = np.zeros(link_point.shape[0])
+    sums = np.zeros((link_point.shape[0], 10))  # per link, see add_point_force
     contributing = 0
     for i in range(n):
         m = modes[i]
-        mode = np.rint(m) if np.isfinite(m) else 0.0
+        mode = np.rint(m) if np.isfinite(m) else _OFF_F
         p = pressure[i]
         c0, c1, c2 = point[i, 0], point[i, 1], point[i, 2]
         n0, n1, n2 = normal[i, 0], normal[i, 1], normal[i, 2]
         touching = (active[i] and not stale[i] and not fault[i] and np.isfinite(p)
                     and np.isfinite(c0) and np.isfinite(c1) and np.isfinite(c2)
                     and np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2))
-        # The Pull latch (pull_latch_step).
+        # The Pull latch.
         in_contact = touching and p > laws[3, i]
         phase = latch[i]
-        keep = mode == 2.0 and touching
-        armed = keep and (phase == 1.0 or not latch[n + i] > 0.5)
-        engaged = keep and in_contact and (phase == 2.0 or armed)
-        next_latch[i] = 2.0 if engaged else (1.0 if armed and not in_contact else 0.0)
+        keep = mode == _PULL and touching
+        armed = keep and (phase == _ARMED or not latch[n + i] > 0.5)
+        engaged = keep and in_contact and (phase == _ENGAGED or armed)
+        next_latch[i] = (_ENGAGED_F if engaged
+                         else (_ARMED_F if armed and not in_contact else _SILENT_F))
         next_latch[n + i] = 1.0 if touching else 0.0
-        # The force law (motion_forces).
+        # The force law of the mode.
         scale = 0.0
         contributes = False
-        if touching and mode == 1.0:
+        if touching and mode == _PUSH:
             scale = -laws[0, i] * p
             contributes = True
         elif engaged:
@@ -280,53 +213,45 @@ def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
         if not contributes:
             continue
         contributing += 1
-        f0, f1, f2 = forces[i, 0], forces[i, 1], forces[i, 2]
-        k = segment_link[i]
-        count[k] += 1.0
-        link_point[k, 0] += c0
-        link_point[k, 1] += c1
-        link_point[k, 2] += c2
-        link_wrench[k, 0] += c1 * f2 - c2 * f1
-        link_wrench[k, 1] += c2 * f0 - c0 * f2
-        link_wrench[k, 2] += c0 * f1 - c1 * f0
-        link_wrench[k, 3] += f0
-        link_wrench[k, 4] += f1
-        link_wrench[k, 5] += f2
-    for k in range(link_point.shape[0]):  # sum (c - p) x F = sum c x F - p x sum F
-        if count[k] == 0.0:
-            continue
-        link_active[k] = True
-        p0 = link_point[k, 0] / count[k]
-        p1 = link_point[k, 1] / count[k]
-        p2 = link_point[k, 2] / count[k]
-        link_point[k, 0], link_point[k, 1], link_point[k, 2] = p0, p1, p2
-        f0, f1, f2 = link_wrench[k, 3], link_wrench[k, 4], link_wrench[k, 5]
-        link_wrench[k, 0] -= p1 * f2 - p2 * f1
-        link_wrench[k, 1] -= p2 * f0 - p0 * f2
-        link_wrench[k, 2] -= p0 * f1 - p1 * f0
+        add_point_force(sums, segment_link[i], c0, c1, c2, forces[i, 0], forces[i, 1],
+                        forces[i, 2])
+    link_wrenches_from_sums(sums, link_point, link_wrench, link_active)
     return contributing
 
 
 @kernel
-def pull_latch_kernel(active, stale, fault, point, normal, pressure, modes, latch, p_min):
-    """The latch part of :func:`aggregator_tick_kernel` alone, in place on ``latch``
-    (2N,) ``[phase; touching_prev]``: what the periodic update stores."""
-    n = pressure.shape[0]
-    for i in range(n):
-        m = modes[i]
-        mode = np.rint(m) if np.isfinite(m) else 0.0
-        p = pressure[i]
-        touching = (active[i] and not stale[i] and not fault[i] and np.isfinite(p)
-                    and np.isfinite(point[i, 0]) and np.isfinite(point[i, 1])
-                    and np.isfinite(point[i, 2]) and np.isfinite(normal[i, 0])
-                    and np.isfinite(normal[i, 1]) and np.isfinite(normal[i, 2]))
-        in_contact = touching and p > p_min[i]
-        phase = latch[i]
-        keep = mode == 2.0 and touching
-        armed = keep and (phase == 1.0 or not latch[n + i] > 0.5)
-        engaged = keep and in_contact and (phase == 2.0 or armed)
-        latch[i] = 2.0 if engaged else (1.0 if armed and not in_contact else 0.0)
-        latch[n + i] = 1.0 if touching else 0.0
+def add_point_force(sums, link, c0, c1, c2, f0, f1, f2) -> None:
+    """Adds the force ``f`` at the point ``c`` to ``sums[link]`` = ``[count, Σc (3),
+    Σc×F (3), ΣF (3)]`` (eqs. 10-13: the sums a link's control point and wrench
+    are made of; :func:`link_wrenches_from_sums` finishes them)."""
+    sums[link, 0] += 1.0
+    sums[link, 1] += c0
+    sums[link, 2] += c1
+    sums[link, 3] += c2
+    sums[link, 4] += c1 * f2 - c2 * f1
+    sums[link, 5] += c2 * f0 - c0 * f2
+    sums[link, 6] += c0 * f1 - c1 * f0
+    sums[link, 7] += f0
+    sums[link, 8] += f1
+    sums[link, 9] += f2
+
+
+@kernel
+def link_wrenches_from_sums(sums, link_point, link_wrench, link_active) -> None:
+    """Each link's control point ``p = Σc / count`` (L, 3), wrench ``[M; F]`` about it
+    (L, 6), with ``M = Σ(c − p)×F = Σc×F − p×ΣF``, and whether it has a force
+    (L,), from the sums of :func:`add_point_force`; a link without one gets zeros."""
+    for k in range(sums.shape[0]):
+        count = sums[k, 0]
+        scale = count if count > 1.0 else 1.0
+        p0, p1, p2 = sums[k, 1] / scale, sums[k, 2] / scale, sums[k, 3] / scale
+        f0, f1, f2 = sums[k, 7], sums[k, 8], sums[k, 9]
+        link_point[k, 0], link_point[k, 1], link_point[k, 2] = p0, p1, p2
+        link_wrench[k, 0] = sums[k, 4] - (p1 * f2 - p2 * f1)
+        link_wrench[k, 1] = sums[k, 5] - (p2 * f0 - p0 * f2)
+        link_wrench[k, 2] = sums[k, 6] - (p0 * f1 - p1 * f0)
+        link_wrench[k, 3], link_wrench[k, 4], link_wrench[k, 5] = f0, f1, f2
+        link_active[k] = count > 0.0
 
 
 # --------------------------------------------------------------------------- system
@@ -351,9 +276,9 @@ class LinkWrenchAggregator(Stage):
     State: the Pull latch ``latch = [phase (N); touching_prev (N)]``, advanced
     every ``period`` seconds.  The output applies the same latch step to the
     current inputs without storing it (the step is idempotent), so it is
-    consistent with the inputs it is computed from.  Each is one compiled
-    kernel (:func:`aggregator_tick_kernel` for the output,
-    :func:`pull_latch_kernel` in place for the update).
+    consistent with the inputs it is computed from.  Both are the one compiled
+    kernel :func:`aggregator_tick_kernel` (the update keeps its latch, the
+    output its wrenches).
     """
 
     name = "wrench_aggregator"
@@ -376,6 +301,7 @@ class LinkWrenchAggregator(Stage):
         self._scratch_latch = np.zeros(2 * n)
         self._scratch_forces = np.zeros((n, 3))
         self._scratch_mask = np.zeros(n, bool)
+        self._scratch_links = LinkWrenches.zeros(self.link_names)
         self.period = period
         self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
                        Input(PORT_SKIN_MODES, size=n))
@@ -386,7 +312,7 @@ class LinkWrenchAggregator(Stage):
                                reads=(PORT_SKIN_CONTACTS, PORT_SKIN_MODES)),)
 
     def update(self, t, state, inputs) -> None:
-        # The latch starts as a copy of the pre-tick one: advanced in place.
+        # The latch starts as a copy of the pre-tick one: the tick's step is written over it.
         self.advance_latch(inputs[PORT_SKIN_CONTACTS], inputs[PORT_SKIN_MODES],
                            state["latch"])
 
@@ -397,14 +323,7 @@ class LinkWrenchAggregator(Stage):
     def advance_latch(self, contacts: SkinContacts, modes: np.ndarray,
                       latch: np.ndarray) -> None:
         """One tick of the Pull latch ``[phase (N); touching_prev (N)]``, in place."""
-        pull_latch_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
-                          contacts.normal, contacts.pressure, modes, latch, self.laws.p_min)
-
-    def kernel_constants(self) -> tuple[np.ndarray, ...]:
-        """``(laws, segment_link, forces, mask)``: the arguments of
-        :func:`aggregator_tick_kernel` that do not change from tick to tick (the
-        last two its scratch arrays), for a caller that runs the kernel itself."""
-        return (self._law_rows, self._segment_link, self._scratch_forces, self._scratch_mask)
+        self.link_wrenches(contacts, modes, latch.copy(), self._scratch_links, next_latch=latch)
 
     def link_wrenches(self, contacts: SkinContacts, modes: np.ndarray, latch: np.ndarray,
                       links: LinkWrenches, next_latch: np.ndarray | None = None) -> None:
@@ -423,7 +342,7 @@ class LinkWrenchAggregator(Stage):
 __all__ = [
     "PORT_LINK_WRENCHES", "PORT_SKIN_CONTACTS", "PORT_SKIN_MODES", "ForceLawArrays",
     "ForceLawConfig", "ForceLawOverride", "LinkWrenchAggregator", "PullPhase",
-    "aggregate_link_wrenches", "aggregator_tick_kernel", "cross3", "link_incidence",
-    "motion_forces", "pull_latch_kernel", "pull_latch_step", "resolve_force_laws",
-    "shift_wrench", "usable_segments",
+    "add_point_force", "aggregator_tick_kernel", "cross3", "link_incidence",
+    "resolve_force_laws",
+    "shift_wrench",
 ]

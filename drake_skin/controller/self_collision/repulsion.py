@@ -32,6 +32,7 @@ from drake_skin.controller.self_collision.config import (
 )
 from drake_skin.controller.self_collision.model import LinkPairDistances, RobotCollisionModel
 from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
+from drake_skin.controller.wrench_aggregator import add_point_force, link_wrenches_from_sums
 from drake_skin.jit import kernel
 from drake_skin.signals import (
     NUM_ROBOT_DOFS,
@@ -77,7 +78,7 @@ def _repulsion_numbers(link_a, link_b, distance, point_a, point_b, normal, rotat
             if f > 0.0:
                 magnitude[k] = f
                 live += 1
-    # Per link: [count, sum c, sum c x F, sum F].
+    # Per link: [count, sum c, sum c x F, sum F] (add_point_force).
     sums = np.zeros((n, 10))
     force = np.zeros(3)
     f_W = np.zeros(3)
@@ -103,33 +104,9 @@ def _repulsion_numbers(link_a, link_b, distance, point_a, point_b, normal, rotat
                         acc += rotation_b[k, j, i] * f_W[j]
                     force[i] = -acc
                 c0, c1, c2 = point_b[k, 0], point_b[k, 1], point_b[k, 2]
-            F0, F1, F2 = force[0], force[1], force[2]
-            sums[link, 0] += 1.0
-            sums[link, 1] += c0
-            sums[link, 2] += c1
-            sums[link, 3] += c2
-            sums[link, 4] += c1 * F2 - c2 * F1
-            sums[link, 5] += c2 * F0 - c0 * F2
-            sums[link, 6] += c0 * F1 - c1 * F0
-            sums[link, 7] += F0
-            sums[link, 8] += F1
-            sums[link, 9] += F2
-    for link in range(n):
-        count = sums[link, 0]
-        scale = count if count > 1.0 else 1.0
-        p0, p1, p2 = sums[link, 1] / scale, sums[link, 2] / scale, sums[link, 3] / scale
-        F0, F1, F2 = sums[link, 7], sums[link, 8], sums[link, 9]
-        out[3 * link] = p0
-        out[3 * link + 1] = p1
-        out[3 * link + 2] = p2
-        w = 3 * n + 6 * link
-        out[w] = sums[link, 4] - (p1 * F2 - p2 * F1)
-        out[w + 1] = sums[link, 5] - (p2 * F0 - p0 * F2)
-        out[w + 2] = sums[link, 6] - (p0 * F1 - p1 * F0)
-        out[w + 3] = F0
-        out[w + 4] = F1
-        out[w + 5] = F2
-        out[9 * n + link] = 1.0 if count > 0.0 else 0.0
+            add_point_force(sums, link, c0, c1, c2, force[0], force[1], force[2])
+    link_wrenches_from_sums(sums, out[:3 * n].reshape((n, 3)),
+                            out[3 * n:9 * n].reshape((n, 6)), out[9 * n:])
     return live
 
 
