@@ -2,7 +2,8 @@
 
 1. ``tick``: one tick of the whole controller diagram (frames → mapper → modes →
    aggregator → Jᵀ → controller) with all 45 segments pressed, each sending a
-   frame every tick (worst case), stepped by a Simulator.  Goal ≤ 200 µs median.
+   frame every tick (worst case), stepped by a Simulator.  Goal ≤ 200 µs median
+   as the stage diagram (the default), ≤ 100 µs in the fused form.
    ``tick_moving``: the same with every reading moving and the arm's joints all
    moving at the velocity limit.
 2. ``closed_loop``: wall time of the Push scenario (the full diagram) against
@@ -34,6 +35,8 @@ from drake_skin.skin.frames import FrameList
 from drake_skin.station.build import add_robot_and_scene, initial_robot_positions
 
 TICK_GOAL_US = 200.0
+#: [us] the same tick with the stage table run by one LeafSystem (FusedStages)
+FUSED_GOAL_US = 100.0
 #: the closed loop's wall time over the plant's alone
 RATIO_GOAL = 2.0
 
@@ -172,8 +175,12 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
 
 def bench_tick() -> list[Row]:
     controller_us = _fixed_tick_us(load_scenario())
+    fused_us = _fixed_tick_us(load_scenario(overrides="{controller: {fused: true}}"))
     with_source_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
+        Row("pipeline/tick_45_pressed_fused", fused_us, "us", f"<= {FUSED_GOAL_US:g} us",
+            fused_us <= FUSED_GOAL_US,
+            "the same tick with the stage table in one LeafSystem (controller.fused: true)"),
         Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
             controller_us <= TICK_GOAL_US,
             "the controller (one LeafSystem per stage) per 1 ms tick: its diagram alone, "

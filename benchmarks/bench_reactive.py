@@ -206,7 +206,7 @@ def bench_reactive() -> list[Row]:
         simulator.AdvanceTo(step[0] * 1e-3)
 
     t_diagram = median_time(diagram_tick, number=NUMBER)
-    assert np.any(ctrl.arm_desired_state_output.Eval(
+    assert np.any(ctrl.GetOutputPort(PORT_ARM_DESIRED_STATE).Eval(
         ctrl.GetMyContextFromRoot(d_ctx))[8:] != 0.0)
     rows.append(Row("reactive/diagram_tick", t_diagram * 1e6, "us", f"<= {TICK_GOAL_US:g} us",
                     t_diagram * 1e6 <= TICK_GOAL_US,
