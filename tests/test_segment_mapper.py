@@ -405,9 +405,8 @@ def test_configuration_errors():
 
 
 def _general_only(m: SegmentMapper) -> SegmentMapper:
-    """The same mapper with the compiled tick and the batch-of-good-frames path switched off."""
+    """The same mapper with the compiled tick switched off: the general path only."""
     m._ingest_compiled = lambda *args: None
-    m._ingest_good = lambda *args: None
     return m
 
 
@@ -422,7 +421,7 @@ def _assert_same_states(a, b):
         assert set(x.diagnostics.first) == set(y.diagnostics.first)
 
 
-def test_the_good_batch_path_equals_the_general_path(mapper):
+def test_the_compiled_tick_equals_the_general_path(mapper):
     rng = np.random.default_rng(11)
     ticks = {}
     for k in range(0, 120, 3):  # shuffled segments, moving readings, a release

@@ -522,8 +522,7 @@ class SegmentMapper(Stage):
         last_counter = state.last_counter
         readings = 0
         if len(d):
-            last_counter, readings, counts = (self._ingest_good(d, old, new, t, state)
-                                              or self._ingest(d, old, new, t, state, records))
+            last_counter, readings, counts = self._ingest(d, old, new, t, state, records)
         # 6. staleness.
         new.stale = stale = (t - new.stamp) > self.config.stale_timeout
         if np.count_nonzero(stale):
@@ -584,35 +583,6 @@ class SegmentMapper(Stage):
                                                      diagnostics.frames + nf,
                                                      diagnostics.readings + nf),
                            counter, (contacts, f, b))
-
-    def _ingest_good(self, d, old: SkinContacts, new: SkinContacts, t: float,
-                     state: MapperState) -> tuple[np.ndarray, int, np.ndarray] | None:
-        """Steps 1–5 for a batch of good frames (the common case), as :meth:`_ingest`
-        would do them; None (nothing written) if any frame needs the general path:
-        a fault, a status bit, a counter gap or repeat, two frames of one segment,
-        or a reading outside its quad."""
-        seg = d.index
-        nf = len(seg)
-        if np.count_nonzero(d.error) or np.count_nonzero(d.flags) or nf > self._n:
-            return None
-        if np.bincount(seg, minlength=self._n).max() > 1:
-            return None
-        prev = state.last_counter[seg]
-        if np.count_nonzero((prev >= 0) & (d.counter != ((prev + 1) & 15))):
-            return None  # a gap or a duplicate
-        u = np.empty((nf, 2))
-        u[:, 0] = d.ux
-        u[:, 1] = d.uy
-        lam, alpha, status = self._inverse.locate_compiled(u, index=seg,
-                                                           tol=self.config.outside_tol)
-        if status.max() >= _R_OUTSIDE:
-            return None
-        last_counter = state.last_counter.copy()
-        last_counter[seg] = d.counter
-        new.fault[seg] = False
-        new.stamp[seg] = t
-        self._press(old, new, seg, d.up, lam, alpha)
-        return last_counter, nf, state.diagnostics.counts
 
     def _ingest(self, d, old: SkinContacts, new: SkinContacts, t: float, state: MapperState,
                 records: list) -> tuple[np.ndarray, int, np.ndarray]:
