@@ -71,7 +71,7 @@ def test_the_package_imports_only_declared_dependencies():
 @pytest.mark.parametrize("folder", ["tests", "benchmarks", "diagrams"])
 def test_tests_benchmarks_and_examples_import_only_declared_dependencies(folder):
     own = {"drake_skin", "benchmarks", "tests", "conftest"}
-    own |= {p.stem for p in (ROOT / folder).glob("*.py")}  # siblings imported by name
+    own |= {p.stem for p in (ROOT / folder).rglob("*.py")}  # siblings imported by name
     own |= {p.name for p in (ROOT / folder).iterdir() if (p / "__init__.py").exists()}
     assert _undeclared(folder, _declared("test"), own) == []
 

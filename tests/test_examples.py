@@ -20,7 +20,7 @@ DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 # Generous: a fresh checkout compiles the kernels on first use (~15 s, more on a
 # busy machine), and the machine may be shared.
 TIMEOUT = 600.0
-# Watchdog timeouts for a loaded machine (as tests/test_emulator.py's command-line test).
+# Watchdog timeouts for a loaded machine (as tests/station/test_emulator.py's command-line test).
 GENEROUS_WATCHDOGS = ("{hardware: {skin_watchdog: {segment_timeout: 2.0}, interface: "
                       "{feedback_timeout: 2.0}, cia402: {heartbeat_timeout: 2.0}}}")
 

@@ -14,7 +14,7 @@ nothing in it that knows a particular stage:
 - the stages' updates run in one event per (period, kind): the unrestricted
   ones first, then the discrete ones, each reading the context before its
   phase, as Drake runs the separate systems; so the outputs equal the stage
-  diagram's, number for number (``tests/test_fused.py``).
+  diagram's, number for number (``tests/controller/test_fused.py``).
 
 Every table entry must be a :class:`~drake_skin.controller.stage.Stage` (a C++
 system in the table needs the stage diagram).  ``controller: {fused: true}``

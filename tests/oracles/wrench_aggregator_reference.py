@@ -1,7 +1,7 @@
 """The link wrench aggregator in numpy: the oracle of its compiled kernel.
 
 The per-segment Pull latch, force laws and the per-link sums of eqs. 10-13 as
-array functions; ``tests/test_wrench_aggregator.py`` checks their properties
+array functions; ``tests/controller/test_wrench_aggregator.py`` checks their properties
 and that :func:`drake_skin.controller.wrench_aggregator.aggregator_tick_kernel`
 gives the same numbers.
 """

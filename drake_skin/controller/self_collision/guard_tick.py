@@ -33,6 +33,12 @@ class GuardStatus(IntEnum):
 
 
 NUM_GUARD_STATUS = len(GuardStatus)
+# The entries as plain ints for the compiled tick (numba constants).
+_S_MIN_D, _S_SCALE, _S_SCALED, _S_HELD = (
+    int(GuardStatus.MIN_DISTANCE), int(GuardStatus.SCALE), int(GuardStatus.SCALED_TICKS),
+    int(GuardStatus.HELD_TICKS))
+_S_LOWEST, _S_THRESHOLD, _S_FAULTS = (
+    int(GuardStatus.LOWEST_DISTANCE), int(GuardStatus.THRESHOLD), int(GuardStatus.FAULT_TICKS))
 
 # Layout of the guard's ``command`` state variable.
 _Q = slice(0, NUM_ARM_JOINTS)
@@ -86,7 +92,7 @@ def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joi
         _copy(status, old_status)
         command[na:2 * na] = 0.0
         command[2 * na:2 * na + 2] = 0.0
-        status[6] += 1  # FAULT_TICKS
+        status[_S_FAULTS] += 1
         return _TICK_FAULT
     anchored = old_command[_ANCHORED_K] >= 0.5
     recovering = old_command[_RECOVERING_K] > 0.5
@@ -107,7 +113,7 @@ def guard_tick_fast(arm, twist, x, old_command, old_status, command, status, joi
             same = same and abs(x[i] - old_command[_HELD_Q_K + i]) < HOLD_RECHECK
         if same:
             outcome = _TICK_HOLD
-            s, d_s, threshold = 0.0, old_status[0], old_status[5]
+            s, d_s, threshold = 0.0, old_status[_S_MIN_D], old_status[_S_THRESHOLD]
     if outcome == _TICK_SLOW:
         slack = 0.0
         for i in range(na):
@@ -170,12 +176,12 @@ def _guard_tick_finish(arm, twist, x, command, status, q_p, step, s, d_s, thresh
     command[2 * na] = twist[0]
     command[2 * na + 1] = twist[1]
     command[_RECOVERING_K] = 1.0 if moved else 0.0
-    status[0] = d_s
-    status[1] = s
-    status[2] += 1.0 if s < 1.0 else 0.0
-    status[3] += 1.0 if s == 0.0 else 0.0
-    status[4] = d_s if d_s < status[4] else status[4]
-    status[5] = threshold
+    status[_S_MIN_D] = d_s
+    status[_S_SCALE] = s
+    status[_S_SCALED] += 1.0 if s < 1.0 else 0.0
+    status[_S_HELD] += 1.0 if s == 0.0 else 0.0
+    status[_S_LOWEST] = d_s if d_s < status[_S_LOWEST] else status[_S_LOWEST]
+    status[_S_THRESHOLD] = threshold
 
 
 __all__ = ["HOLD_RECHECK", "NUM_GUARD_STATUS", "GuardStatus", "guard_tick_fast"]

@@ -23,7 +23,7 @@ from drake_skin.signals import (
     ROBOT_JOINTS,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # A bent arm (the scenario default): gravity loads every pitch joint.
 HOLD_Q = np.array([0.3, -0.2, 0.4, 0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0, 0.03, 0.03])
 

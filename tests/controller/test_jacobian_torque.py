@@ -28,7 +28,7 @@ from drake_skin.signals import (
     LinkWrenches,
 )
 
-ROBOT_SDF = Path(__file__).resolve().parents[1] / "models" / "sdf" / "robot.sdf"
+ROBOT_SDF = Path(__file__).resolve().parents[2] / "models" / "sdf" / "robot.sdf"
 
 # A 3-joint chain (revolute z, revolute y, prismatic x) named like the robot's
 # instance, plus a free box in another instance so the plant has extra columns.

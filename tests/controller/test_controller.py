@@ -45,7 +45,7 @@ from drake_skin.signals import (
     PORT_ROBOT_STATE,
 )
 
-ROBOT_SDF = Path(__file__).resolve().parents[1] / "models" / "sdf" / "robot.sdf"
+ROBOT_SDF = Path(__file__).resolve().parents[2] / "models" / "sdf" / "robot.sdf"
 N = NUM_ARM_JOINTS
 
 
