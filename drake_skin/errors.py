@@ -43,3 +43,24 @@ class CalibrationError(ConfigError):
 
 class BusError(DrakeSkinError):
     """A CAN bus could not be opened, or failed while in use."""
+
+
+def first_line(exc: BaseException) -> str:
+    """The first non-empty line of an exception's message (else its type's name)."""
+    for line in str(exc).splitlines():
+        if line.strip():
+            return line.strip()
+    return type(exc).__name__
+
+
+def config_error_from(exc: BaseException, *, where: str, field: str | None = None
+                      ) -> ConfigError:
+    """A one-line :class:`ConfigError` for a loader's exception: a YAML syntax error
+    with the line and column of the problem, anything else by its first line."""
+    mark = getattr(exc, "problem_mark", None)  # PyYAML's MarkedYAMLError
+    if mark is not None:
+        problem = getattr(exc, "problem", None) or first_line(exc)
+        return ConfigError(f"YAML syntax: line {mark.line + 1}, column {mark.column + 1}: "
+                           f"{problem}", where=where, field=field)
+    return ConfigError(first_line(exc), where=where, field=field)
+

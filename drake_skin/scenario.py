@@ -24,14 +24,16 @@ for a file, the current folder for overrides.
 import copy
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
+from pydrake.common.yaml import yaml_load, yaml_load_file, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
+from drake_skin.checks import NON_NEGATIVE, NON_NEGATIVE_INT, check_config, checked
 from drake_skin.controller.autonomy.config import AutonomyConfig
 from drake_skin.controller.config import (
     ControllerConfig,
@@ -40,7 +42,7 @@ from drake_skin.controller.config import (
     ModeManagerConfig,
 )
 from drake_skin.controller.self_collision.config import SelfCollisionConfig
-from drake_skin.errors import ConfigError
+from drake_skin.errors import ConfigError, config_error_from, first_line
 from drake_skin.resources import MODELS_DIR, SCENARIOS_DIR
 from drake_skin.signals import NUM_ARM_JOINTS
 from drake_skin.skin.layout import SkinLayout, load_skin_layout
@@ -100,7 +102,7 @@ class BoxObstacle:
     # 0 welds the box to the world; > 0 makes it a free body of that mass [kg].
     mass: float = 0.0
     # Coulomb friction coefficient (static = dynamic).
-    friction: float = 0.8
+    friction: float = checked(NON_NEGATIVE, default=0.8)
     # RGBA colour for visualization.
     color: list[float] = field(default_factory=lambda: [0.6, 0.4, 0.2, 1.0])
 
@@ -116,7 +118,7 @@ class Scenario:
     # Simulated duration [s] of `drake-skin simulate`.
     duration: float = 2.0
     # Seed of every random generator of the run (sensor noise, distortions).
-    random_seed: int = 0
+    random_seed: int = checked(NON_NEGATIVE_INT, default=0)
     # Drake's own plant settings (time step, contact model and approximation).
     plant_config: MultibodyPlantConfig = field(default_factory=_default_plant_config)
     # Drake's simulator settings (real-time rate, integrator for continuous parts).
@@ -199,9 +201,10 @@ _UNSET = "\0unset"  # marks a path field that a layer has not set
 
 
 def _load_layer(defaults: Scenario, *, filename: Path | None = None, data: str | None = None,
-                child_name: str | None = None) -> Scenario:
-    """One layer over ``defaults``; the relative paths it sets anchored to its folder."""
-    where = str(filename) if filename is not None else "<overrides>"
+                child_name: str | None = None, name: str = "<overrides>") -> Scenario:
+    """One layer over ``defaults``; the relative paths it sets anchored to its folder
+    (``name``: how errors name a layer given as text)."""
+    where = str(filename) if filename is not None else name
     folder = filename.resolve().parent if filename is not None else Path.cwd()
     marked = copy.deepcopy(defaults)
     for dotted in PATH_FIELDS:
@@ -213,8 +216,9 @@ def _load_layer(defaults: Scenario, *, filename: Path | None = None, data: str |
         raise ConfigError(f"no scenario named {exc.args[0]!r}", where=where) from None
     except FileNotFoundError:
         raise ConfigError("file not found", where=where) from None
-    except (RuntimeError, ValueError, TypeError) as exc:
-        raise ConfigError(_first_line(exc), where=where) from None
+    except Exception as exc:  # YAML syntax, a value of the wrong type, Drake's checks
+        raise config_error_from(exc, where=where,
+                                field=_field_of_bad_value(exc, filename, data)) from None
     for dotted in PATH_FIELDS:
         owner, name = _field(loaded, dotted)
         value = getattr(owner, name)
@@ -225,17 +229,42 @@ def _load_layer(defaults: Scenario, *, filename: Path | None = None, data: str |
     return loaded
 
 
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip() or type(exc).__name__
-    return text.splitlines()[0]
+def _field_of_bad_value(exc: BaseException, filename: Path | None,
+                        data: str | None) -> str | None:
+    """The dotted path of the value a conversion error quotes (``could not convert
+    string to float: 'abc'``), found in the layer's YAML; None if it cannot tell."""
+    quoted = re.search(r": '(.*)'$", first_line(exc))
+    if quoted is None:
+        return None
+    try:
+        tree = yaml_load_file(str(filename)) if filename is not None else yaml_load(data=data)
+    except Exception:  # the syntax error itself: nothing to search
+        return None
+    found = []
+
+    def search(node, path: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                search(value, f"{path}.{key}" if path else str(key))
+        elif isinstance(node, list):
+            for i, value in enumerate(node):
+                search(value, f"{path}[{i}]")
+        elif isinstance(node, str) and node == quoted.group(1) and not found:
+            found.append(path)
+
+    search(tree, "")
+    return found[0] if found else None
 
 
 def load_scenario(filename: str | Path | None = None, *, scenario_name: str | None = None,
-                  overrides: str | None = None, defaults: Scenario | None = None) -> Scenario:
+                  overrides: str | typing.Sequence[str] | None = None,
+                  defaults: Scenario | None = None) -> Scenario:
     """Load a scenario in layers: defaults, then ``filename``, then ``overrides``.
 
     ``filename`` may also be the name of a bundled scenario (``"push"``).
     ``scenario_name`` picks one named scenario from a file holding several.
+    ``overrides``: a YAML string, or several applied in order (each over the
+    last, as repeated ``--set`` options).
     Raises ConfigError naming the file and the field on any problem.
     """
     scenario = dataclasses.replace(defaults) if defaults is not None else Scenario()
@@ -250,8 +279,11 @@ def load_scenario(filename: str | Path | None = None, *, scenario_name: str | No
         where = str(path)
     else:
         where = "<defaults>"
-    if overrides:
-        scenario = _load_layer(scenario, data=overrides)
+    layers = [overrides] if isinstance(overrides, str) else list(overrides or ())
+    for k, data in enumerate(layers):
+        name = "<overrides>" if len(layers) == 1 else f"<overrides {k + 1}>"
+        scenario = _load_layer(scenario, data=data, name=name)
+    if layers:
         where = f"{where} + <overrides>"
     validate_scenario(scenario, where=where)
     return scenario
@@ -262,7 +294,10 @@ def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
 
     def need(ok: bool, item: str, fld: str, message: str) -> None:
         if not ok:
-            raise ConfigError(message, where=where, item=item, field=fld)
+            raise ConfigError(message, where=where, field=fld,
+                              item=None if item == "scenario" else item)
+
+    check_config(scenario, where=where)  # every declared rule, and no NaN anywhere
 
     need(math.isfinite(scenario.duration) and scenario.duration > 0, "scenario", "duration",
          f"must be a positive number of seconds, got {scenario.duration!r}")

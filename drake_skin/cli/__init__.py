@@ -2,17 +2,21 @@
 
 Each subcommand module has ``add_subparser(subparsers)`` which registers its
 parser and sets ``handler``.  Without ``--debug`` an error is one line
-``error: …`` on stderr and exit code 1; with ``--debug`` the traceback shows.
+``error: …`` on stderr and exit code 1 (the user's: a file, a setting, a bus;
+anything else says so and points to ``--debug``); with ``--debug`` the
+traceback shows.  A closed output pipe (``drake-skin scenarios | head``) ends
+the command quietly.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from drake_skin.cli import bench, calibrate, diagram, emulate, replay, scenarios, simulate
-from drake_skin.errors import DrakeSkinError
+from drake_skin.errors import DrakeSkinError, config_error_from, first_line
 
 SUBCOMMANDS = (simulate, replay, scenarios, diagram, bench, calibrate, emulate)
 
@@ -37,14 +41,31 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.handler(args) or 0)
+    except BrokenPipeError:
+        # The reader went away: nothing more to say, and nowhere to say it.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except (DrakeSkinError, OSError) as exc:
         if args.debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {first_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a library's complaint (Drake, numpy, YAML) or a bug
+        if args.debug:
+            raise
+        if getattr(exc, "problem_mark", None) is not None:  # YAML syntax, file unknown
+            print(f"error: {config_error_from(exc, where='YAML')}", file=sys.stderr)
+        else:
+            print(f"error: {type(exc).__name__}: {first_line(exc)} (--debug shows where)",
+                  file=sys.stderr)
+        return 1
+
+
+
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ def add_subparser(subparsers) -> None:
                    help="segment ids to calibrate, e.g. '3,21,40-42' (default: all)")
     p.add_argument("--sim", action="store_true",
                    help="simulate: a seeded virtual user presses with the simulated hand")
-    p.add_argument("--set", dest="overrides", default=None, metavar="YAML",
+    p.add_argument("--set", dest="overrides", action="append", default=None, metavar="YAML",
                    help="scenario overrides, e.g. '{sim_skin: {quad_distortion: 0.2}}'")
     p.add_argument("--config", dest="config", default=None, metavar="YAML",
                    help="calibration settings, e.g. '{press_timeout: 20, check_points: 0}'")

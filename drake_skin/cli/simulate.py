@@ -26,8 +26,9 @@ def add_run_options(p) -> None:
     """Options shared by simulate and replay."""
     p.add_argument("--scenario-name", default=None,
                    help="pick one named scenario from a file that holds several")
-    p.add_argument("--set", dest="overrides", default=None, metavar="YAML",
-                   help="YAML overrides applied last, e.g. '{duration: 1.0}'")
+    p.add_argument("--set", dest="overrides", action="append", default=None, metavar="YAML",
+                   help="YAML overrides applied last, e.g. '{duration: 1.0}' (repeatable: "
+                        "applied in order)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
     p.add_argument("--seed", type=int, default=None, help="random seed of the run")
@@ -45,14 +46,19 @@ def add_run_options(p) -> None:
 
 
 def load_for_run(args):
-    from drake_skin.scenario import load_scenario
+    from drake_skin.scenario import load_scenario, validate_scenario
 
     scenario = load_scenario(args.scenario, scenario_name=args.scenario_name,
                              overrides=args.overrides)
+    given = []
     if args.duration is not None:
         scenario.duration = args.duration
+        given.append("--duration")
     if args.seed is not None:
         scenario.random_seed = args.seed
+        given.append("--seed")
+    if given:
+        validate_scenario(scenario, where="/".join(given))
     return scenario
 
 

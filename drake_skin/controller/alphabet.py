@@ -63,7 +63,7 @@ from drake_skin.controller.config import (
     AlphabetConfig,
     PatternConfig,
 )
-from drake_skin.errors import ConfigError
+from drake_skin.errors import ConfigError, config_error_from
 from drake_skin.jit import kernel
 from drake_skin.resources import model_path
 from drake_skin.signals import Mode
@@ -100,9 +100,8 @@ def load_alphabet(filename: str | Path | None = None, *,
         config = yaml_load_typed(schema=AlphabetConfig,
                                  filename=None if data is not None else str(filename),
                                  data=data, retain_map_defaults=False)
-    except (RuntimeError, ValueError, TypeError) as exc:
-        message = (str(exc).strip() or type(exc).__name__).splitlines()[0]
-        raise ConfigError(message, where=where) from None
+    except Exception as exc:  # YAML syntax, a value of the wrong type
+        raise config_error_from(exc, where=where) from None
     compile_alphabet(config, None, where=where)
     return config
 

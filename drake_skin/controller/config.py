@@ -18,7 +18,8 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
-from drake_skin.errors import ConfigError
+from drake_skin.checks import NON_NEGATIVE, POSITIVE, checked
+from drake_skin.errors import ConfigError, config_error_from
 from drake_skin.signals import DEFAULT_OUTSIDE_TOL
 
 # --------------------------------------------------------------------------- segment mapper
@@ -217,9 +218,8 @@ def load_mode_config(filename: str | Path | None = None, *,
         return yaml_load_typed(schema=ModeManagerConfig,
                                filename=None if data is not None else str(filename), data=data,
                                retain_map_defaults=False)
-    except (RuntimeError, ValueError, TypeError) as exc:
-        message = (str(exc).strip() or type(exc).__name__).splitlines()[0]
-        raise ConfigError(message, where=where) from None
+    except Exception as exc:  # YAML syntax, a value of the wrong type
+        raise config_error_from(exc, where=where) from None
 
 
 # --------------------------------------------------------------------------- force laws
@@ -229,10 +229,10 @@ def load_mode_config(filename: str | Path | None = None, *,
 class ForceLawOverride:
     """Per-link or per-segment override of :class:`ForceLawConfig`; ``None`` inherits."""
 
-    g_push: float | None = None
-    g_pull: float | None = None
-    p_ref: float | None = None
-    p_min: float | None = None
+    g_push: float | None = checked(POSITIVE, default=None)
+    g_pull: float | None = checked(POSITIVE, default=None)
+    p_ref: float | None = checked(NON_NEGATIVE, default=None)
+    p_min: float | None = checked(NON_NEGATIVE, default=None)
 
 
 @dataclass
@@ -243,11 +243,15 @@ class ForceLawConfig:
     (keyed by body name) over the global values.
     """
 
-    g_push: float = 1.0  # [-] Push: motion force per newton of pressure
-    g_pull: float = 0.5  # [-] Pull: motion force per newton of pressure error (1.0 oscillates
-    # in closed loop on the upper arm: its surface moves ~6 cm/s per newton)
-    p_ref: float = 2.0  # [N] Pull: the pressure at which the surface rests
-    p_min: float = 0.5  # [N] Pull: below this pressure the contact counts as lost
+    # [-] Push: motion force per newton of pressure
+    g_push: float = checked(POSITIVE, default=1.0)
+    # [-] Pull: motion force per newton of pressure error (1.0 oscillates in closed
+    # loop on the upper arm: its surface moves ~6 cm/s per newton)
+    g_pull: float = checked(POSITIVE, default=0.5)
+    # [N] Pull: the pressure at which the surface rests
+    p_ref: float = checked(NON_NEGATIVE, default=2.0)
+    # [N] Pull: below this pressure the contact counts as lost
+    p_min: float = checked(NON_NEGATIVE, default=0.5)
     per_link: dict[str, ForceLawOverride] = field(default_factory=dict)
     per_segment: dict[str, ForceLawOverride] = field(default_factory=dict)  # key: segment id
 
@@ -263,23 +267,29 @@ class ControllerConfig:
     Arm velocity / acceleration limits are the smaller of these and the plant's.
     """
 
-    period: float = 1e-3  # [s] control period (zero-order hold)
-    arm_gain: list[float] = field(default_factory=lambda: [0.2])  # [rad/s per N m]
-    arm_v_max: list[float] = field(default_factory=lambda: [1.0])  # [rad/s]
-    arm_a_max: list[float] = field(default_factory=lambda: [4.0])  # [rad/s^2]
-    arm_limit_margin: float = 0.02  # [rad] q_d stays this far inside the joint limits
-    arm_tracking_bound: float = 0.05  # [rad] max |q_d - q_measured|
-    base_k_v: float = 0.05  # [m/s per N] forward speed per forward force
-    base_k_omega: float = 0.2  # [rad/s per N m] turn rate per yaw moment
-    base_k_lateral: float = 0.1  # [rad/s per N] turn rate per sideways force (0: off)
-    base_v_max: float = 0.5  # [m/s]
-    base_omega_max: float = 1.0  # [rad/s]
-    base_a_max: float = 1.0  # [m/s^2]
-    base_alpha_max: float = 2.0  # [rad/s^2]
-    gripper_gap_min: float = 0.0  # [m]
-    gripper_gap_max: float = 0.1  # [m] (the model's fingers travel 0..5 cm each)
-    gripper_speed_max: float = 0.1  # [m/s]
-    gripper_initial_gap: float = 0.06  # [m] commanded until a request arrives
+    period: float = checked(POSITIVE, default=1e-3)  # [s] control period (zero-order hold)
+    arm_gain: list[float] = checked(POSITIVE, default_factory=lambda: [0.2])  # [rad/s per N m]
+    arm_v_max: list[float] = checked(POSITIVE, default_factory=lambda: [1.0])  # [rad/s]
+    arm_a_max: list[float] = checked(POSITIVE, default_factory=lambda: [4.0])  # [rad/s^2]
+    # [rad] q_d stays this far inside the joint limits
+    arm_limit_margin: float = checked(NON_NEGATIVE, default=0.02)
+    arm_tracking_bound: float = checked(POSITIVE, default=0.05)  # [rad] max |q_d - q_measured|
+    # [m/s per N] forward speed per forward force (0: the base does not drive)
+    base_k_v: float = checked(NON_NEGATIVE, default=0.05)
+    # [rad/s per N m] turn rate per yaw moment (0: the base does not turn)
+    base_k_omega: float = checked(NON_NEGATIVE, default=0.2)
+    # [rad/s per N] turn rate per sideways force (0: off)
+    base_k_lateral: float = checked(NON_NEGATIVE, default=0.1)
+    base_v_max: float = checked(POSITIVE, default=0.5)  # [m/s]
+    base_omega_max: float = checked(POSITIVE, default=1.0)  # [rad/s]
+    base_a_max: float = checked(POSITIVE, default=1.0)  # [m/s^2]
+    base_alpha_max: float = checked(POSITIVE, default=2.0)  # [rad/s^2]
+    gripper_gap_min: float = checked(NON_NEGATIVE, default=0.0)  # [m]
+    # [m] (the model's fingers travel 0..5 cm each)
+    gripper_gap_max: float = checked(POSITIVE, default=0.1)
+    gripper_speed_max: float = checked(POSITIVE, default=0.1)  # [m/s]
+    # [m] commanded until a request arrives
+    gripper_initial_gap: float = checked(NON_NEGATIVE, default=0.06)
     # Run the stage table in one LeafSystem (drake_skin.controller.fused.FusedStages:
     # the same numbers, less per-tick dispatch) instead of one LeafSystem per stage.
     fused: bool = False

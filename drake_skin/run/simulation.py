@@ -150,7 +150,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         if record_can is not None:
             files.append(Path(record_can))
         summary["files"] = [str(Path(f)) for f in files]
-        (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+        (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     return summary
 
 
@@ -168,7 +168,7 @@ def _jsonable(value):
     if isinstance(value, np.ndarray):
         return _jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return _jsonable(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
     return value

@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load_file, yaml_load_typed
 
-from drake_skin.errors import CalibrationError, ConfigError
+from drake_skin.errors import CalibrationError, ConfigError, config_error_from, first_line
 from drake_skin.resources import model_path
 from drake_skin.signals import ROBOT_INSTANCE
 
@@ -218,7 +218,7 @@ def _explain_load_error(where: str, error: Exception):
     try:
         raw = yaml_load_file(where)
     except Exception as e:
-        raise ConfigError(f"not valid YAML: {e}", where=where) from None
+        raise config_error_from(e, where=where) from None
     _check_raw(raw, where)
     for index, seg in enumerate(raw["segments"]):
         for key, value in seg.items():  # one field at a time, to name it
@@ -227,7 +227,7 @@ def _explain_load_error(where: str, error: Exception):
             except Exception as inner:
                 raise ConfigError(f"wrong type ({inner}): {value!r}", where=where,
                                   item=_item(seg.get("id"), index), field=str(key)) from None
-    raise ConfigError(f"cannot load: {error}", where=where) from None
+    raise ConfigError(f"cannot load: {first_line(error)}", where=where) from None
 
 
 def skin_layout_from_config(cfg: SkinLayoutConfig, *, source: str = "<memory>") -> SkinLayout:

@@ -55,6 +55,22 @@ def test_diagram_writes_a_valid_svg(tmp_path):
     ("robot: {arm_positions: [1, 2, 3]}\n", "arm_positions"),
     ("not_a_field: 3\n", "not_a_field"),
     ("hand: {enabled: true, script: [{action: jump}]}\n", "action"),
+    # Unsafe settings: refused at load, with the dotted field.
+    ("controller: {arm_gain: [-5]}\n", "controller.arm_gain[0]: must be a finite number > 0"),
+    ("controller: {arm_gain: [.nan]}\n", "controller.arm_gain[0]: must be a number, got nan"),
+    ("controller: {base_k_v: .nan}\n", "controller.base_k_v: must be a number"),
+    ("force_laws: {g_push: -1}\n", "force_laws.g_push: must be a finite number > 0"),
+    ("force_laws: {per_link: {arm_link3: {g_pull: 0}}}\n", "force_laws.per_link.arm_link3.g_pull"),
+    ("obstacles: [{friction: -1}]\n", "obstacles[0].friction: must be a finite number >= 0"),
+    ("random_seed: -3\n", "random_seed: must be a whole number >= 0"),
+    ("self_collision: {d_min: 0}\n", "self_collision.d_min"),
+    ("hand: {enabled: true, script: [{action: tap, segment: 24, lam: .nan}]}\n",
+     "hand.script[0].lam: must be a number"),
+    # Wrong types and YAML syntax: the field, or the line and column.
+    ("duration: abc\n", "duration: could not convert string to float: 'abc'"),
+    ("robot: {base_pose: [0, 0, x]}\n", "robot.base_pose[2]"),
+    ("duration: 1\n\tname: x\n", "line 2, column 1"),
+    ("duration: [1\n", "YAML syntax"),
 ])
 def test_bad_scenarios_fail_in_one_line(tmp_path, capsys, content, field):
     bad = tmp_path / "bad.yaml"
@@ -65,6 +81,44 @@ def test_bad_scenarios_fail_in_one_line(tmp_path, capsys, content, field):
     assert len(err.splitlines()) == 1 and err.startswith("error: ")
     assert str(bad) in err or "<" in err
     assert field in err
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--duration", "-1"], "--duration: duration: must be a positive number of seconds"),
+    (["--duration", "nan"], "--duration: duration: must be a number, got nan"),
+    (["--seed", "-2"], "--seed: random_seed: must be a whole number >= 0"),
+    (["--set", "{duration: "], "<overrides>: YAML syntax: line 1"),
+    (["--set", "{duration: 0.1}", "--set", "{controller: {period: -1}}"],
+     "+ <overrides>: controller.period: must be a finite number > 0"),
+])
+def test_bad_options_fail_in_one_line(tmp_path, capsys, options, message):
+    code = main(["simulate", "--out", str(tmp_path / "out"), "--no-progress", *options])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1
+    assert err.startswith("error: ") and message in err, err
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_repeated_set_options_compose_in_order(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["simulate", "--out", str(out), "--no-progress", "--no-recording",
+                 "--set", "{duration: 0.05, random_seed: 1}", "--set", "{random_seed: 4}",
+                 "--set", "{controller: {arm_gain: [0.3]}}"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sim_duration_s"] == pytest.approx(0.05)
+    assert summary["random_seed"] == 4
+
+
+def test_a_closed_output_pipe_ends_quietly():
+    import subprocess
+    import sys
+
+    # python -c "...main(['scenarios'])" | a reader that closes after one line
+    proc = subprocess.run(
+        f"{sys.executable} -m drake_skin scenarios | head -n 1", shell=True,
+        capture_output=True, text=True, timeout=120)
+    assert proc.stdout.count("\n") == 1
+    assert "rror" not in proc.stderr, proc.stderr
 
 
 def test_missing_scenario_file_fails_in_one_line(capsys):

@@ -296,7 +296,7 @@ def test_whole_file_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"top.yaml: segment: unknown field"):
         load_skin_layout(path)
     path.write_text("segments: [\n")
-    with pytest.raises(ConfigError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match=r"top.yaml: YAML syntax: line 2, column 1: "):
         load_skin_layout(path)
 
 

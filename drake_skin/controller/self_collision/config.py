@@ -10,6 +10,7 @@ importing the systems.
 import math
 from dataclasses import dataclass, field
 
+from drake_skin.checks import NON_NEGATIVE, POSITIVE, checked
 from drake_skin.errors import ConfigError
 
 
@@ -35,27 +36,27 @@ class SelfCollisionConfig:
     # Add the pre-command guard between the P-controller and the station.
     guard: bool = True
     # [m] link pairs closer than this feel a repulsive force.
-    d_influence: float = 0.04
+    d_influence: float = checked(POSITIVE, default=0.04)
     # [N m] gain k of f = k (1/d - 1/d_influence).
-    gain: float = 0.5
+    gain: float = checked(NON_NEGATIVE, default=0.5)
     # [N] saturation of the repulsive force of one link pair.
-    force_max: float = 40.0
+    force_max: float = checked(POSITIVE, default=40.0)
     # [s] period of the repulsion's distance query (result held in between).
-    query_period: float = 2e-3
+    query_period: float = checked(POSITIVE, default=2e-3)
     # [m] the guard keeps every link pair at least this far apart.
-    d_min: float = 0.02
+    d_min: float = checked(POSITIVE, default=0.02)
     # [m] extra distance the guard keeps on the *set-point*, so that an external
     # push deflecting the arm through its drive's stiffness (about 0.1 mm per
     # 10 N m on arm_joint2) does not bring the measured configuration below d_min.
-    compliance_margin: float = 0.001
+    compliance_margin: float = checked(NON_NEGATIVE, default=0.001)
     # [s] horizon of the guard's prediction: the set-point's motion of a tick is
     # extrapolated this far beyond the tick.
-    lookahead: float = 0.01
+    lookahead: float = checked(POSITIVE, default=0.01)
     # Bisection steps of the guard's scale factor (resolution 2^-steps).
     bisection_steps: int = 4
     # [rad/s] after the guard has held the command back, the issued set-point
     # rejoins the controller's at most this much faster than the command moves.
-    recovery_speed: float = 0.5
+    recovery_speed: float = checked(POSITIVE, default=0.5)
     # Query one convex hull per link (its core + skin patches) instead of the
     # detailed geometry: the same distances here, several times cheaper.
     link_hulls: bool = True
