@@ -52,12 +52,16 @@ not strictly convex (:func:`~drake_skin.skin.segments.quad_is_valid`: the point 
 the reflex corner is asked again) or, with more than four points, a point that
 the fit locates more than ``max_residual`` from where it was asked for.
 
-Progress (tare, every recorded point, attempts and mistakes) is saved
-atomically after every attempt to ``OUT.progress.json``
-(:func:`~.progress.progress_path`); the same command resumes where it stopped.
-A finished calibration keeps its progress file (``complete: true``), so running
-the same command again only reports; other segments, or ``restart=True``,
-start afresh.
+Progress (tare, every recorded point, attempts and mistakes, the starting
+calibration of every segment) is saved atomically after every attempt to
+``OUT.progress.json`` (:func:`~.progress.progress_path`); the same command
+resumes where it stopped.  A finished calibration keeps its progress file
+(``complete: true``), so running the same command again only reports; other
+segments, or ``restart=True``, start afresh.  The disk is the truth: a
+progress file is validated in full when it is loaded and a corrupt one is
+refused (ConfigError naming the file, the item and the field; never used,
+never overwritten), and a calibration file that the progress says was written
+but is missing or unreadable is rewritten from the progress.
 
 :class:`~.session.CalibrationSession` is the procedure as a state machine fed
 with the frames of any source (``session.step(t, frames)``): a live python-can
@@ -66,8 +70,9 @@ bus (:func:`~.live.run_bus_calibration`), a log, or the simulated skin
 the simulated hand).
 
 Errors: :class:`~drake_skin.errors.CalibrationError` names the file, the segment
-and the field (a progress file of another calibration, a segment that sends
-nothing during the tare, too many failed attempts, an unusable fit);
-:class:`~drake_skin.errors.ConfigError` for unknown segment ids or a previous
-calibration whose geometry differs.
+and the field (an unfinished progress file of another calibration, a segment
+that sends nothing during the tare, too many failed attempts, an unusable fit,
+a written calibration file whose calibrated segments differ from the
+progress); :class:`~drake_skin.errors.ConfigError` for a corrupt progress
+file, unknown segment ids or a previous calibration whose geometry differs.
 """

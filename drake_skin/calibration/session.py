@@ -71,7 +71,8 @@ class Prompt:
 class SessionEvent:
     """Something the user should hear about; ``kind`` is one of
     ``tare``, ``tare_restarted``, ``tare_done``, ``prompt``, ``recorded``,
-    ``mistake``, ``segment_done``, ``written``, ``check_recorded``, ``done``."""
+    ``mistake``, ``segment_done``, ``written``, ``check_recorded``, ``done``, and
+    ``found`` (when the session opens: something found on disk and what was done)."""
 
     kind: str
     message: str
@@ -97,6 +98,17 @@ class CalibrationSession:
     starts the current attempt afresh.  ``on_event(event)`` is called for each
     :class:`SessionEvent` after its progress has been saved, so it may stop the
     calibration (raise) at any time without losing anything.
+
+    Opening a session reads the progress file, if there is one (and not
+    ``restart``), validated in full (:mod:`~drake_skin.calibration.progress`:
+    a corrupt one raises ConfigError and is left alone).  It resumes a
+    progress of the same layout, segments and points; a finished calibration
+    of anything else is replaced by a new one.  When the progress says the
+    calibration file is written, the file on disk is checked: missing or
+    unreadable, it is rewritten from the progress (the starting calibration
+    ``before`` and the fits); readable with other values for the calibrated
+    segments, it is a CalibrationError.  What was found and done is in
+    :attr:`found` and the ``found`` events.
     """
 
     def __init__(self, layout: SkinLayout, segment_ids: Sequence[int], out: str | Path, *,
@@ -121,7 +133,16 @@ class CalibrationSession:
         self.plan = {i: characteristic_points(layout, self.index[i], self.config) for i in ids}
         self.checks = check_points(self.config)
         self.detector = PressDetector(layout, self.config)
+        self._events: list[SessionEvent] = []
+        #: What was found on disk when the session opened, and what was done about it.
+        self.found: list[str] = []
+        #: Whether the session goes on with the progress file it found.
+        self.resumed = False
         self.progress = self._open_progress(restart)
+        for sid, before in self.progress.before.items():  # the previous gains and tares
+            i = layout.index_of_id(int(sid))
+            self.detector.k_press[i] = before["k_press"]
+            self.detector.tare[i] = before["tare"]
         if self.progress.tare is not None:
             self._apply_tare()
         self.phase = "start"  # start, tare, press, release, done
@@ -131,9 +152,11 @@ class CalibrationSession:
         self._tare_t0: float | None = None
         self._tare_up: dict[int, list[float]] = {}
         self._tare_touched = False
-        self._events: list[SessionEvent] = []
         if self.progress.complete:
             self.phase = "done"
+        if self.progress.written:
+            self._check_written_file()
+        self._flush()
 
     # ------------------------------------------------------------------ progress
 
@@ -143,34 +166,50 @@ class CalibrationSession:
                          segments=list(self.segment_ids),
                          plan={str(i): [[p.lam, p.alpha] for p in self.plan[i]]
                                for i in self.segment_ids},
-                         before={str(i): {"voltages": L.voltages[self.index[i]].tolist(),
-                                          "k_press": float(L.k_press[self.index[i]]),
-                                          "tare": float(L.tare[self.index[i]])}
-                                 for i in self.segment_ids})
+                         check_points=len(self.checks),
+                         before={str(int(sid)): {"voltages": L.voltages[i].tolist(),
+                                                 "k_press": float(L.k_press[i]),
+                                                 "tare": float(L.tare[i])}
+                                 for i, sid in enumerate(L.ids)})
+
+    def _note(self, message: str) -> None:
+        """Something found on disk and what was done (``found`` event, :attr:`found`)."""
+        self.found.append(message)
+        self._emit("found", message)
 
     def _open_progress(self, restart: bool) -> _Progress:
         fresh = self._new_progress()
-        if restart or not self.progress_file.exists():
-            return fresh
-        old = _Progress.load(self.progress_file)
         where = str(self.progress_file)
+        if not self.progress_file.exists():
+            return fresh
+        if restart:
+            self._note(f"{where}: discarded (restart); starting afresh")
+            return fresh
+        old = _Progress.load(self.progress_file)  # validated in full (ConfigError)
+        if old.fingerprint == fresh.fingerprint:
+            old.check_layout(self.layout, where)
         same = (old.fingerprint == fresh.fingerprint and old.segments == fresh.segments
                 and old.plan == fresh.plan)
-        if same:
+        if same and (old.complete or old.check_points == fresh.check_points):
+            self.resumed = True
             if not old.complete:
                 _logger.info("%s: resuming (%d points recorded)", where, len(old.points))
             return old
-        if old.complete:
-            return fresh  # a finished calibration of something else: start anew
+        if old.complete:  # a finished calibration of something else: start anew
+            self._note(f"{where}: holds a finished calibration of segments {old.segments} "
+                       f"(other segments, points or layout); starting a new one of "
+                       f"{fresh.segments}, which replaces it")
+            return fresh
         if old.fingerprint != fresh.fingerprint:
             raise CalibrationError(
                 f"an unfinished calibration of another skin layout ({old.layout}) is in "
                 "progress; finish it, or restart to discard it", where=where, field="fingerprint")
         if old.segments == fresh.segments:
+            name = "plan" if old.plan != fresh.plan else "check_points"
             raise CalibrationError(
                 "an unfinished calibration of the same segments with other points (another "
                 "calibration config) is in progress; finish it with the same config, or restart "
-                "to discard it", where=where, field="plan")
+                "to discard it", where=where, field=name)
         raise CalibrationError(
             f"an unfinished calibration of segments {old.segments} is in progress, not of "
             f"{fresh.segments}; finish it with the same segments, or restart to discard it",
@@ -451,7 +490,11 @@ class CalibrationSession:
     # ------------------------------------------------------------------ result
 
     def calibrated_layout(self) -> SkinLayout:
-        """The previous calibration with the fitted segments replaced (all must be done)."""
+        """The calibration the session started from with the fitted segments replaced.
+
+        All requested segments must be fitted.  The starting calibration is the
+        progress file's (``before``), the geometry the session's layout.
+        """
         missing = [sid for sid in self.segment_ids if str(sid) not in self.progress.fits]
         if missing:
             raise CalibrationError(f"segments {missing} are not calibrated yet",
@@ -459,21 +502,58 @@ class CalibrationSession:
         voltages = self.layout.voltages.copy()
         k_press = self.layout.k_press.copy()
         tare = self.layout.tare.copy()
-        for sid in self.segment_ids:
-            fit = self.progress.fits[str(sid)]
-            i = self.index[sid]
-            voltages[i] = fit["voltages"]
-            k_press[i] = fit["k_press"]
-            tare[i] = fit["tare"]
+        for sid, value in [*self.progress.before.items(), *self.progress.fits.items()]:
+            i = self.layout.index_of_id(int(sid))
+            voltages[i] = value["voltages"]
+            k_press[i] = value["k_press"]
+            tare[i] = value["tare"]
         return replace(self.layout, voltages=voltages, k_press=k_press, tare=tare,
                        source=str(self.out))
 
-    def _write_calibration(self) -> None:
+    def _check_written_file(self) -> None:
+        """The progress says the calibration file is written: is it there, and is it ours?
+
+        Missing or unreadable: rewritten from the progress.  Readable but with
+        other geometry or other values for the calibrated segments: a
+        CalibrationError (it is not overwritten).
+        """
+        if not self.out.exists():
+            state = "missing"
+        else:
+            try:
+                disk = load_skin_layout(self.out)
+            except (OSError, RuntimeError, ValueError) as exc:  # ConfigError among them
+                state = f"unreadable ({_one_line(exc)})"
+            else:
+                self._compare_written(disk)
+                return
+        self._note(f"{self.out}: {state}, though {self.progress_file.name} says it was "
+                   "written; rewriting it from the progress file")
+        self._write_calibration(rewrite=True)
+
+    def _compare_written(self, disk: SkinLayout) -> None:
+        advice = (f"delete {self.out.name} to have it rewritten from {self.progress_file.name}, "
+                  "or restart to calibrate again")
+        if layout_fingerprint(disk) != self.progress.fingerprint:
+            raise CalibrationError(f"its geometry is not the one calibrated in "
+                                   f"{self.progress_file.name}; {advice}", where=str(self.out))
+        for sid in self.segment_ids:
+            fit = self.progress.fits[str(sid)]
+            i = disk.index_of_id(sid)
+            for name, value in (("voltages", disk.voltages[i]), ("k_press", disk.k_press[i]),
+                                ("tare", disk.tare[i])):
+                if not np.allclose(value, fit[name], rtol=0.0, atol=1e-8):
+                    raise CalibrationError(
+                        f"{np.round(value, 6).tolist()} is not the calibration recorded in "
+                        f"{self.progress_file.name} ({np.round(fit[name], 6).tolist()}); "
+                        f"{advice}", where=str(self.out), item=f"segment {sid}", field=name)
+
+    def _write_calibration(self, *, rewrite: bool = False) -> None:
         layout = self.calibrated_layout()
         header = self.header or (
             f"Skin calibration (drake-skin calibrate, paper section 4.4).\n"
             f"Segments calibrated: {', '.join(map(str, self.segment_ids))}; the others are "
-            f"as in {Path(self.layout.source).name}.")
+            f"as in {Path(self.progress.layout).name}.")
         text = skin_layout_to_yaml(layout, header=header)
         # Validate what will be written by loading it back, before replacing anything.
         self.out.parent.mkdir(parents=True, exist_ok=True)
@@ -492,10 +572,19 @@ class CalibrationSession:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        self.progress.written = True
-        self._save()
-        self._emit("written", f"wrote {self.out}")
+        if not self.out.is_file():
+            raise CalibrationError("not there after writing it", where=str(self.out))
+        if not self.progress.written:
+            self.progress.written = True
+            self._save()
+        self._emit("written", f"{'rewrote' if rewrite else 'wrote'} {self.out}")
 
     def reports(self) -> list["SegmentReport"]:
         """Per-segment report (see :func:`~drake_skin.calibration.report.segment_reports`)."""
         return segment_reports(self)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first non-empty line of an exception's message."""
+    return next((line.strip() for line in str(exc).splitlines() if line.strip()),
+                type(exc).__name__)

@@ -8,10 +8,17 @@ simulated hand).  The result is written to ``--out`` in the skin-layout schema
 once every requested segment is done; progress is kept in
 ``OUT.progress.json``, so the same command resumes an interrupted calibration.
 The report goes to the terminal and to ``OUT.report.json``.
+
+Running it again checks the disk, not only the progress file: a progress file
+is validated in full and refused in one line if corrupt (``--restart``, or
+deleting it, starts over); a calibration file or report that the progress
+says was written but is missing or unreadable is rewritten from the progress,
+and the message says so.  ``wrote X`` is printed once X is there.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -43,7 +50,8 @@ def add_subparser(subparsers) -> None:
                    help="use the scenario's robot configuration instead of the calibration "
                         "pose (arm straight up, every point reachable)")
     p.add_argument("--restart", action="store_true",
-                   help="discard the progress file and start afresh")
+                   help="discard the progress file (OUT.progress.json) and start afresh; "
+                        "also the way out of a progress file that is refused as corrupt")
     p.add_argument("--meshcat", action="store_true",
                    help="show the robot and the highlighted points in Meshcat (localhost)")
     p.add_argument("--interface", default="socketcan",
@@ -74,25 +82,22 @@ def run(args) -> int:
     from drake_skin.calibration.config import CalibrationConfig
     from drake_skin.calibration.display import CalibrationDisplay, calibration_pose
     from drake_skin.calibration.points import parse_segment_ids
-    from drake_skin.calibration.progress import layout_fingerprint, report_path
+    from drake_skin.calibration.progress import report_path
     from drake_skin.calibration.report import format_report, write_report
     from drake_skin.calibration.session import CalibrationSession
     from drake_skin.errors import ConfigError
     from drake_skin.scenario import load_layout, load_scenario
-    from drake_skin.skin.layout import load_skin_layout
 
+    force = args.press_force
+    if force is not None and not (math.isfinite(force) and force > 0.0):
+        raise ConfigError(f"must be a finite force > 0 N, got {force:g}", where="--press-force")
     scenario = load_scenario(args.scenario, overrides=args.overrides)
     if args.seed is not None:
         scenario.random_seed = args.seed
     if not args.keep_pose:
         scenario = calibration_pose(scenario)
     layout = load_layout(scenario)
-    base = layout
-    if args.out.exists():  # the previous calibration: unrequested segments keep it
-        base = load_skin_layout(args.out)
-        if layout_fingerprint(base) != layout_fingerprint(layout):
-            raise ConfigError(f"its geometry differs from the scenario's skin layout "
-                              f"{layout.source}; choose another --out", where=str(args.out))
+    base, unreadable = _starting_calibration(args, layout)
     segments = parse_segment_ids(args.segments, base)
     sim = None
     if args.sim:
@@ -118,8 +123,17 @@ def run(args) -> int:
         for listener in listeners:
             listener(event)
 
+    opening = []  # what the session found on disk and did, told once it is usable
     session = CalibrationSession(base, segments, args.out, config=config, restart=args.restart,
-                                 on_event=on_event)
+                                 on_event=opening.append)
+    if unreadable is not None and not session.resumed:  # nothing saved to start from
+        raise unreadable
+    session.on_event = on_event
+    for event in opening:
+        on_event(event)
+    if unreadable is not None and not session.progress.written:
+        print(f"{args.out}: unreadable ({unreadable}); the calibration goes on from the "
+              f"starting calibration saved in {session.progress_file}", file=sys.stderr)
     already = session.done
     extra = {"scenario": scenario.name, "segments": segments, "sim": bool(args.sim)}
     if already:
@@ -137,10 +151,72 @@ def run(args) -> int:
         for r in reports:
             r.extra["random_presses"] = truth.get(r.segment_id, {})
     print(format_report(reports))
+    report = report_path(args.out)
+    state = None if not already else _report_state(report, segments)
+    if not already or state is not None:
+        write_report(report, reports, **extra)
+    _check_written(args.out)
+    _check_written(report)
     if not already:
-        write_report(report_path(args.out), reports, **extra)
-        print(f"wrote {args.out} and {report_path(args.out)}", file=sys.stderr)
+        print(f"wrote {args.out} and {report}", file=sys.stderr)
+    elif state is not None:
+        print(f"{report}: {state}; rewrote it from {session.progress_file.name}",
+              file=sys.stderr)
     return 0
+
+
+def _starting_calibration(args, layout):
+    """The calibration to start from, and the error of an unreadable ``--out`` (or None).
+
+    An existing ``--out`` is the starting calibration (its geometry must be the
+    scenario's).  If it cannot be read but a progress file is there (and not
+    ``--restart``), the scenario's layout stands in: the progress holds the
+    starting calibration, and the session rewrites a written file from it.
+    """
+    from drake_skin.calibration.progress import layout_fingerprint, progress_path
+    from drake_skin.errors import ConfigError
+    from drake_skin.skin.layout import load_skin_layout
+
+    if not args.out.exists():
+        return layout, None
+    try:
+        base = load_skin_layout(args.out)
+    except (OSError, RuntimeError, ValueError) as exc:  # ConfigError among them
+        if args.restart or not progress_path(args.out).exists():
+            raise
+        error = exc if isinstance(exc, ConfigError) else ConfigError(
+            str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__,
+            where=str(args.out))
+        return layout, error
+    if layout_fingerprint(base) != layout_fingerprint(layout):
+        raise ConfigError(f"its geometry differs from the scenario's skin layout "
+                          f"{layout.source}; choose another --out", where=str(args.out))
+    return base, None
+
+
+def _report_state(path: Path, segments) -> str | None:
+    """None if ``path`` is the report of ``segments``, else what is wrong with it."""
+    import json
+
+    if not path.exists():
+        return "missing"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        return f"unreadable ({type(exc).__name__})"
+    rows = data.get("segments") if isinstance(data, dict) else None
+    ids = [r.get("segment_id") for r in rows if isinstance(r, dict)] \
+        if isinstance(rows, list) else None
+    if ids != list(segments):
+        return f"not the report of segments {list(segments)}"
+    return None
+
+
+def _check_written(path: Path) -> None:
+    from drake_skin.errors import CalibrationError
+
+    if not path.is_file():
+        raise CalibrationError("was not written (it is not there)", where=str(path))
 
 
 def _run_sim(args, sim, session, meshcat, listeners) -> dict:
