@@ -44,7 +44,7 @@ from drake_skin.bus.config import CanBusConfig
 from drake_skin.bus.connection import open_bus
 from drake_skin.errors import ConfigError
 from drake_skin.signals import PORT_BUS_STATUS, PORT_SKIN_FRAMES
-from drake_skin.skin.frames import FrameList, SkinFrameCodec
+from drake_skin.skin.frames import VOLTS_PER_LSB, FrameList, SkinFrameCodec
 
 __all__ = [
     "BusFrameSource",
@@ -282,7 +282,9 @@ class PressedSkin(FrameSource):
     and benchmarks).
 
     ``readings``: the (λ, α) every segment reports, one pair per tick, cycled
-    (default the patch centre); ``pressure`` [N] above the tare.  ``faults``:
+    (default the patch centre), their codes moving by one ADC step from tick
+    to tick as a real press does (a frozen reading is a stuck sensor:
+    ``mapper.stuck_timeout``); ``pressure`` [N] above the tare.  ``faults``:
     now and then a faulty batch -- a repeated counter, a reading outside its
     patch, and from tick 200 on a silent segment -- so that the mapper's general
     path runs too.
@@ -310,10 +312,11 @@ class PressedSkin(FrameSource):
 
     def frames_at(self, k: int, t: float) -> FrameList:
         """The batch of tick ``k`` (counters ``k % 16``, readings cycled), stamped ``t``."""
-        ids, u, up = self._ids, self._u[k % len(self._u)], self._up
+        ids, up = self._ids, self._up
+        # ADC noise: the position codes move by one step from frame to frame.
+        u = self._u[k % len(self._u)] + np.array([VOLTS_PER_LSB * (k % 2), 0.0])
         counter = np.full(len(ids), k % 16)
         if self._faults:
-            u = u.copy()
             if k % 50 == 7:
                 counter[0] = (k - 1) % 16  # a repeated counter (DUPLICATE)
             if k % 50 == 17:

@@ -27,36 +27,57 @@ from drake_skin.signals import DEFAULT_OUTSIDE_TOL
 
 @dataclass
 class MapperConfig:
-    """Settings of the segment geometry mapper."""
+    """Settings of the segment geometry mapper (times in seconds, pressures in newtons)."""
 
     # Control period [s]: one ingest per tick (the frame sources' period).
-    period: float = 0.001
+    period: float = checked(POSITIVE, default=0.001)
     # A contact starts when the pressure reaches this [N] ...
-    on_threshold: float = 0.5
+    on_threshold: float = checked(NON_NEGATIVE, default=0.5)
     # ... and ends when it falls to this or below [N] (hysteresis; <= on_threshold).
-    off_threshold: float = 0.25
+    off_threshold: float = checked(NON_NEGATIVE, default=0.25)
     # A segment with no good frame for longer than this is stale [s]
     # (2.5 x the 100 ms keep-alive period of skin_protocol.TransmitConfig).
-    stale_timeout: float = 0.25
+    stale_timeout: float = checked(POSITIVE, default=0.25)
     # Readings outside the quad by at most this [fraction of the patch side] are
     # clamped and used; further out they are rejected (OUTSIDE_QUAD).
-    outside_tol: float = DEFAULT_OUTSIDE_TOL
+    outside_tol: float = checked(NON_NEGATIVE, default=DEFAULT_OUTSIDE_TOL)
+    # A segment's frames may repeat its last counter this many times in a row
+    # (DUPLICATE, ignored: CAN delivers a frame twice when an error hits the last bit
+    # of its end of frame); the next repeat is STUCK.  A whole number >= 0.
+    max_repeats: int = checked(NON_NEGATIVE, default=1)
+    # A pressed frame whose data (voltage codes and status bits, all but the counter)
+    # arrived unchanged more than this long ago is STUCK [s]: a frozen ADC behind a
+    # running counter.  A pressed segment sends every 10 ms and its ADC noise moves
+    # the codes; 0.5 s (5 keep-alive periods, 50 pressed frames) of identical codes
+    # is no real press.  Idle keep-alives are exempt (their data never change).
+    stuck_timeout: float = checked(POSITIVE, default=0.5)
     # The DBC file of the skin frames; "" = the bundled models/can/skin.dbc.
     dbc_path: str = ""
 
     def __post_init__(self):
         self.validate()
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` for inconsistent values (YAML loading skips __post_init__)."""
-        if not self.period > 0.0 or not self.stale_timeout > 0.0:
-            raise ValueError(f"MapperConfig: period and stale_timeout must be > 0, got "
-                             f"{self.period}, {self.stale_timeout}")
-        if not 0.0 <= self.off_threshold <= self.on_threshold:
-            raise ValueError(f"MapperConfig: need 0 <= off_threshold <= on_threshold, got "
-                             f"off={self.off_threshold}, on={self.on_threshold}")
-        if not self.outside_tol >= 0.0:
-            raise ValueError(f"MapperConfig: outside_tol must be >= 0, got {self.outside_tol}")
+    def validate(self, where: str = "mapper") -> None:
+        """Raise ``ConfigError`` (a ``ValueError``) naming the field of a value out of its
+        range or inconsistent (YAML loading skips __post_init__)."""
+        for name in ("period", "stale_timeout", "stuck_timeout"):
+            value = getattr(self, name)
+            if not 0.0 < value < float("inf"):  # NaN fails too
+                raise ConfigError(f"must be a finite number > 0 [s], got {value!r}",
+                                  where=where, field=name)
+        for name in ("on_threshold", "off_threshold", "outside_tol"):
+            value = getattr(self, name)
+            if not 0.0 <= value < float("inf"):
+                raise ConfigError(f"must be a finite number >= 0, got {value!r}",
+                                  where=where, field=name)
+        if self.off_threshold > self.on_threshold:
+            raise ConfigError(f"must be <= on_threshold, got off_threshold="
+                              f"{self.off_threshold}, on_threshold={self.on_threshold}",
+                              where=where, field="off_threshold")
+        if isinstance(self.max_repeats, bool) or not (
+                isinstance(self.max_repeats, int) and self.max_repeats >= 0):
+            raise ConfigError(f"must be a whole number >= 0, got {self.max_repeats!r}",
+                              where=where, field="max_repeats")
 
 
 # --------------------------------------------------------------------------- tactile alphabet

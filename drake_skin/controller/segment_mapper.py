@@ -10,22 +10,33 @@ Per tick, all segments at once (the common tick compiled, see below):
 
 1. decode and validate every frame (:class:`~drake_skin.skin.frames.FaultKind`);
    frames of ids not in the layout are ``UNKNOWN_ID``;
-2. check each segment's rolling counter over the frames in arrival order:
-   a repeated counter is a ``DUPLICATE`` (ignored), a jump counts
-   ``COUNTER_GAP`` by the number of frames missed;
+2. follow each segment's frames in arrival order (:func:`sequence_frames`):
+   a frame repeating the last counter is a ``DUPLICATE`` (ignored) up to
+   ``max_repeats`` in a row and ``STUCK`` beyond; a jump counts ``COUNTER_GAP``
+   by the number of frames missed (not for the first frame after the segment
+   went stale); a pressed frame whose data (the voltage codes and status bits)
+   arrived unchanged more than ``stuck_timeout`` ago is ``STUCK``;
 3. a set fault bit is a ``SENSOR_FAULT``; a reading ``(u_x, u_y)`` is located
    in its segment's voltage quad (:class:`~drake_skin.skin.segments.QuadInverse`,
    precomputed): within ``outside_tol`` it is clamped and used, beyond it is
    ``OUTSIDE_QUAD``, beyond the fold ``NO_PREIMAGE``;
 4. the latest non-duplicate frame of each segment wins: a good one sets the
-   segment's reading (an idle keep-alive means "not pressed"), a bad one marks
-   the segment ``fault`` and takes its contact away until the next good frame;
+   segment's reading (an idle keep-alive means "not pressed"), a bad one (a
+   stuck one too) marks the segment ``fault`` and takes its contact away until
+   the next good frame;
 5. pressure ``p = k_press·max(0, u_p − tare)``; contact with hysteresis
    (``p >= on_threshold`` starts it, ``p > off_threshold`` keeps it); the point
    and normal from :func:`~drake_skin.skin.segments.contact_points` and the force
    ``−p·n̂`` from :func:`~drake_skin.skin.segments.contact_forces`;
 6. a segment without a good frame for longer than ``stale_timeout`` is
-   ``stale``: inactive, zero force.
+   ``stale``: inactive, zero force.  Its counter and data are kept, so a repeat
+   of its last frame stays a repeat: a stuck segment is re-armed only by a frame
+   that advances its counter (and, stuck by its data, changes them).
+
+Each frame gets one kind, the first that applies in the order of steps 1–3
+(``frames = readings +`` the counts of all kinds but ``COUNTER_GAP``,
+``SATURATED``, ``STALE``).  A tick at a non-finite time ingests nothing: every
+segment goes stale, its frames count as ``NON_FINITE`` (no segment).
 
 The common tick — every frame good (or an idle keep-alive), one per segment,
 nothing to count — runs as one compiled kernel (:func:`ingest_plain_frames`,
@@ -46,6 +57,7 @@ occurrence of each kind is kept there and logged (module logger, with the frame)
 """
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,11 +99,13 @@ __all__ = [
     "MapperState",
     "SegmentMapper",
     "SkinDiagnostics",
-    "counter_sequence",
+    "frame_kinds",
     "hysteresis",
     "ingest_plain_frames",
     "latest_per_segment",
     "pressure_from_voltage",
+    "sequence_batch",
+    "sequence_frames",
 ]
 
 _logger = logging.getLogger(__name__)
@@ -110,6 +124,7 @@ _COUNTER_GAP = int(FaultKind.COUNTER_GAP)
 _DUPLICATE = int(FaultKind.DUPLICATE)
 _SATURATED = int(FaultKind.SATURATED)
 _STALE = int(FaultKind.STALE)
+_STUCK = int(FaultKind.STUCK)
 _FAULT_BIT = int(Status.FAULT)
 _SATURATED_BIT = int(Status.SATURATED)
 _IDLE_BIT = int(Status.IDLE)
@@ -145,7 +160,8 @@ class SkinDiagnostics:
     ``counts[kind, i]`` counts kind ``kind`` (:class:`FaultKind`) for layout
     index ``i``; the last column (``i = N``) counts frames that belong to no
     segment (unknown ids, error frames, extended ids).  ``COUNTER_GAP`` counts
-    frames missed, ``STALE`` the times a segment went silent.
+    frames missed, ``SATURATED`` good frames with that bit, ``STALE`` the times a
+    segment went silent; every other kind counts frames, one kind per frame.
     """
 
     counts: np.ndarray  # (len(FaultKind), N + 1) int64
@@ -184,7 +200,11 @@ class MapperState:
 
     contacts: SkinContacts
     diagnostics: SkinDiagnostics
-    last_counter: np.ndarray  # (N,) int16 counter of each segment's last frame (-1 none)
+    # (4, N) int64 per segment (rows _Q_COUNTER ...): its last counter (-1: none yet),
+    # repeats of it in a row, 1 if the next frame counts no gap (it went stale), the
+    # data bits of its last frame that advanced the counter (-1: none yet).
+    sequence: np.ndarray
+    since: np.ndarray  # (N,) float64 tick time at which those data bits arrived
     # (contacts, F, B): the blocks that the arrays of ``contacts`` are views of (see
     # ingest_plain_frames), for the compiled tick; None: contacts not made from blocks.
     blocks: tuple | None = field(default=None, repr=False, compare=False)
@@ -209,46 +229,82 @@ def hysteresis(active: np.ndarray, pressure: np.ndarray, on: float, off: float) 
     return np.where(active, pressure > off, pressure >= on)
 
 
-def counter_sequence(seg: np.ndarray, counter: np.ndarray, last_counter: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Check rolling counters (mod 16) of frames in arrival order.
+# Rows of MapperState.sequence.
+_Q_COUNTER, _Q_REPEATS, _Q_RESYNC, _Q_DATA = 0, 1, 2, 3
 
-    ``seg`` (n,) segment index per frame (>= 0), ``counter`` (n,) their
-    counters, ``last_counter`` (N,) each segment's previous counter (-1: none).
-    Returns ``(duplicate (n,) bool, missed (n,) int, new last_counter (N,))``:
-    a frame repeating its predecessor's counter is a duplicate; otherwise it
-    missed ``(counter − previous − 1) mod 16`` frames.
+
+@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
+def _sequence_step(seq, since, i, c, data, t):
+    """One frame of segment ``i`` (counter ``c``, data bits ``data``) at ``t``: steps
+    ``seq`` and ``since`` in place; ``(repeats, missed, age)``: the repeats of the
+    last counter in a row (0: the frame advances it), frames missed, and the age
+    of the frame's data [s] (0 for a repeat)."""
+    prev = seq[_Q_COUNTER, i]
+    if prev >= 0 and c == prev:
+        seq[_Q_REPEATS, i] += 1
+        return seq[_Q_REPEATS, i], 0, 0.0
+    missed = (c - prev - 1) & 15 if prev >= 0 and seq[_Q_RESYNC, i] == 0 else 0
+    seq[_Q_COUNTER, i], seq[_Q_REPEATS, i], seq[_Q_RESYNC, i] = c, 0, 0
+    if data != seq[_Q_DATA, i]:
+        seq[_Q_DATA, i], since[i] = data, t
+    return 0, missed, t - since[i]
+
+
+@kernel
+def sequence_frames(seg, counter, data, t, seq, since, repeats, missed, age) -> None:
+    """Step 2 over frames ``k`` in arrival order: ``seg`` (n,) the layout index of each
+    frame that carries a counter (else -1: skipped, zeros), ``counter``, ``data`` (n,)
+    int64; steps ``seq`` (4, N), ``since`` (N,) (:class:`MapperState`) in place and
+    writes ``repeats``, ``missed`` (n,) int64, ``age`` (n,) (:func:`_sequence_step`)."""
+    for k in range(len(seg)):
+        if seg[k] < 0:
+            repeats[k], missed[k], age[k] = 0, 0, 0.0
+        else:
+            repeats[k], missed[k], age[k] = _sequence_step(seq, since, seg[k], counter[k],
+                                                           data[k], t)
+
+
+def sequence_batch(d, data_mask: int, seq: np.ndarray, since: np.ndarray, t: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`sequence_frames` for decoded frames ``d`` (those that carry a counter:
+    the codec decoded their payload and they belong to a segment); ``data_mask``
+    the codec's :attr:`~drake_skin.skin.frames.SkinFrameCodec.data_mask`.  Steps
+    ``seq``, ``since`` in place; returns ``(repeats, missed, age)`` per frame."""
+    n = len(d)
+    seg = np.where(_CARRIES_COUNTER[d.error] & (d.index >= 0), d.index, -1)
+    data = d.word.view(np.int64) & np.int64(data_mask)
+    out = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+    sequence_frames(seg, d.counter.astype(np.int64), data, float(t), seq, since, *out)
+    return out
+
+
+def frame_kinds(d, repeats: np.ndarray, age: np.ndarray, max_repeats: int,
+                stuck_timeout: float) -> np.ndarray:
+    """Each frame's kind (n,) int64 before the quad check (step 3's second half).
+
+    The codec's kind; for a frame it accepts: ``DUPLICATE`` (a repeated counter,
+    at most ``max_repeats`` in a row) or ``STUCK`` (more), else ``SENSOR_FAULT``
+    (fault bit), else ``STUCK`` for a pressed frame whose data are older than
+    ``stuck_timeout``, else ``OK``.  ``repeats``, ``age``: :func:`sequence_batch`.
     """
-    n = len(seg)
-    c = counter.astype(np.int64)
-    new_last = last_counter.copy()
-    if n == 0:
-        return np.zeros(0, bool), np.zeros(0, np.int64), new_last
-    if np.bincount(seg).max() == 1:  # the common case: one frame per segment
-        prev = last_counter[seg].astype(np.int64)
-        known = prev >= 0
-        diff = (c - prev) % 16
-        new_last[seg] = c
-        return known & (diff == 0), np.where(known & (diff != 0), diff - 1, 0), new_last
-    order = np.argsort(seg, kind="stable")
-    s = seg[order]
-    c = c[order]
-    first = np.ones(n, bool)
-    first[1:] = s[1:] != s[:-1]
-    prev = np.empty(n, np.int64)
-    prev[0] = 0
-    prev[1:] = c[:-1]
-    prev = np.where(first, last_counter[s], prev)
-    known = prev >= 0
-    diff = (c - prev) % 16
-    duplicate = np.empty(n, bool)
-    missed = np.empty(n, np.int64)
-    duplicate[order] = known & (diff == 0)
-    missed[order] = np.where(known & (diff != 0), diff - 1, 0)
-    last = np.ones(n, bool)
-    last[:-1] = s[:-1] != s[1:]
-    new_last[s[last]] = c[last]
-    return duplicate, missed, new_last
+    kind = np.empty(len(d), np.int64)
+    _frame_kinds(d.error, d.flags, repeats, age, int(max_repeats), float(stuck_timeout), kind)
+    return kind
+
+
+@kernel
+def _frame_kinds(error, flags, repeats, age, max_repeats, stuck_timeout, kind) -> None:
+    for k in range(len(kind)):
+        if error[k] != _OK:
+            kind[k] = error[k]
+        elif repeats[k] > 0:
+            kind[k] = _STUCK if repeats[k] > max_repeats else _DUPLICATE
+        elif flags[k] & _FAULT_BIT:
+            kind[k] = _SENSOR_FAULT
+        elif (flags[k] & _IDLE_BIT) == 0 and age[k] > stuck_timeout:
+            kind[k] = _STUCK
+        else:
+            kind[k] = _OK
 
 
 def latest_per_segment(seg: np.ndarray, mask: np.ndarray, num_segments: int
@@ -276,58 +332,63 @@ _T_QUADS, _T_PRESS, _T_GEOMETRY = 0, 20, 22
 
 
 @kernel
-def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_counter,
-                        f, b, counter) -> int:
+def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_seq, old_since,
+                        f, b, seq, since) -> int:
     """Steps 1–6 of one tick, compiled, for a batch of plain frames.
 
     ``ids``, ``data``: :meth:`SkinFrameCodec.frame_data`.  Constants:
-    ``codes`` (int64) the codec's ``fields`` (7×2, flattened) then its
-    ``index_table`` (:attr:`SkinFrameCodec.kernel_tables`); ``table (N, K)`` per
-    segment :attr:`QuadInverse.table`, k_press, tare,
+    ``codes`` (int64) the codec's ``fields`` (7×2, flattened), its ``data_mask``,
+    then its ``index_table`` (:attr:`SkinFrameCodec.kernel_tables`); ``table (N, K)``
+    per segment :attr:`QuadInverse.table`, k_press, tare,
     :attr:`ContactGeometry.table`; ``settings`` on, off, outside tol, stale
-    timeout, curved (1.0/0.0), then the codec's ``scaling`` (4×3, flattened).
-    State: ``f (13 N,)`` the contacts' floats (see ``_F_POINT`` ...), ``b (3 N,)``
-    active, stale, fault, ``counter (N,)`` the last counters; writes the new
-    blocks from the old ones and returns 1 (2 if ``b`` differs from ``old_b``).
+    timeout, curved (1.0/0.0), stuck timeout, then the codec's ``scaling`` (4×3,
+    flattened).  State: ``f (13 N,)`` the contacts' floats (see ``_F_POINT``
+    ...), ``b (3 N,)`` active, stale, fault, ``seq (4, N)`` and ``since (N,)``
+    (:class:`MapperState`); writes the new state from the old one and returns 1
+    (2 if ``b`` differs from ``old_b``).
 
     It does what :meth:`SegmentMapper.ingest` does for such a batch when nothing
     is counted: every frame good (a segment's id, voltages in range, no fault or
-    saturated bit, the counter one up from the last or the first one, one frame
-    per segment, a reading INSIDE or CLAMPED) or an idle keep-alive, and no
-    segment going stale.  Otherwise it returns 0 (the new blocks are then
-    incomplete): the general path counts and records whatever happened.
+    saturated bit, the counter advanced without a gap, not stuck, one frame per
+    segment, a reading INSIDE or CLAMPED) or an idle keep-alive, and no segment
+    going stale.  Otherwise it returns 0 (the new state is then incomplete): the
+    general path counts and records whatever happened.
     """
-    n_seg = len(counter)
+    n_seg = len(since)
     n = len(data) // 8
     if n > n_seg:
         return 0
     fields = codes[0:14].reshape((7, 2))
-    index_table = codes[14:]
+    data_mask = codes[14]
+    index_table = codes[15:]
     quads = table[:, _T_QUADS:_T_PRESS]
     geometry = table[:, _T_GEOMETRY:]
-    scaling = settings[5:17].reshape((4, 3))
+    scaling = settings[6:18].reshape((4, 3))
     on, off, tol, timeout = settings[0], settings[1], settings[2], settings[3]
     curved = settings[4] != 0.0
+    stuck_timeout = settings[5]
     for j in range(len(f)):  # the old state (explicit loops: faster than slice copies)
         f[j] = old_f[j]
     for j in range(len(b)):
         b[j] = old_b[j]
     for i in range(n_seg):
-        counter[i] = old_counter[i]
+        since[i] = old_since[i]
+        for r in range(4):
+            seq[r, i] = old_seq[r, i]
     point, normal, force = f[0:3 * n_seg], f[3 * n_seg:6 * n_seg], f[6 * n_seg:9 * n_seg]
     lam_alpha = f[9 * n_seg:11 * n_seg]
     pressure, stamp = f[11 * n_seg:12 * n_seg], f[12 * n_seg:13 * n_seg]
     seen = np.zeros(n_seg, np.bool_)
     for k in range(n):
         i = frame_index(frame_word(ids, k), index_table)
-        ok, ux, uy, up, c, flags = decode_word(frame_word(data, k), fields, scaling)
+        word = frame_word(data, k)
+        ok, ux, uy, up, c, flags = decode_word(word, fields, scaling)
         if i < 0 or not ok or (flags & 3) != 0 or seen[i]:  # fault or saturated bit
             return 0
         seen[i] = True
-        prev = old_counter[i]
-        if prev >= 0 and c != ((prev + 1) & 15):  # a gap or a duplicate
-            return 0
-        counter[i] = c
+        repeats, missed, age = _sequence_step(seq, since, i, c, word & data_mask, t)
+        if repeats or missed or ((flags & 4) == 0 and age > stuck_timeout):
+            return 0  # a repeat, a gap, or stuck
         b[2 * n_seg + i] = False  # fault
         stamp[i] = t
         active = False
@@ -410,6 +471,13 @@ def _blocks_of_contacts(c: SkinContacts) -> tuple:
     return c, f, b
 
 
+def _drop(c: SkinContacts, which) -> None:
+    """Segments ``which`` of ``c`` inactive, with zero pressure, point, normal, force, (λ, α)."""
+    c.active[which] = False
+    c.pressure[which] = 0.0
+    c.point[which] = c.normal[which] = c.force[which] = c.lam_alpha[which] = 0.0
+
+
 def _copy_contacts(c: SkinContacts) -> SkinContacts:
     """``c.copy()`` (writable arrays), without the generic copy's overhead."""
     return SkinContacts(c.active.copy(), c.point.copy(), c.normal.copy(), c.force.copy(),
@@ -468,12 +536,13 @@ class SegmentMapper(Stage):
         self._n = n
         # Constants of the compiled tick (ingest_plain_frames), read-only.
         index_table, fields, scaling = self.codec.kernel_tables
-        self._codes = np.concatenate([fields.ravel(), index_table])
+        self._codes = np.concatenate([fields.ravel(), [self.codec.data_mask], index_table])
         self._table = np.concatenate([self._inverse.table, self._k_press[:, None],
                                       self._tare[:, None], self._geometry.table], axis=1)
         self._settings = np.concatenate([
             [self.config.on_threshold, self.config.off_threshold, self.config.outside_tol,
-             self.config.stale_timeout, float(self._geometry.curved)], scaling.ravel()])
+             self.config.stale_timeout, float(self._geometry.curved),
+             self.config.stuck_timeout], scaling.ravel()])
         for table in (self._codes, self._table, self._settings):
             table.setflags(write=False)
 
@@ -492,7 +561,8 @@ class SegmentMapper(Stage):
         old = state["mapper_state"]
         frames = inputs[PORT_SKIN_FRAMES]
         # The common tick straight to the compiled path (ingest() would do the same).
-        state["mapper_state"] = (len(frames) and self._ingest_compiled(old, frames, t)
+        state["mapper_state"] = (isinstance(frames, list) and len(frames) and math.isfinite(t)
+                                 and self._ingest_compiled(old, frames, t)
                                  ) or self.ingest(old, frames, t)
 
     # ------------------------------------------------------------------ the per-tick step
@@ -503,10 +573,26 @@ class SegmentMapper(Stage):
         contacts = SkinContacts.zeros(n)
         for array in contacts.__dict__.values():
             array.setflags(write=False)  # like every state's contacts (see MapperState)
-        return MapperState(contacts, SkinDiagnostics.zeros(n), np.full(n, -1, np.int16))
+        sequence = np.zeros((4, n), np.int64)
+        sequence[_Q_COUNTER] = sequence[_Q_DATA] = -1
+        return MapperState(contacts, SkinDiagnostics.zeros(n), sequence, np.full(n, -np.inf))
 
     def ingest(self, state: MapperState, frames, t: float) -> MapperState:
-        """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed)."""
+        """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed).
+
+        ``frames``: a list of frames, any other iterable of them (materialised), or
+        None (no frames).  A non-finite ``t`` ingests nothing (see the module docstring).
+        """
+        if frames is None:
+            frames = []
+        elif not isinstance(frames, list | tuple):
+            try:
+                frames = list(frames)
+            except TypeError:
+                raise TypeError(f"frames must be an iterable of can.Message or None, got "
+                                f"{type(frames).__name__}") from None
+        if not math.isfinite(t):
+            return self._ingest_nothing(state, frames, t)
         old = state.contacts
         if len(frames) == 0:
             if stale_unchanged(t, old.stamp, self.config.stale_timeout, old.stale):
@@ -519,10 +605,10 @@ class SegmentMapper(Stage):
         new = _copy_contacts(old)
         counts = state.diagnostics.counts
         records: list[tuple[int, int, str]] = []  # first occurrences: (kind, position, detail)
-        last_counter = state.last_counter
+        seq, since = state.sequence, state.since
         readings = 0
         if len(d):
-            last_counter, readings, counts = self._ingest(d, old, new, t, state, records)
+            seq, since, readings, counts = self._ingest(d, old, new, t, state, records)
         # 6. staleness.
         new.stale = stale = (t - new.stamp) > self.config.stale_timeout
         if np.count_nonzero(stale):
@@ -531,14 +617,12 @@ class SegmentMapper(Stage):
                 counts = counts.copy() if counts is state.diagnostics.counts else counts
                 counts[_STALE, went_stale] += 1
                 # After a silence the counter says nothing about frames missed.
-                last_counter = last_counter.copy()
-                last_counter[went_stale] = -1
+                seq = seq.copy() if seq is state.sequence else seq
+                seq[_Q_RESYNC, went_stale] = 1
                 gone = int(went_stale[0])
                 records.append((_STALE, -1 - gone,
                                 f"no good frame for {t - old.stamp[gone]:.4g} s"))
-            new.active[stale] = False
-            new.pressure[stale] = 0.0
-            new.point[stale] = new.normal[stale] = new.force[stale] = new.lam_alpha[stale] = 0.0
+            _drop(new, stale)
         first = state.diagnostics.first
         if records:
             records = [r for r in records if FaultKind(r[0]) not in first]
@@ -550,7 +634,31 @@ class SegmentMapper(Stage):
                                       state.diagnostics.readings + readings)
         for array in new.__dict__.values():
             array.setflags(write=False)
-        return MapperState(new, diagnostics, last_counter)
+        return MapperState(new, diagnostics, seq, since)
+
+    def _ingest_nothing(self, state: MapperState, frames: list, t: float) -> MapperState:
+        """A tick at a non-finite time: every segment stale, the frames unread (NON_FINITE,
+        no segment), the stamps kept (the next finite tick judges staleness by them)."""
+        new = _copy_contacts(state.contacts)
+        went_stale = np.flatnonzero(~state.contacts.stale)
+        counts = state.diagnostics.counts.copy()
+        counts[_STALE, went_stale] += 1
+        counts[_NON_FINITE, self._n] += len(frames)
+        seq = state.sequence.copy()
+        seq[_Q_RESYNC, went_stale] = 1
+        new.stale[:] = True
+        _drop(new, slice(None))
+        first = dict(state.diagnostics.first)
+        detail = f"tick time {t} is not finite: {len(frames)} frame(s) dropped, every segment stale"
+        for kind, n_kind in ((FaultKind.NON_FINITE, len(frames)),
+                             (FaultKind.STALE, len(went_stale))):
+            if n_kind and kind not in first:
+                first[kind] = self._log(FaultRecord(kind, t, -1, -1, "", detail))
+        for array in new.__dict__.values():
+            array.setflags(write=False)
+        return MapperState(new, SkinDiagnostics(counts, first, state.diagnostics.frames
+                                                + len(frames), state.diagnostics.readings),
+                           seq, state.since)
 
     def _ingest_compiled(self, state: MapperState, frames, t: float) -> MapperState | None:
         """:meth:`ingest` by the compiled :func:`ingest_plain_frames` (the common tick:
@@ -565,9 +673,11 @@ class SegmentMapper(Stage):
         n = self._n
         f = np.empty(_F_SIZE * n)
         b = np.empty(3 * n, bool)
-        counter = np.empty(n, np.int16)
+        seq = np.empty((4, n), np.int64)
+        since = np.empty(n)
         done = ingest_plain_frames(plain[0], plain[1], self._codes, self._table, self._settings,
-                                   t, blocks[1], blocks[2], state.last_counter, f, b, counter)
+                                   t, blocks[1], blocks[2], state.sequence, state.since,
+                                   f, b, seq, since)
         if not done:
             return None
         f.setflags(write=False)  # and so every view of it (the contacts' arrays)
@@ -582,60 +692,38 @@ class SegmentMapper(Stage):
         return MapperState(contacts, SkinDiagnostics(diagnostics.counts, diagnostics.first,
                                                      diagnostics.frames + nf,
                                                      diagnostics.readings + nf),
-                           counter, (contacts, f, b))
+                           seq, since, (contacts, f, b))
 
     def _ingest(self, d, old: SkinContacts, new: SkinContacts, t: float, state: MapperState,
-                records: list) -> tuple[np.ndarray, int, np.ndarray]:
+                records: list) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
         """Steps 1–5 for a non-empty batch; writes ``new``; returns
-        ``(last_counter, good frames, counts)``.  (Cheap scalar checks skip the
-        steps that cannot apply: this runs every tick.)"""
+        ``(sequence, since, good frames, counts)``."""
         n = self._n
-        nf = len(d)
-        kind = d.error.astype(np.int64)
+        cfg = self.config
         seg = d.index
         flags = d.flags
-        codec_ok = not kind.any()
-        flagged = bool(flags.any())
-        # 2. rolling counters of the frames that carry one.
-        if codec_ok:
-            seq_idx = None  # every frame carries a counter and belongs to a segment
-            dup, missed, last_counter = counter_sequence(seg, d.counter, state.last_counter)
-        else:
-            attributed = seg >= 0
-            seq_idx = np.flatnonzero(_CARRIES_COUNTER[kind] & attributed)
-            dup = np.zeros(nf, bool)
-            missed = np.zeros(nf, np.int64)
-            dup[seq_idx], missed[seq_idx], last_counter = counter_sequence(
-                seg[seq_idx], d.counter[seq_idx], state.last_counter)
-        any_dup = bool(dup.any())
-        if any_dup:
-            kind[dup] = _DUPLICATE
-        # 3. sensor fault bit, then the reading's place in its quad.
-        if flagged:
-            kind[(kind == _OK) & ((flags & _FAULT_BIT) != 0)] = _SENSOR_FAULT
-            idle = (flags & _IDLE_BIT) != 0
-        else:
-            idle = np.zeros(nf, bool)
-        if codec_ok and not any_dup and not flagged:
-            reading = np.arange(nf)
-        else:
-            reading = np.flatnonzero((kind == _OK) & ~idle)
-        lam = np.zeros(nf)
-        alpha = np.zeros(nf)
+        # 2. counters and data, in arrival order; 3. the fault bit.
+        seq, since = state.sequence.copy(), state.since.copy()
+        repeats, missed, age = sequence_batch(d, self.codec.data_mask, seq, since, t)
+        kind = frame_kinds(d, repeats, age, cfg.max_repeats, cfg.stuck_timeout)
+        # 3. the reading's place in its quad.
+        idle = (flags & _IDLE_BIT) != 0
+        reading = np.flatnonzero((kind == _OK) & ~idle)
+        lam = np.zeros(len(d))
+        alpha = np.zeros(len(d))
         if len(reading):
             u = np.empty((len(reading), 2))
             u[:, 0] = d.ux[reading]
             u[:, 1] = d.uy[reading]
             lam[reading], alpha[reading], status = self._inverse.locate_compiled(
-                u, index=seg[reading], tol=self.config.outside_tol)
+                u, index=seg[reading], tol=cfg.outside_tol)
             if status.max() >= _R_OUTSIDE:
                 kind[reading] = _READING_KIND[status]
         ok = kind == _OK
-        saturated = ok & ((flags & _SATURATED_BIT) != 0) if flagged else None
+        saturated = ok & ((flags & _SATURATED_BIT) != 0)
         counts = self._count(kind, ok, seg, missed, saturated, state.diagnostics.counts, records)
         # 4. the latest non-duplicate frame of each segment wins.
-        usable = (seg >= 0) if not any_dup else (seg >= 0) & ~dup
-        segs, pos = latest_per_segment(seg, usable, n)
+        segs, pos = latest_per_segment(seg, (seg >= 0) & (kind != _DUPLICATE), n)
         good = ok[pos]
         new.fault[segs] = ~good
         new.stamp[segs[good]] = t
@@ -643,12 +731,10 @@ class SegmentMapper(Stage):
         rs, rp = segs[pressed], pos[pressed]
         off = segs[~pressed]
         if len(off):
-            new.active[off] = False
-            new.pressure[off] = 0.0
-            new.point[off] = new.normal[off] = new.force[off] = new.lam_alpha[off] = 0.0
+            _drop(new, off)
         if len(rs):
             self._press(old, new, rs, d.up[rp], lam[rp], alpha[rp])
-        return last_counter, int(np.count_nonzero(ok)), counts
+        return seq, since, int(np.count_nonzero(ok)), counts
 
     def _press(self, old: SkinContacts, new: SkinContacts, rs: np.ndarray, up: np.ndarray,
                lam: np.ndarray, alpha: np.ndarray) -> None:
@@ -675,7 +761,7 @@ class SegmentMapper(Stage):
         """``counts`` plus this batch's faults (a new array if any); notes first occurrences."""
         bad = np.flatnonzero(~ok)
         any_missed = np.count_nonzero(missed)
-        any_saturated = saturated is not None and np.count_nonzero(saturated)
+        any_saturated = np.count_nonzero(saturated)
         if not (len(bad) or any_missed or any_saturated):
             return counts
         n = self._n
@@ -706,6 +792,11 @@ class SegmentMapper(Stage):
             except Exception:  # a malformed object may not even print
                 text = f"<unprintable {type(frames[p]).__name__}>"
             record = FaultRecord(kind, t, int(d.index[p]), int(d.can_id[p]), text, detail)
+        return self._log(record)
+
+    def _log(self, record: FaultRecord) -> FaultRecord:
+        """Logs a first-occurrence record; returns it."""
+        kind, t, detail = record.kind, record.time, record.detail
         level = logging.INFO if kind in _INFO_KINDS else logging.WARNING
         seg = (f"segment {int(self.layout.ids[record.segment])}" if record.segment >= 0
                else "no segment")

@@ -150,7 +150,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         if record_can is not None:
             files.append(Path(record_can))
         summary["files"] = [str(Path(f)) for f in files]
-        (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
+        text = json.dumps(_jsonable(summary), indent=2, allow_nan=False)  # strict JSON
+        (out / "summary.json").write_text(text + "\n")
     return summary
 
 

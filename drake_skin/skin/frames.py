@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 import os
 import struct
 from collections.abc import Iterable, Sequence
@@ -100,11 +101,11 @@ class FaultKind(IntEnum):
     :meth:`SkinFrameCodec.decode_batch` detects ``MALFORMED`` .. ``OUT_OF_RANGE``
     (one code per frame, the first that applies in this order); the segment
     mapper adds the rest.  ``SATURATED`` is informational: it is counted, but
-    the reading is still used.
+    the reading is still used.  The values are fixed (new kinds are appended).
     """
 
     OK = 0
-    MALFORMED = 1  # not a usable can.Message (missing or broken attributes)
+    MALFORMED = 1  # not a usable can.Message (missing or broken attributes, a non-integer id)
     ERROR_FRAME = 2  # a bus error frame
     REMOTE_FRAME = 3  # a remote transmission request (no data)
     FD_FRAME = 4  # a CAN FD frame where classic CAN is expected
@@ -120,6 +121,7 @@ class FaultKind(IntEnum):
     DUPLICATE = 14  # the same counter value again: the frame is ignored
     SATURATED = 15  # the saturated bit is set (informational)
     STALE = 16  # the segment went silent (counted once when it becomes stale)
+    STUCK = 17  # the segment's frames stopped advancing (repeated counter, or unchanged data)
 
 
 #: Codec kinds after which the payload is still decoded (values and counter valid).
@@ -214,8 +216,8 @@ def skin_dbc_text(can_ids: Iterable[int] = DEFAULT_CAN_IDS) -> str:
 class DecodedFrames:
     """The frames of one batch as arrays (length n, in input order).
 
-    Values of frames whose payload could not be decoded (``error`` not in
-    :data:`PAYLOAD_KINDS`) are 0.
+    Values (``word`` included) of frames whose payload could not be decoded
+    (``error`` not in :data:`PAYLOAD_KINDS`) are 0.
     """
 
     can_id: np.ndarray  # (n,) int64 arbitration id (-1 for a malformed object)
@@ -227,6 +229,7 @@ class DecodedFrames:
     flags: np.ndarray  # (n,) uint8, Status bits
     timestamp: np.ndarray  # (n,) float64 [s] as received
     error: np.ndarray  # (n,) uint8 FaultKind (OK = 0)
+    word: np.ndarray  # (n,) uint64 the 8 data bytes as one little-endian word
 
     def __len__(self) -> int:
         return len(self.can_id)
@@ -299,6 +302,8 @@ class SkinFrameCodec:
     (and orders) the segments; frames with other ids decode as
     ``UNKNOWN_ID``.  :attr:`DecodedFrames.index` is the position in
     :attr:`can_ids`, so passing ``layout.can_ids`` makes it the layout index.
+    :attr:`data_mask` (int) selects the bits of a frame's word that carry its
+    values and status bits (not the counter, not the reserved bits).
     """
 
     def __init__(self, dbc_path: str | Path = DBC_PATH, *, can_ids: Sequence[int] | None = None):
@@ -361,6 +366,8 @@ class SkinFrameCodec:
         self._word_scaling = np.array([self._v_scale, self._v_offset, self._v_min,
                                        self._v_max])
         self._word_scaling.setflags(write=False)
+        self.data_mask = functools.reduce(
+            int.__or__, (f.mask << f.start for f in (*volt, *stat[1:])))
         self._id_packers: dict[int, struct.Struct] = {}  # by batch size (frame_data)
 
     @property
@@ -505,7 +512,10 @@ class SkinFrameCodec:
     def _decode_any(self, messages: Sequence[can.Message], n: int) -> DecodedFrames:
         """The general path of :meth:`decode_batch`: per-frame arrays of every check."""
         try:
-            ids = np.fromiter([m.arbitration_id for m in messages], np.int64, n)
+            raw_ids = [m.arbitration_id for m in messages]
+            if not all(type(i) is int for i in raw_ids):
+                raise TypeError("an arbitration id that is not an int")  # one by one, below
+            ids = np.fromiter(raw_ids, np.int64, n)
             kind = np.fromiter([m.is_extended_id | m.is_remote_frame << 1
                                 | m.is_error_frame << 2 | m.is_fd << 3 for m in messages],
                                np.int64, n)
@@ -516,7 +526,7 @@ class SkinFrameCodec:
             buf = b"".join([d if len(d) == FRAME_LENGTH else bytes(d[:FRAME_LENGTH]).ljust(
                 FRAME_LENGTH, b"\0") for d in payload])
             malformed = np.zeros(n, bool)
-        except Exception:  # a broken object in the batch: take the frames one by one
+        except Exception:  # a broken object in the batch (a float id: MALFORMED): one by one
             ids, kind, dlc, ts, length, buf, malformed = self._extract_robust(messages)
         return self._decode_arrays(ids, kind, dlc, ts, length, buf, malformed)
 
@@ -541,13 +551,14 @@ class SkinFrameCodec:
         return DecodedFrames(can_id=ids, index=index, ux=volts[0], uy=volts[1], up=volts[2],
                              counter=counter, flags=flags,
                              timestamp=np.fromiter(timestamps, np.float64, n),
-                             error=np.zeros(n, np.uint8))
+                             error=np.zeros(n, np.uint8), word=np.frombuffer(data, "<u8").copy())
 
     @staticmethod
     def _empty() -> DecodedFrames:
         i, f, u = np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.uint8)
         return DecodedFrames(can_id=i, index=i.copy(), ux=f, uy=f.copy(), up=f.copy(),
-                             counter=u, flags=u.copy(), timestamp=f.copy(), error=u.copy())
+                             counter=u, flags=u.copy(), timestamp=f.copy(), error=u.copy(),
+                             word=np.zeros(0, np.uint64))
 
     @staticmethod
     def _extract_robust(messages):
@@ -562,7 +573,7 @@ class SkinFrameCodec:
         for k, m in enumerate(messages):
             try:
                 d = bytes(m.data)
-                ids[k] = m.arbitration_id
+                ids[k] = operator.index(m.arbitration_id)  # an integer (numpy ints too)
                 kind[k] = (bool(m.is_extended_id) | bool(m.is_remote_frame) << 1
                            | bool(m.is_error_frame) << 2 | bool(m.is_fd) << 3)
                 dlc[k] = m.dlc
@@ -604,9 +615,10 @@ class SkinFrameCodec:
                 volts = volts * keep[:, None]
                 counter = counter * keep
                 flags = flags * keep
+                words = words * keep[:, None].astype(np.uint64)
         return DecodedFrames(can_id=ids, index=index, ux=volts[:, 0], uy=volts[:, 1],
                              up=volts[:, 2], counter=counter, flags=flags, timestamp=ts,
-                             error=error)
+                             error=error, word=words[:, 0].copy())
 
 
 # --------------------------------------------------------------------------- compiled encoding

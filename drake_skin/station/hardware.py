@@ -42,8 +42,11 @@ then writes zero velocity until enable is released and raised again):
 - skin: a segment is stale after ``skin_watchdog.segment_timeout`` without a
   valid frame (keep-alives come every 100 ms); more than
   ``max_stale_segments`` stale segments (no frames at all: all of them) → skin
-  not ok; the skin bus in bus-off, or in error passive
-  (``trip_on_error_passive``), from ``skin.bus_status`` → skin not ok;
+  not ok; a segment heard but without a usable reading for as long (every frame
+  with the fault bit, a voltage out of range, or stuck) is unusable, and more
+  than ``max_unusable_segments`` of them → skin not ok, saying how many are
+  usable and the most common fault kinds; the skin bus in bus-off, or in error
+  passive (``trip_on_error_passive``), from ``skin.bus_status`` → skin not ok;
 - the interface's own: joint feedback older than ``interface.feedback_timeout``,
   a drive fault, ``hardware.estop``, drives not in operation after enable, a
   driver call raising (see :mod:`drake_skin.station.drivers.interface`).
@@ -69,6 +72,7 @@ naming interface, channel and node).
 # that loading a scenario does not load this module's python-can, drivers and
 # transport); they are exported here too.
 
+import collections
 import dataclasses
 import inspect
 import logging
@@ -85,6 +89,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from drake_skin.bus.connection import open_bus
 from drake_skin.bus.sources import BusFrameSource, BusStatus
+from drake_skin.controller.config import MapperConfig
+from drake_skin.controller.segment_mapper import frame_kinds, sequence_batch
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
@@ -99,7 +105,7 @@ from drake_skin.signals import (
     PORT_ROBOT_STATE,
     PORT_SKIN_FRAMES,
 )
-from drake_skin.skin.frames import FrameList
+from drake_skin.skin.frames import DBC_PATH, PAYLOAD_KINDS, FaultKind, FrameList, SkinFrameCodec
 from drake_skin.station.drivers.interface import (
     HardwareInterface,
     HardwareStatus,
@@ -128,6 +134,9 @@ __all__ = [
 
 
 _INF = math.inf
+_OK, _DUPLICATE = int(FaultKind.OK), int(FaultKind.DUPLICATE)
+_PAYLOAD = np.zeros(len(FaultKind), bool)  # by kind: the codec decoded the payload
+_PAYLOAD[[int(k) for k in PAYLOAD_KINDS]] = True
 
 
 # --------------------------------------------------------------------------------------
@@ -142,8 +151,10 @@ class SkinWatchdogStatus:
     ok: bool = False
     # Why not, when not ok.
     reasons: tuple[str, ...] = ("no skin frame yet",)
-    # Segment ids without a valid frame for longer than segment_timeout.
+    # CAN ids of the segments without a valid frame for longer than segment_timeout.
     stale_segments: tuple[int, ...] = ()
+    # CAN ids of the segments heard, but without a usable reading for that long.
+    unusable_segments: tuple[int, ...] = ()
     # Valid skin frames seen so far.
     frames: int = 0
     # The skin bus's state (from skin.bus_status): "ACTIVE", "PASSIVE" or "ERROR" (bus off).
@@ -154,27 +165,31 @@ class SkinWatchdogStatus:
     newest_frame_age: float = _INF
 
 
-def valid_segment_frames(frames: Sequence[can.Message], lut: np.ndarray) -> np.ndarray:
-    """Layout indices of the frames that are well-formed skin frames (any order, repeats).
+@dataclass
+class _SkinSight:
+    """The watchdog's state: per segment, when it was last heard and last usable, the
+    kind of its last unusable frame, and its counter and data (segment_mapper's
+    ``MapperState.sequence`` and ``since``)."""
 
-    A valid frame is a classic data frame with an 11-bit id of the layout and 8 data
-    bytes; its content (pressure, fault bit) is the mapper's business.
-    """
-    out = []
-    for msg in frames:
-        try:
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-                continue
-            can_id = int(msg.arbitration_id)
-            if 0 <= can_id < len(lut) and lut[can_id] >= 0 and len(msg.data) == 8:
-                out.append(lut[can_id])
-        except (AttributeError, TypeError, ValueError):
-            continue
-    return np.asarray(out, np.int64)
+    seen: np.ndarray
+    usable: np.ndarray
+    last_bad: np.ndarray
+    sequence: np.ndarray
+    since: np.ndarray
+
+    @classmethod
+    def start(cls, n: int) -> "_SkinSight":
+        sequence = np.zeros((4, n), np.int64)
+        sequence[0] = sequence[3] = -1  # no counter, no data yet
+        return cls(np.full(n, -_INF), np.full(n, -_INF), np.zeros(n, np.int64), sequence,
+                   np.full(n, -_INF))
+
+    def copy(self) -> "_SkinSight":
+        return _SkinSight(*(a.copy() for a in dataclasses.astuple(self)))
 
 
 class SkinWatchdog(LeafSystem):
-    """Is the skin alive?  Every segment heard recently, and the bus healthy.
+    """Is the skin alive?  Every segment heard recently and usable, and the bus healthy.
 
     .. code-block:: text
 
@@ -184,27 +199,37 @@ class SkinWatchdog(LeafSystem):
                                └──────────────┘      (SkinWatchdogStatus)
 
     A periodic unrestricted update (``period``: the frame source's, so that no
-    tick's frames are missed) stamps each segment whose valid frame it sees with
-    ``clock()`` (wall time, like the HardwareInterface), and sets skin_ok low when
-    more than ``max_stale_segments`` segments are older than ``segment_timeout``
-    (before any frame, all are), or the bus is off / error passive.  The update
-    runs half a period after the source's (offset ``period / 2``), so it sees the
-    frames the source drained at once: after a stall of the control loop, the
-    frames that queued up meanwhile count, and only a silent skin looks stale
-    (the interface's own watchdogs judge the stall).  The outputs only copy
-    state.  skin_ok is not latched; the interface latches the trip.
+    tick's frames are missed) decodes the frames (the codec of ``mapper.dbc_path``)
+    and stamps with ``clock()`` (wall time, like the HardwareInterface) each
+    segment it hears (a valid frame: a segment's id, 8 data bytes, a classic data
+    frame) and each that delivers a usable reading: a frame the mapper's checks
+    before the quad accept (the codec's, the counter, the fault bit, stuck data:
+    :func:`~drake_skin.controller.segment_mapper.frame_kinds` with the ``mapper``
+    config's ``max_repeats`` and ``stuck_timeout``), idle keep-alives included.
+    skin_ok goes low when more than ``max_stale_segments`` segments were not heard
+    for ``segment_timeout`` (before any frame, none was), when more than
+    ``max_unusable_segments`` were heard but not usable that long, or when the bus
+    is off / error passive.  The update runs half a period after the source's
+    (offset ``period / 2``), so it sees the frames the source drained at once:
+    after a stall of the control loop, the frames that queued up meanwhile count,
+    and only a silent skin looks stale (the interface's own watchdogs judge the
+    stall).  The outputs only copy state.  skin_ok is not latched; the interface
+    latches the trip.
     """
 
     def __init__(self, can_ids: Sequence[int], config: SkinWatchdogConfig | None = None, *,
-                 period: float, clock: Callable[[], float] = time.monotonic):
+                 period: float, clock: Callable[[], float] = time.monotonic,
+                 mapper: MapperConfig | None = None):
         super().__init__()
         self._config = dataclasses.replace(config) if config else SkinWatchdogConfig()
         self._config.check()
+        self._mapper = mapper or MapperConfig()
+        self._mapper.validate()
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period}")
         self._can_ids = np.asarray(can_ids, np.int64)
-        self._lut = np.full(0x800, -1, np.int64)
-        self._lut[self._can_ids] = np.arange(len(self._can_ids))
+        self._codec = SkinFrameCodec(self._mapper.dbc_path or DBC_PATH,
+                                     can_ids=[int(i) for i in self._can_ids])
         self._clock = clock
         self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
                                                           AbstractValue.Make(FrameList()))
@@ -212,7 +237,7 @@ class SkinWatchdog(LeafSystem):
                                                               AbstractValue.Make(BusStatus()))
         n = len(self._can_ids)
         self._ok_index = self.DeclareDiscreteState(1)
-        self._seen_index = self.DeclareAbstractState(AbstractValue.Make(np.full(n, -_INF)))
+        self._sight_index = self.DeclareAbstractState(AbstractValue.Make(_SkinSight.start(n)))
         self._status_index = self.DeclareAbstractState(
             AbstractValue.Make(SkinWatchdogStatus()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.5 * period, self._on_tick)
@@ -221,24 +246,50 @@ class SkinWatchdog(LeafSystem):
         self.status_output = self.DeclareStateOutputPort(PORT_HARDWARE_SKIN_STATUS,
                                                          self._status_index)
 
+    def _look(self, sight: _SkinSight, frames, now: float) -> int:
+        """Stamps ``sight`` with this tick's frames; returns how many were valid."""
+        d = self._codec.decode_batch(frames)
+        if not len(d):
+            return 0
+        m = self._mapper
+        repeats, _, age = sequence_batch(d, self._codec.data_mask, sight.sequence,
+                                         sight.since, now)
+        kind = frame_kinds(d, repeats, age, m.max_repeats, m.stuck_timeout)
+        heard = (d.index >= 0) & _PAYLOAD[d.error]
+        sight.seen[d.index[heard]] = now
+        usable = kind == _OK
+        sight.usable[d.index[usable]] = now
+        bad = heard & ~usable & (kind != _DUPLICATE)  # a tolerated repeat tells nothing
+        sight.last_bad[d.index[bad]] = kind[bad]
+        return int(np.count_nonzero(heard))
+
     def _on_tick(self, context, state) -> None:
         cfg = self._config
         now = self._clock()
-        seen = context.get_abstract_state(self._seen_index).get_value().copy()
+        sight = context.get_abstract_state(self._sight_index).get_value().copy()
         old: SkinWatchdogStatus = context.get_abstract_state(self._status_index).get_value()
-        idx = valid_segment_frames(self.frames_input.Eval(context), self._lut)
-        seen[idx] = now
+        valid = self._look(sight, self.frames_input.Eval(context), now)
+        seen = sight.seen
         reasons = []
+        n = len(seen)
         stale = np.flatnonzero(now - seen > cfg.segment_timeout)
         if len(stale) > cfg.max_stale_segments:
-            ids = ", ".join(f"0x{int(i):03X}" for i in self._can_ids[stale[:6]])
-            more = ", …" if len(stale) > 6 else ""
             if np.all(np.isinf(seen)):
-                reasons.append(f"no skin frame yet from any of {len(seen)} segments")
+                reasons.append(f"no skin frame yet from any of {n} segments")
             else:
                 reasons.append(f"no valid skin frame for > {cfg.segment_timeout} s from "
-                               f"{len(stale)} of {len(seen)} segments (CAN ids {ids}{more}); "
-                               f"at most {cfg.max_stale_segments} may be stale")
+                               f"{len(stale)} of {n} segments (CAN ids "
+                               f"{self._ids(stale)}); at most {cfg.max_stale_segments} "
+                               f"may be stale")
+        unusable = np.flatnonzero((now - seen <= cfg.segment_timeout)
+                                  & (now - sight.usable > cfg.segment_timeout))
+        if len(unusable) > cfg.max_unusable_segments:
+            kinds = collections.Counter(FaultKind(int(k)).name for k in sight.last_bad[unusable])
+            why = ", ".join(f"{name} on {count}" for name, count in kinds.most_common(3))
+            reasons.append(f"usable skin readings from {n - len(stale) - len(unusable)} of {n} "
+                           f"segments: {len(unusable)} heard but unusable for > "
+                           f"{cfg.segment_timeout} s ({why}; CAN ids {self._ids(unusable)}); "
+                           f"at most {cfg.max_unusable_segments} may be unusable")
         bus_state = can.BusState.ACTIVE
         if self.bus_status_input.HasValue(context):
             bus: BusStatus = self.bus_status_input.Eval(context)
@@ -251,15 +302,21 @@ class SkinWatchdog(LeafSystem):
         ok = not reasons
         if old.ok and not ok:
             log.warning("skin watchdog: %s", "; ".join(reasons))
-        newest = float(now - seen.max()) if len(seen) else _INF
+        newest = float(now - seen.max()) if n else _INF
         status = SkinWatchdogStatus(
             ok=ok, reasons=tuple(reasons),
             stale_segments=tuple(int(i) for i in self._can_ids[stale]),
-            frames=old.frames + len(idx), bus_state=bus_state.name,
+            unusable_segments=tuple(int(i) for i in self._can_ids[unusable]),
+            frames=old.frames + valid, bus_state=bus_state.name,
             trips=old.trips + (1 if old.ok and not ok else 0), newest_frame_age=newest)
-        state.get_mutable_abstract_state(self._seen_index).set_value(seen)
+        state.get_mutable_abstract_state(self._sight_index).set_value(sight)
         state.get_mutable_abstract_state(self._status_index).set_value(status)
         state.get_mutable_discrete_state(self._ok_index).set_value([1.0 if ok else 0.0])
+
+    def _ids(self, segments: np.ndarray) -> str:
+        """The CAN ids of ``segments``, at most six."""
+        ids = ", ".join(f"0x{int(i):03X}" for i in self._can_ids[segments[:6]])
+        return ids + (", …" if len(segments) > 6 else "")
 
 
 class EnableGate(LeafSystem):
@@ -376,6 +433,7 @@ class HardwareStation(Diagram):
         self.config = hw
         self._closed = False
         layout = load_layout(scenario)
+        self._mapper = scenario.mapper
         frame_period = scenario.mapper.period
         # 1. The skin bus first (it fails fast), then the driver (its start-up blocks).
         bus = skin_bus if skin_bus is not None else open_bus(hw.skin_bus)
@@ -400,7 +458,7 @@ class HardwareStation(Diagram):
             "hardware_interface", HardwareInterface(self.driver, hw.interface, clock=clock))
         builder.AddNamedSystem("skin_source", self.skin_source)
         self.skin_watchdog = builder.AddNamedSystem("skin_watchdog", SkinWatchdog(
-            can_ids, hw.skin_watchdog, period=frame_period, clock=clock))
+            can_ids, hw.skin_watchdog, period=frame_period, clock=clock, mapper=self._mapper))
         self.enable_gate = builder.AddNamedSystem("enable_gate", EnableGate(
             period=hw.interface.period, enable_on_start=hw.interface.enable_on_start))
         # 3. Skin → watchdog → interface; the gate drives the interface's enable.
@@ -476,6 +534,7 @@ def hardware_summary(station: HardwareStation, root_context) -> dict:
         "feedback_age_s": status.feedback_age if math.isfinite(status.feedback_age) else None,
         "skin": {"ok": skin.ok, "reasons": list(skin.reasons), "trips": skin.trips,
                  "frames": skin.frames, "stale_segments": list(skin.stale_segments),
+                 "unusable_segments": list(skin.unusable_segments),
                  "bus_state": skin.bus_state},
         "skin_bus": {"state": bus.state.name, "frames": bus.frames,
                      "error_frames": bus.error_frames, "bus_errors": bus.bus_errors,

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_skin.bus.config import SOCKETCAND_DEFAULT_PORT, CanBusConfig, socketcand_config
+from drake_skin.checks import NON_NEGATIVE_INT, checked
 from drake_skin.errors import ConfigError
 from drake_skin.signals import ARM_JOINTS
 
@@ -218,16 +219,25 @@ class SkinWatchdogConfig:
     # Trip when more than this many segments are stale (0: every segment must be heard;
     # the layout's segment count or more: only bus-off / error passive trip).
     max_stale_segments: int = 0
+    # Trip when more than this many segments are heard but deliver no usable reading
+    # for longer than segment_timeout: every frame faulted (fault bit, a voltage out
+    # of range, a non-finite timestamp) or stuck (the mapper's max_repeats and
+    # stuck_timeout).  0: every heard segment must be usable; the layout's segment
+    # count or more: never.  Readings outside their quad count as usable here (the
+    # electronics work; the mapper drops the reading).
+    max_unusable_segments: int = checked(NON_NEGATIVE_INT, default=0)
     # Trip on error passive as well (bus off always trips).
     trip_on_error_passive: bool = True
 
     def check(self, where: str = "hardware.skin_watchdog") -> None:
-        if not self.segment_timeout > 0:
-            raise ConfigError(f"must be > 0, is {self.segment_timeout}", where=where,
-                              field="segment_timeout")
-        if self.max_stale_segments < 0:
-            raise ConfigError(f"must be >= 0, is {self.max_stale_segments}", where=where,
-                              field="max_stale_segments")
+        if not 0 < self.segment_timeout < _INF:
+            raise ConfigError(f"must be a finite number > 0 [s], is {self.segment_timeout}",
+                              where=where, field="segment_timeout")
+        for name in ("max_stale_segments", "max_unusable_segments"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"must be a whole number >= 0, is {value!r}", where=where,
+                                  field=name)
 
 
 def _default_interface() -> HardwareInterfaceConfig:

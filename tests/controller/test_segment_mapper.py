@@ -21,14 +21,14 @@ from drake_skin.controller.config import MapperConfig
 from drake_skin.controller.segment_mapper import (
     SegmentMapper,
     SkinDiagnostics,
-    counter_sequence,
     hysteresis,
     latest_per_segment,
     pressure_from_voltage,
+    sequence_frames,
 )
 from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import CalibrationError, ConfigError
-from drake_skin.signals import SkinContacts
+from drake_skin.signals import PORT_SKIN_FRAMES, SkinContacts
 from drake_skin.skin.frames import VOLTS_PER_LSB, FaultKind, Status
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.skin.segments import ReadingStatus, bilinear, locate
@@ -97,20 +97,33 @@ def test_pressure_and_hysteresis_functions():
     assert hysteresis(active, p, 0.5, 0.25).tolist() == [False, True, True, False, False]
 
 
-def test_counter_sequence_counts_gaps_and_duplicates_in_arrival_order():
-    last = np.array([-1, 14, 3], np.int16)
-    seg = np.array([1, 0, 1, 1, 2, 1])
-    counter = np.array([15, 7, 2, 2, 3, 3])
-    dup, missed, new_last = counter_sequence(seg, counter, last)
-    # seg 1: 14 -> 15 ok, -> 2 missed 2 (0, 1), -> 2 duplicate, -> 3 ok; seg 0 first; seg 2 dup.
-    assert dup.tolist() == [False, False, False, True, True, False]
-    assert missed.tolist() == [0, 0, 2, 0, 0, 0]
-    assert new_last.tolist() == [7, 3, 3]
-    assert last.tolist() == [-1, 14, 3]  # input unchanged
-    # One frame per segment (the fast path) agrees.
-    dup, missed, new_last = counter_sequence(np.array([2, 1]), np.array([9, 0]), last)
-    assert dup.tolist() == [False, False] and missed.tolist() == [5, 1]
-    assert new_last.tolist() == [-1, 0, 9]
+def _sequence(seg, counter, data, t, seq, since):
+    n = len(seg)
+    out = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+    sequence_frames(np.asarray(seg, np.int64), np.asarray(counter, np.int64),
+                    np.asarray(data, np.int64), t, seq, since, *out)
+    return [a.tolist() for a in out]
+
+
+def test_sequence_frames_counts_gaps_repeats_and_data_age_in_arrival_order():
+    # Rows: counter, repeats, resync, data; segment 2 went stale (resync) after counter 3.
+    seq = np.array([[-1, 14, 3], [0, 0, 0], [0, 0, 1], [-1, 7, 8]], np.int64)
+    since = np.array([-np.inf, 0.5, 0.2])
+    seg = [1, 0, 1, 1, -1, 2, 1, 2, 2]
+    counter = [15, 7, 2, 2, 9, 3, 3, 9, 11]
+    data = [7, 5, 7, 7, 0, 8, 6, 8, 8]
+    repeats, missed, age = _sequence(seg, counter, data, 1.0, seq, since)
+    # seg 1: 14 -> 15 ok (data 7 since 0.5), -> 2 missed 2 (0, 1), -> 2 repeat, -> 3 new
+    # data; seg 0 first; seg 2 repeats 3, then 9 after its silence counts no gap, 11 does.
+    assert repeats == [0, 0, 0, 1, 0, 1, 0, 0, 0]
+    assert missed == [0, 0, 2, 0, 0, 0, 0, 0, 1]
+    assert age == [0.5, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.8, 0.8]
+    assert seq.tolist() == [[7, 3, 11], [0, 0, 0], [0, 0, 0], [5, 6, 8]]
+    assert since.tolist() == [1.0, 1.0, 0.2]
+    # Repeats in a row accumulate over calls; an advance resets them.
+    for k in range(3):
+        assert _sequence([0], [7], [5], 1.1, seq, since)[0] == [k + 1]
+    assert _sequence([0], [8], [5], 1.2, seq, since) == [[0], [0], [pytest.approx(0.2)]]
 
 
 def test_latest_per_segment():
@@ -339,6 +352,174 @@ def test_diagnostics_helpers():
     assert d.counts[0, 0] == 0
 
 
+# --------------------------------------------------------------------------- stuck sensors
+
+
+def _counts(state) -> dict:
+    """Non-zero counts as {(kind name, layout index or N): count}."""
+    return {(FaultKind(k).name, int(i)): int(c)
+            for (k, i), c in np.ndenumerate(state.diagnostics.counts) if c}
+
+
+def test_a_frame_repeated_verbatim_is_stuck_and_never_rearmed_without_an_advance(mapper):
+    """One pressed frame (about 20 N) sent again every 10 ms: one repeat is a DUPLICATE
+    (the reading held), the next makes the segment STUCK; staleness does not re-arm it
+    (the issue's phantom contact held on 97 % of ticks); a frame that advances the
+    counter does."""
+    repeated = frame(mapper, 0, 2.5, 2.5, 2.2, 5)
+    ticks = {10 * k: [repeated] for k in range(100)}
+    ticks[1000] = [frame(mapper, 0, 2.5, 2.5, 2.2, 6, Status.IDLE)]  # advances: a keep-alive
+    ticks[1010] = [frame(mapper, 0, 2.6, 2.5, 2.2, 7)]  # pressed, new data
+    states = run(mapper, ticks, 1011)
+    active = [bool(s.contacts.active[0]) for s in states[:1000]]
+    assert active[:20] == [True] * 20 and not any(active[20:])  # 2 % of the ticks
+    assert states[0].contacts.pressure[0] == pytest.approx(20.0, abs=0.1)
+    assert states[10].contacts.pressure[0] == states[0].contacts.pressure[0]  # held
+    for k in (20, 300, 999):
+        c = states[k].contacts
+        assert c.fault[0] and not c.active[0] and c.pressure[0] == 0.0
+        assert np.all(c.force[0] == 0.0)
+    assert states[251].contacts.stale[0] and not states[250].contacts.stale[0]
+    assert _counts(states[999]) == {("DUPLICATE", 0): 1, ("STUCK", 0): 98, ("STALE", 0): 1}
+    assert states[999].diagnostics.readings == 1 and states[999].diagnostics.frames == 100
+    # The keep-alive that advances the counter re-arms the segment; it counts no gap
+    # (the segment was stale); then a press is a contact again.
+    c = states[1000].contacts
+    assert not c.fault[0] and not c.stale[0] and not c.active[0]
+    assert states[1010].contacts.active[0]
+    assert _counts(states[1010]) == _counts(states[999])
+    assert states[1010].diagnostics.first[FaultKind.STUCK].segment == 0
+
+
+def test_unchanged_data_behind_an_advancing_counter_is_stuck_after_the_timeout(mapper):
+    """Pressed frames every 10 ms with the counter running: identical data on segment 0
+    (a frozen ADC) become STUCK once older than stuck_timeout (0.5 s) and stay so
+    through a silence until the data change; segment 1's codes move by one LSB (a
+    real sensor's noise): never stuck; segment 2's identical keep-alives: never."""
+    assert mapper.config.stuck_timeout == 0.5
+    ticks: dict[int, list] = {}
+    for k in range(100):  # t = 0 .. 0.99 s
+        ticks[10 * k] = [frame(mapper, 0, 2.5, 2.5, 1.0, k),
+                         frame(mapper, 1, 2.5, 2.5, 1.0 + LSB * (k % 2), k)]
+        if k % 10 == 0:
+            ticks[10 * k].append(frame(mapper, 2, 0.0, 5.0, 0.0, k // 10, Status.IDLE))
+    for k in range(100, 106):  # segment 0 after a silence (stale at 1.241 s)
+        ticks[1300 + 10 * (k - 100)] = [frame(mapper, 0, 2.5, 2.5, 1.0, k)]
+    ticks[1360] = [frame(mapper, 0, 2.5, 2.5, 1.0 + LSB, 106)]  # new data: re-armed
+    states = run(mapper, ticks, 1361)
+    assert states[509].contacts.active[0] and not states[509].contacts.fault[0]
+    assert states[510].contacts.fault[0] and not states[510].contacts.active[0]
+    assert np.all(states[510].contacts.force[0] == 0.0)
+    assert all(s.contacts.active[1] and not s.contacts.fault[1] for s in states[:1000])
+    assert not any(s.contacts.fault[2] or s.contacts.stale[2] for s in states[:1000])
+    # STUCK: frames 51..99 (age > 0.5 s), and the 6 after the silence (same data).
+    assert _counts(states[1350]) == {("STUCK", 0): 49 + 6, ("STALE", 0): 1,
+                                     ("STALE", 1): 1, ("STALE", 2): 1}
+    assert states[1350].contacts.fault[0] and not states[1350].contacts.active[0]
+    assert states[1360].contacts.active[0] and not states[1360].contacts.fault[0]
+    first = states[-1].diagnostics.first[FaultKind.STUCK]
+    assert (first.segment, first.time) == (0, 0.51)
+
+
+def test_stuck_settings_are_configurable(mapper):
+    patient = SegmentMapper(LAYOUT, MapperConfig(max_repeats=3, stuck_timeout=2.0))
+    repeated = frame(mapper, 0, 2.5, 2.5, 1.0, 5)
+    ticks = {10 * k: [repeated] for k in range(6)}
+    s = run(patient, ticks, 60)[-1]
+    assert _counts(s) == {("DUPLICATE", 0): 3, ("STUCK", 0): 2}
+    ticks = {10 * k: [frame(mapper, 0, 2.5, 2.5, 1.0, k)] for k in range(150)}
+    states = run(patient, ticks, 1500)
+    assert not any(s.contacts.fault[0] for s in states)  # 1.49 s < 2 s
+    with pytest.raises(ValueError, match="mapper: stuck_timeout: must be a finite number > 0"):
+        MapperConfig(stuck_timeout=0.0)
+    with pytest.raises(ValueError, match="mapper: max_repeats: must be a whole number >= 0"):
+        MapperConfig(max_repeats=-1)
+    loaded = yaml_load_typed(schema=MapperConfig, data="{stuck_timeout: .nan}")
+    with pytest.raises(ValueError, match="stuck_timeout.*nan"):
+        SegmentMapper(LAYOUT, loaded)
+
+
+# --------------------------------------------------------------------------- odd arguments
+
+
+def test_a_bad_payload_with_a_repeated_counter_counts_as_its_codec_kind(mapper):
+    """One kind per frame: OUT_OF_RANGE or NON_FINITE, not DUPLICATE; the frame still
+    repeats the counter, so a good repeat after it is the second in a row: STUCK."""
+    good = frame(mapper, 0, 2.5, 2.5, 1.0, 3)
+    wild = frame(mapper, 0, 2.5, 2.5, 1.0, 3)
+    wild.data[0:2] = (5000).to_bytes(2, "little")
+    late = frame(mapper, 1, 2.5, 2.5, 1.0, 0)
+    nan_time = frame(mapper, 1, 2.5, 2.5, 1.0, 0)
+    nan_time.timestamp = math.nan
+    states = run(mapper, {0: [good, late], 10: [wild, nan_time], 20: [good]}, 21)
+    assert _counts(states[10]) == {("OUT_OF_RANGE", 0): 1, ("NON_FINITE", 1): 1}
+    assert states[10].contacts.fault[:2].all() and not states[10].contacts.active[:2].any()
+    assert _counts(states[20]) == {("OUT_OF_RANGE", 0): 1, ("NON_FINITE", 1): 1,
+                                   ("STUCK", 0): 1}
+
+
+def test_ingest_takes_none_and_any_iterable_of_frames(mapper):
+    s0 = mapper.initial_state()
+    frames = [frame(mapper, 0, 2.5, 2.5, 1.0, 0), frame(mapper, 1, 2.0, 2.0, 1.0, 0)]
+    want = mapper.ingest(s0, frames, 0.001)
+    for same in ((f for f in frames), tuple(frames), iter(frames)):
+        got = mapper.ingest(s0, same, 0.001)
+        _assert_same_states([got], [want])
+    assert mapper.ingest(want, None, 0.002) is want  # no frames, nothing goes stale
+    _assert_same_states([mapper.ingest(want, None, 0.3)], [mapper.ingest(want, [], 0.3)])
+    with pytest.raises(TypeError, match="frames must be an iterable of can.Message or None, "
+                                        "got int"):
+        mapper.ingest(s0, 5, 0.001)
+    # The stage's update takes the same.
+    for value in (None, (f for f in frames)):
+        state = {"mapper_state": s0}
+        mapper.update(0.001, state, {PORT_SKIN_FRAMES: value})
+        _assert_same_states([state["mapper_state"]],
+                            [want if value is not None else mapper.ingest(s0, [], 0.001)])
+
+
+def test_an_arbitration_id_that_is_not_an_int_is_malformed(mapper):
+    good = frame(mapper, 0, 2.5, 2.5, 1.0, 0)
+    as_float = can.Message(arbitration_id=257.0, is_extended_id=False, data=good.data)
+    as_numpy = can.Message(arbitration_id=np.int64(0x102), is_extended_id=False,
+                           data=frame(mapper, 1, 2.5, 2.5, 1.0, 0).data)
+    s = mapper.ingest(mapper.initial_state(), [as_float, as_numpy], 0.001)
+    assert _counts(s) == {("MALFORMED", LAYOUT.num_segments): 1}
+    assert s.contacts.active.tolist() == [False, True, False, False]  # 257.0 is not 0x101
+    assert s.diagnostics.first[FaultKind.MALFORMED].segment == -1
+
+
+@pytest.mark.parametrize("bad_time", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_tick_time_makes_every_segment_stale(mapper, bad_time):
+    """The tick ingests nothing and every segment goes stale (the safe choice); the
+    stamps stay finite, so later ticks judge staleness as always: nothing is immortal."""
+    s0 = mapper.ingest(mapper.initial_state(), [frame(mapper, i, 2.5, 2.5, 1.0, 0)
+                                                for i in range(4)], 0.001)
+    assert s0.contacts.active.all()
+    s = mapper.ingest(s0, [frame(mapper, 0, 2.5, 2.5, 1.0, 1)], bad_time)
+    c = s.contacts
+    assert c.stale.all() and not c.active.any() and np.all(c.force == 0.0)
+    assert np.array_equal(c.stamp, s0.contacts.stamp)
+    n = LAYOUT.num_segments
+    assert _counts(s) == {("NON_FINITE", n): 1, ("STALE", 0): 1, ("STALE", 1): 1,
+                          ("STALE", 2): 1, ("STALE", 3): 1}
+    assert s.diagnostics.frames == 5 and s.diagnostics.readings == 4
+    assert "is not finite: 1 frame(s) dropped" in s.diagnostics.first[FaultKind.NON_FINITE].detail
+    assert mapper.ingest(s, [], bad_time).contacts.stale.all()
+    # Bad ticks between good ones: the segments go stale on time all the same.
+    states, state = [], s0
+    for k in range(2, 400):
+        t = bad_time if k % 2 else k * 0.001
+        frames = [frame(mapper, 1, 2.5, 2.5, 1.0 + LSB * k, k)] if k % 2 else []
+        state = mapper.ingest(state, frames, t)
+        states.append(state)
+    assert not any(st.contacts.active.any() for st in states[1::2])  # every bad tick
+    assert states[-1].contacts.stale.all() and not states[-1].contacts.active.any()
+    # A finite tick after a bad one reads frames again (no gap: the segment was stale).
+    state = mapper.ingest(state, [frame(mapper, 0, 2.5, 2.5, 1.0, 9)], 0.5)
+    assert state.contacts.active[0] and state.diagnostics.count(FaultKind.COUNTER_GAP) == 0
+
+
 # --------------------------------------------------------------------------- the system
 
 
@@ -415,7 +596,7 @@ def _assert_same_states(a, b):
         for f in fields(SkinContacts):
             assert np.array_equal(getattr(x.contacts, f.name), getattr(y.contacts, f.name)), f.name
         assert np.array_equal(x.diagnostics.counts, y.diagnostics.counts)
-        assert np.array_equal(x.last_counter, y.last_counter)
+        assert np.array_equal(x.sequence, y.sequence) and np.array_equal(x.since, y.since)
         assert (x.diagnostics.frames, x.diagnostics.readings) == (y.diagnostics.frames,
                                                                    y.diagnostics.readings)
         assert set(x.diagnostics.first) == set(y.diagnostics.first)
@@ -432,10 +613,24 @@ def test_the_compiled_tick_equals_the_general_path(mapper):
     ticks[30] = ticks[27]  # duplicates, ...
     ticks[45] = ticks[45][:1] + ticks[45]  # ... two frames of one segment, ...
     ticks[90] = [frame(mapper, 0, 4.9, 2.5, 1.0, 31)]  # ... a reading outside its quad
-    fast = run(mapper, ticks, 400)
-    general = run(_general_only(SegmentMapper(LAYOUT, CONFIG)), ticks, 400)
+    # Stuck streams: segment 0 repeats one frame verbatim (stale meanwhile), then advances;
+    # segment 1's data freeze behind a running counter, then move; segment 2 idles.
+    for k in range(150, 1500, 10):
+        j = (k - 150) // 10
+        frames = ticks.setdefault(k, [])
+        if k < 700 or k >= 1000:
+            frames.append(frame(mapper, 0, 2.0, 2.0, 1.5, 0) if k < 1000 else
+                          frame(mapper, 0, 2.0, 2.0, 1.5 + LSB * (j % 2), j))
+        frames.append(frame(mapper, 1, 2.0, 3.0, 1.0 + (LSB if k >= 1200 else 0.0), j))
+        if k % 100 == 50:
+            frames.append(frame(mapper, 2, 0.0, 0.0, 0.0, j, Status.IDLE))
+    fast = run(mapper, ticks, 1500)
+    general = run(_general_only(SegmentMapper(LAYOUT, CONFIG)), ticks, 1500)
     _assert_same_states(fast, general)
-    assert fast[100].contacts.active.any() and fast[-1].contacts.stale.all()
+    assert fast[100].contacts.active.any() and fast[400].contacts.stale[3]
+    counts = fast[-1].diagnostics
+    assert counts.count(FaultKind.STUCK, 0) > 50 and counts.count(FaultKind.STUCK, 1) > 10
+    assert fast[-1].contacts.active[:2].all() and not fast[-1].contacts.fault.any()
 
 
 def test_contacts_are_shared_read_only_with_the_output(mapper):
@@ -473,7 +668,7 @@ def _assert_close_states(a, b, atol=1e-12):
             else:
                 np.testing.assert_allclose(gx, gy, rtol=0, atol=atol, err_msg=f.name)
         assert np.array_equal(x.diagnostics.counts, y.diagnostics.counts)
-        assert np.array_equal(x.last_counter, y.last_counter)
+        assert np.array_equal(x.sequence, y.sequence) and np.array_equal(x.since, y.since)
         assert (x.diagnostics.frames, x.diagnostics.readings) == (y.diagnostics.frames,
                                                                    y.diagnostics.readings)
 
@@ -529,6 +724,7 @@ def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
         [frame(mapper, 0, 2.5, 2.5, 1.0, 3)],  # gap
         [frame(mapper, 0, 2.5, 2.5, 1.0, 1, Status.SATURATED)],
         [frame(mapper, 0, 4.9, 2.5, 1.0, 1)],  # outside its quad
+        [frame(mapper, 0, 2.5, 2.5, 1.0, 0)],  # a repeated counter
         [frame(mapper, 0, 2.5, 2.5, 1.0, 1), frame(mapper, 0, 2.7, 2.5, 1.0, 2)],  # twice
     ]
     for k, frames in enumerate(cases):
@@ -536,8 +732,12 @@ def test_the_compiled_tick_hands_anything_to_count_to_the_general_path(mapper):
         got = mapper.ingest(s0, frames, 0.002)
         want = _numpy_only(SegmentMapper(LAYOUT, CONFIG)).ingest(s0, frames, 0.002)
         _assert_close_states([got], [want])
-        assert (got.diagnostics.counts.sum() > 0) == (k < 3)  # two frames: nothing to count
-    late = [frame(mapper, 0, 2.5, 2.5, 1.0, 1)]
+        assert (got.diagnostics.counts.sum() > 0) == (k < 4)  # two frames: nothing to count
+    same = [frame(mapper, i, 2.5, 2.5, 1.0, 1) for i in range(4)]  # the data of 0.001 s
+    assert mapper._ingest_compiled(s0, same, 0.2) is not None
+    assert mapper._ingest_compiled(s0, same, 0.502) is None  # stuck: counted
+    assert mapper.ingest(s0, same, 0.502).diagnostics.count(FaultKind.STUCK) == 4
+    late = [frame(mapper, 0, 2.5, 2.7, 1.0, 1)]
     assert mapper._ingest_compiled(s0, late, 0.3) is None  # 1..3 go stale: counted
     assert mapper.ingest(s0, late, 0.3).diagnostics.count(FaultKind.STALE) == 3
     # A state whose contacts were replaced (not the compiled tick's blocks) still works.

@@ -222,6 +222,9 @@ def test_decode_never_raises_and_classifies_every_frame(frames):
     assert [FaultKind(e) for e in d.error] == [_reference_kind(m) for m in frames]
     payload = np.isin(d.error, [FaultKind.OK, FaultKind.NON_FINITE, FaultKind.OUT_OF_RANGE])
     assert np.all(d.ux[~payload] == 0.0) and np.all(d.counter[~payload] == 0)
+    assert d.word.dtype == np.uint64 and np.all(d.word[~payload] == 0)
+    assert [int(w) for w in d.word[payload]] == [
+        int.from_bytes(bytes(m.data), "little") for m, p in zip(frames, payload, strict=True) if p]
     attributable = [not (m.is_error_frame or m.is_extended_id)
                     and m.arbitration_id in DEFAULT_CAN_IDS for m in frames]
     assert d.index.tolist() == [m.arbitration_id - 0x101 if a else -1
@@ -238,6 +241,32 @@ def test_decode_never_raises_on_objects_that_are_not_frames(items):
             assert d.error[k] == _reference_kind(item)
         else:
             assert d.error[k] == FaultKind.MALFORMED and d.index[k] == -1
+
+
+def test_an_arbitration_id_that_is_not_an_integer_is_malformed():
+    """python-can wants an int id; a float (even 257.0), a string or None is no id.
+    numpy integers and bools are integers."""
+    data = CODEC.encode(0x101, 1.0, 2.0, 3.0, counter=4).data
+    odd = [_frame(257.0, data), _frame("257", data), _frame(None, data), _frame(math.nan, data)]
+    fine = [_frame(np.int64(0x101), data), _frame(np.uint16(0x102), data)]
+    d = CODEC.decode_batch([*odd, *fine])
+    assert [FaultKind(e) for e in d.error] == [FaultKind.MALFORMED] * 4 + [FaultKind.OK] * 2
+    assert d.index.tolist() == [-1] * 4 + [0, 1] and d.can_id.tolist()[:4] == [-1] * 4
+    assert d.counter.tolist() == [0] * 4 + [4, 4]
+    # The good-batch path hands such a batch to the general path and agrees.
+    _assert_same_decoding(CODEC.decode_batch(odd[:1]), CODEC._decode_any(odd[:1], 1))
+    _assert_same_decoding(CODEC.decode_batch(fine), CODEC._decode_any(fine, 2))
+
+
+def test_data_mask_selects_the_values_and_status_bits():
+    # u_x, u_y, u_p (bits 0-47), fault, saturated, idle (52-54); not the counter (48-51),
+    # not the reserved bits (55-63).
+    assert CODEC.data_mask == (1 << 48) - 1 | 0b111 << 52
+    a = CODEC.encode(0x101, 1.0, 2.0, 3.0, counter=4, status=Status.SATURATED)
+    b = CODEC.encode(0x101, 1.0, 2.0, 3.0, counter=9, status=Status.SATURATED)
+    b.data[7] = 0xFF  # reserved
+    d = CODEC.decode_batch([a, b])
+    assert d.word[0] != d.word[1] and d.word[0] & CODEC.data_mask == d.word[1] & CODEC.data_mask
 
 
 # --------------------------------------------------------------------------- errors and values
@@ -274,7 +303,8 @@ def test_frame_list_copies_are_shallow():
 
 
 def _assert_same_decoding(a, b):
-    for name in ("can_id", "index", "ux", "uy", "up", "counter", "flags", "timestamp", "error"):
+    for name in ("can_id", "index", "ux", "uy", "up", "counter", "flags", "timestamp", "error",
+                 "word"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and x.shape == y.shape, name
         assert np.array_equal(x, y), name

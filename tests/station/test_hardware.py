@@ -28,7 +28,7 @@ from drake_skin.errors import ConfigError
 from drake_skin.run.hardware import build_hardware_diagram
 from drake_skin.scenario import load_layout, load_scenario
 from drake_skin.signals import ARM_SLICE, PORT_HARDWARE_SKIN_STATUS, ROBOT_JOINTS, SIM_PREFIX
-from drake_skin.skin.frames import SkinFrameCodec, Status
+from drake_skin.skin.frames import VOLTS_PER_LSB, SkinFrameCodec, Status
 from drake_skin.skin.protocol import SkinTransmitter
 from drake_skin.skin.segments import bilinear
 from drake_skin.station.build import build_station, initial_robot_positions
@@ -117,7 +117,9 @@ class SkinFeeder:
     """The skin's side of a bus: keep-alives of every segment, presses at 100 Hz.
 
     Its clock is the wall clock, as a real skin's (the diagram may run slower than
-    real time on a loaded machine; the watchdogs judge wall time).
+    real time on a loaded machine; the watchdogs judge wall time).  A press's
+    pressure code moves by one LSB from frame to frame, as a real ADC's noise
+    does (identical codes for longer than the mapper's stuck_timeout are STUCK).
     """
 
     def __init__(self, bus: can.BusABC, layout):
@@ -139,7 +141,8 @@ class SkinFeeder:
         idx = self.transmitter.step(t, p > 0)
         if not len(idx):
             return
-        up = self.layout.tare[idx] + p[idx] / self.layout.k_press[idx]
+        up = (self.layout.tare[idx] + p[idx] / self.layout.k_press[idx]
+              + VOLTS_PER_LSB * (self.transmitter.counter[idx] % 2))
         status = np.where(self.transmitter.idle[idx], int(Status.IDLE), 0)
         for msg in self.codec.encode_batch(
                 self.layout.can_ids[idx], self.center[idx, 0], self.center[idx, 1],
@@ -213,44 +216,185 @@ def test_skin_watchdog_stale_segments_and_bus_states():
     frames_port = dog.frames_input.FixValue(context, [])
     dog.bus_status_input.FixValue(context, BusStatus())
     codec = SkinFrameCodec(can_ids=ids)
+    sent = dict.fromkeys(ids.tolist(), 0)
 
-    def frames(can_ids):
-        return [codec.encode(i, 2.5, 2.5, 0.0, status=Status.IDLE) for i in can_ids]
+    def run_until(t_end, can_ids, extra=()):
+        """Each tick until ``t_end``, a keep-alive from each of ``can_ids`` (its counter
+        advanced) and ``extra``."""
+        while context.get_time() < t_end - 1e-9:
+            frames = []
+            for i in can_ids:
+                frames.append(codec.encode(i, 2.5, 2.5, 0.0, sent[int(i)] % 16, Status.IDLE))
+                sent[int(i)] += 1
+            frames_port.GetMutableData().set_value(frames + list(extra))
+            simulator.AdvanceTo(round(context.get_time() + 0.01, 9))
 
     def status():
         return dog.status_output.Eval(context)
 
-    simulator.AdvanceTo(0.05)
+    run_until(0.05, [])
     assert not status().ok and "no skin frame yet" in status().reasons[0]
-    frames_port.GetMutableData().set_value(frames(ids))  # seen every tick from now on
-    simulator.AdvanceTo(0.1)
+    run_until(0.1, ids)
     assert status().ok and status().stale_segments == ()
-    frames_port.GetMutableData().set_value(frames(ids[1:]))  # segment 1 goes silent
-    simulator.AdvanceTo(0.5)
+    run_until(0.5, ids[1:])  # segment 1 goes silent
     assert status().ok and status().stale_segments == (int(ids[0]),)  # one may be stale
-    frames_port.GetMutableData().set_value(frames(ids[2:]))  # and segment 2
-    simulator.AdvanceTo(0.9)
+    run_until(0.9, ids[2:])  # and segment 2
     s = status()
     assert not s.ok and s.trips == 1 and s.stale_segments == tuple(int(i) for i in ids[:2])
     assert "2 of 45 segments (CAN ids 0x101, 0x102)" in s.reasons[0]
-    # Frames that are not skin frames do not count: error frames, unknown ids, wrong length.
+    # Frames that are not skin frames do not count: error frames, unknown ids, wrong
+    # length, a float id.
     junk = [can.Message(arbitration_id=0x7FF, data=bytes(8)),
             can.Message(arbitration_id=int(ids[0]), data=bytes(7)),
-            can.Message(arbitration_id=int(ids[1]), is_error_frame=True, data=bytes(8))]
-    frames_port.GetMutableData().set_value(frames(ids[2:]) + junk)
-    simulator.AdvanceTo(1.0)
-    assert not status().ok
-    frames_port.GetMutableData().set_value(frames(ids))
-    simulator.AdvanceTo(1.1)
+            can.Message(arbitration_id=int(ids[1]), is_error_frame=True, data=bytes(8)),
+            can.Message(arbitration_id=float(ids[1]), is_extended_id=False, data=bytes(8))]
+    run_until(1.0, ids[2:], junk)
+    assert not status().ok and status().unusable_segments == ()
+    run_until(1.1, ids)
     assert status().ok
     dog.bus_status_input.FixValue(context, BusStatus(state=can.BusState.PASSIVE,
                                                      last_error="error frame 0x4"))
-    simulator.AdvanceTo(1.2)
+    run_until(1.2, ids)
     assert status().reasons == ("skin bus error passive (error frame 0x4)",)
     dog.bus_status_input.FixValue(context, BusStatus(state=can.BusState.ERROR))
-    simulator.AdvanceTo(1.3)
+    run_until(1.3, ids)
     assert status().reasons == ("skin bus off",) and status().bus_state == "ERROR"
     assert dog.skin_ok_output.Eval(context)[0] == 0.0
+
+
+class _KeepAlives:
+    """Every segment's keep-alives by the transmit rule, on sim time, over a bus.
+
+    ``send(t, modes)``: the frames due at ``t``; a segment's mode is "ok", "fault"
+    (the fault bit), "range" (u_x code 5000) or "stuck" (its last frame again)."""
+
+    def __init__(self, bus: can.BusABC, layout):
+        self.bus, self.layout = bus, layout
+        self.codec = SkinFrameCodec(can_ids=layout.can_ids)
+        self.transmitter = SkinTransmitter(layout.num_segments)
+        self.center = bilinear(layout.voltages, 0.5, 0.5)
+        self.last: dict[int, can.Message] = {}
+
+    def send(self, t: float, modes: dict[int, str] | None = None) -> None:
+        for i in self.transmitter.step(t, np.zeros(self.layout.num_segments, bool)):
+            mode = (modes or {}).get(int(i), "ok")
+            if mode == "stuck" and i in self.last:
+                msg = self.last[i]
+            else:
+                status = Status.IDLE | (Status.FAULT if mode == "fault" else 0)
+                msg = self.codec.encode(self.layout.can_ids[i], *self.center[i], 0.0,
+                                        self.transmitter.counter[i], status, t)
+                if mode == "range":
+                    msg.data[0:2] = (5000).to_bytes(2, "little")
+            self.last[i] = msg
+            self.bus.send(msg)
+
+
+def _watchdog_on_a_virtual_bus(config: SkinWatchdogConfig):
+    """A BusFrameSource on a python-can ``virtual`` channel feeding a SkinWatchdog whose
+    clock is sim time, and a second bus on the channel: (simulator, watchdog, bus)."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_skin.bus.sources import BusFrameSource
+
+    channel = f"hw_virtual_{next(_channels)}"
+    holder = {}
+    builder = DiagramBuilder()
+    source = builder.AddSystem(BusFrameSource(CanBusConfig(interface="virtual", channel=channel),
+                                              period=0.01))
+    dog = builder.AddSystem(SkinWatchdog(load_layout(load_scenario()).can_ids, config,
+                                         period=0.01, clock=lambda: holder["context"].get_time()))
+    builder.Connect(source.frames_output, dog.frames_input)
+    builder.Connect(source.bus_status_output, dog.bus_status_input)
+    simulator = Simulator(builder.Build())
+    holder["context"] = simulator.get_mutable_context()
+    return simulator, dog, source, can.Bus(interface="virtual", channel=channel)
+
+
+def _run_skin(simulator, skin: _KeepAlives, t_end: float, modes=None) -> list:
+    """Ticks of 10 ms until ``t_end``: the frames due, then the tick; the watchdog's
+    status after each tick."""
+    context = simulator.get_mutable_context()
+    dog = skin.dog
+    out = []
+    while context.get_time() < t_end - 1e-9:
+        t = round(context.get_time(), 9)
+        skin.send(t, modes)
+        simulator.AdvanceTo(round(t + 0.01, 9))
+        out.append(dog.status_output.Eval(dog.GetMyContextFromRoot(context)))
+    return out
+
+
+def test_skin_watchdog_on_a_virtual_bus_keeps_an_idle_skin_healthy():
+    """Nobody touches the robot: every segment sends keep-alives with zero pressure (the
+    same data each time, the counter running): the skin stays ok."""
+    simulator, dog, source, bus = _watchdog_on_a_virtual_bus(SkinWatchdogConfig())
+    try:
+        skin = _KeepAlives(bus, load_layout(load_scenario()))
+        skin.dog = dog
+        statuses = _run_skin(simulator, skin, 1.5)
+        assert all(s.ok for s in statuses) and statuses[-1].trips == 0
+        assert statuses[-1].frames == 45 * 15  # power-up, then every 100 ms
+        assert statuses[-1].unusable_segments == statuses[-1].stale_segments == ()
+    finally:
+        bus.shutdown()
+        source.shutdown()
+
+
+def test_skin_watchdog_on_a_virtual_bus_trips_when_no_segment_is_usable():
+    """The skin keeps talking, but no segment delivers a usable reading: at 0.5 s 30
+    segments start sending the fault bit, 10 out-of-range codes, and 5 repeat their last
+    frame (stuck).  The watchdog trips once the last usable keep-alives (0.4 s) are
+    older than segment_timeout (0.25 s), and says why."""
+    simulator, dog, source, bus = _watchdog_on_a_virtual_bus(SkinWatchdogConfig())
+    try:
+        layout = load_layout(load_scenario())
+        skin = _KeepAlives(bus, layout)
+        skin.dog = dog
+        assert all(s.ok for s in _run_skin(simulator, skin, 0.5))
+        modes = {i: "fault" if i < 30 else "range" if i < 40 else "stuck" for i in range(45)}
+        statuses = _run_skin(simulator, skin, 1.0, modes)
+        assert all(s.ok for s in statuses[:15]) and not any(s.ok for s in statuses[17:])
+        s = statuses[-1]
+        assert s.trips == 1 and s.stale_segments == ()
+        assert s.unusable_segments == tuple(int(i) for i in layout.can_ids)
+        assert s.reasons == (
+            "usable skin readings from 0 of 45 segments: 45 heard but unusable for > 0.25 s "
+            "(SENSOR_FAULT on 30, OUT_OF_RANGE on 10, STUCK on 5; CAN ids 0x101, 0x102, "
+            "0x103, 0x104, 0x105, 0x106, …); at most 0 may be unusable",)
+        assert dog.skin_ok_output.Eval(dog.GetMyContextFromRoot(
+            simulator.get_context()))[0] == 0.0
+    finally:
+        bus.shutdown()
+        source.shutdown()
+
+
+def test_skin_watchdog_tolerates_max_unusable_segments():
+    simulator, dog, source, bus = _watchdog_on_a_virtual_bus(
+        SkinWatchdogConfig(max_unusable_segments=2))
+    try:
+        skin = _KeepAlives(bus, load_layout(load_scenario()))
+        skin.dog = dog
+        statuses = _run_skin(simulator, skin, 1.0, {3: "fault", 7: "stuck"})
+        assert all(s.ok for s in statuses[1:]) and statuses[-1].unusable_segments == (
+            0x104, 0x108)
+        statuses = _run_skin(simulator, skin, 2.0, {3: "fault", 7: "stuck", 9: "range"})
+        assert not statuses[-1].ok
+        assert "usable skin readings from 42 of 45 segments: 3 heard but unusable" in \
+            statuses[-1].reasons[0]
+        assert "(SENSOR_FAULT on 1, STUCK on 1, OUT_OF_RANGE on 1; CAN ids 0x104, 0x108, " \
+            "0x10A)" in statuses[-1].reasons[0]
+    finally:
+        bus.shutdown()
+        source.shutdown()
+
+
+def test_skin_watchdog_config_is_checked():
+    for name, value in (("max_unusable_segments", -1), ("max_unusable_segments", 1.5),
+                        ("segment_timeout", math.nan)):
+        config = dataclasses.replace(SkinWatchdogConfig(), **{name: value})
+        with pytest.raises(ConfigError, match=f"hardware.skin_watchdog: {name}: must be"):
+            config.check()
 
 
 # -- the user's driver under the real controller, frames on a real bus -----------------------
