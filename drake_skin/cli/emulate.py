@@ -5,11 +5,17 @@ the scenario's simulated station behind emulated CiA 402 drives and its skin on
 the skin bus, in real time, until interrupted (or ``--duration``).  Without
 ``--hub`` it first starts a socketcand hub process at the scenario's bus address
 (127.0.0.1:29536 by default); with ``--hub HOST:PORT`` both buses use that hub (or
-a real socketcand daemon) instead.
+a real socketcand daemon) instead.  When the hub cannot listen because the
+address is taken, the error names what holds it (e.g. a stale hub and its pid).
+Ctrl-C or SIGTERM ends the emulation: it prints its report and exits with 130
+or 143, and the hub process ends with it (also when ``emulate`` is killed
+outright: the hub watches its parent, see
+:func:`~drake_skin.bus.transport.supervise_child`).
 
 ``hardware`` runs the controller against the robot through the hardware station
 (:func:`drake_skin.run.hardware.run_hardware`), in real time, and prints its summary
-(mode, trip reasons, overruns, skin and bus health).  Try the hardware path::
+(mode, trip reasons, overruns, skin and bus health); SIGTERM disables the drives,
+closes the buses and exits with 143 (Ctrl-C: 130).  Try the hardware path::
 
     drake-skin emulate hardware_push                   # terminal 1
     drake-skin hardware hardware_push --enable         # terminal 2
@@ -17,10 +23,10 @@ a real socketcand daemon) instead.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -63,7 +69,7 @@ def _scenario_arguments(p) -> None:
                    help="scenario YAML file or bundled scenario name (default: embedded)")
     p.add_argument("--scenario-name", default=None,
                    help="pick one named scenario from a file that holds several")
-    p.add_argument("--set", dest="overrides", default=None, metavar="YAML",
+    p.add_argument("--set", dest="overrides", action="append", default=None, metavar="YAML",
                    help="YAML overrides applied last, e.g. '{hardware: {...}}'")
     p.add_argument("--hub", default=None, metavar="HOST:PORT",
                    help="socketcand hub (or daemon) for both buses, instead of the "
@@ -98,9 +104,21 @@ def _load(args):
 
 
 def run_emulate(args) -> int:
+    from drake_skin.bus.transport import exit_on_signals
+
+    with exit_on_signals():  # SIGTERM: the emulator and the hub stop, exit code 143
+        return _emulate(args)
+
+
+def _emulate(args) -> int:
     from drake_skin.bus.connection import is_loopback, open_bus
-    from drake_skin.bus.transport import start_hub_process
-    from drake_skin.errors import ConfigError
+    from drake_skin.bus.transport import (
+        EXIT_SIGINT,
+        AddressInUseError,
+        Terminated,
+        start_hub_process,
+    )
+    from drake_skin.errors import BusError, ConfigError
     from drake_skin.station.emulator import EmulatorConfig, RobotEmulator
 
     scenario = _load(args)
@@ -120,8 +138,15 @@ def run_emulate(args) -> int:
             raise ConfigError(f"the emulator's hub binds loopback only, not {host!r}; "
                               "use --hub for another address", item="hardware.drive_bus",
                               field="kwargs.host")
-        hub = start_hub_process(host, port)
-        print(f"socketcand hub on {host}:{hub.port}", file=sys.stderr)
+        try:
+            hub = start_hub_process(host, port)
+        except AddressInUseError as exc:
+            if not exc.socketcand:
+                raise
+            raise BusError(f"{exc}; or let both sides use it with --hub {host}:{port}") \
+                from None
+        print(f"socketcand hub on {host}:{hub.port} (pid {hub.pid})", file=sys.stderr)
+    code, result = 0, None
     try:
         drives = open_bus(hw.drive_bus)
         try:
@@ -131,10 +156,6 @@ def run_emulate(args) -> int:
             raise
         emulator = RobotEmulator(scenario, drives, skin, config)
         with emulator:
-            print(f"emulating {scenario.name!r}: drives {hw.drive_bus.channel!r} (nodes "
-                  f"{emulator.node_ids}), skin {hw.skin_bus.channel!r}; "
-                  + ("waiting for the drives to be enabled" if not emulator.started
-                     else "started"), file=sys.stderr)
             last = [time.monotonic()]
 
             def report() -> bool:
@@ -148,20 +169,47 @@ def run_emulate(args) -> int:
                           file=sys.stderr)
                 return False
 
-            with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C ends the emulation
+            # Ctrl-C or SIGTERM ends the emulation: the report, then exit 130 / 143 (the
+            # Terminated goes on up, so that nothing runs on after a SIGTERM).
+            try:
+                print(f"emulating {scenario.name!r}: drives {hw.drive_bus.channel!r} (nodes "
+                      f"{emulator.node_ids}), skin {hw.skin_bus.channel!r}; "
+                      + ("waiting for the drives to be enabled" if not emulator.started
+                         else "started"), file=sys.stderr)
                 emulator.run(args.duration, between_steps=report)
-            result = emulator.result()
+            except KeyboardInterrupt:
+                code = EXIT_SIGINT
+                print("emulation stopped by SIGINT", file=sys.stderr)
+            except Terminated as exc:
+                print(f"emulation stopped by {exc.signal_name}", file=sys.stderr)
+                raise
+            finally:
+                result = emulator.result()
     finally:
         if hub is not None:
             hub.stop()
-    print(json.dumps({"scenario": scenario.name, "sim_time_s": round(result.sim_time, 3),
-                      "steps": result.steps, "frames_sent": result.frames_sent,
-                      "real_time_factor": result.realtime_factor,
-                      "max_lag_s": result.max_lag}))
-    return 0
+        if result is not None:
+            print(json.dumps({
+                "scenario": scenario.name, "sim_time_s": round(result.sim_time, 3),
+                "steps": result.steps, "frames_sent": result.frames_sent,
+                "real_time_factor": _finite(result.realtime_factor),
+                "max_lag_s": _finite(result.max_lag)}))
+    return code
+
+
+def _finite(value: float) -> float | None:
+    """``value``, or None (JSON null) when it is not finite (never started: nan)."""
+    return value if math.isfinite(value) else None
 
 
 def run_hardware_command(args) -> int:
+    from drake_skin.bus.transport import exit_on_signals
+
+    with exit_on_signals():  # SIGTERM: the drives are disabled, the buses closed, exit 143
+        return _hardware(args)
+
+
+def _hardware(args) -> int:
     from drake_skin.run.hardware import run_hardware
 
     scenario = _load(args)

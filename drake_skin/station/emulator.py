@@ -72,7 +72,7 @@ import numpy as np
 
 from drake_skin.bus.config import CanBusConfig
 from drake_skin.bus.connection import describe, open_bus
-from drake_skin.bus.transport import SocketcandHub
+from drake_skin.bus.transport import SocketcandHub, supervise_child
 from drake_skin.errors import BusError
 from drake_skin.signals import (
     ARM_SLICE,
@@ -94,6 +94,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "CAN_ERR_BUSOFF",
     "CAN_ERR_RESTARTED",
+    "EMULATOR_PROCESS_NAME",
     "ESTOP_ERROR_CODE",
     "EmulatorConfig",
     "EmulatorProcess",
@@ -110,6 +111,8 @@ CAN_ERR_BUSOFF = 0x040
 CAN_ERR_RESTARTED = 0x100
 #: EMCY code of the emulated e-stop: 0x5400, device hardware / power section.
 ESTOP_ERROR_CODE = 0x5400
+#: The emulator process's OS-level name (``/proc/PID/comm``, ``ps``; Linux).
+EMULATOR_PROCESS_NAME = "drake-skin-emu"
 #: Gripper gap range of the model's fingers [m] (each finger travels 0 .. 5 cm).
 _GAP_RANGE = (0.0, 0.1)
 
@@ -564,8 +567,12 @@ def serve_emulator_process(conn, scenario_yaml: str, drive_bus: CanBusConfig,
     ``("ready", status)`` (or ``("error", text)``), then answers every request
     ``(name, args, kwargs)`` with ``("ok", value)`` or ``("error", text)``; ``("stop",
     (), {})`` is answered with the :class:`EmulatorResult` and ends the process.  A
-    closed pipe (the parent is gone) or ``max_seconds`` ends it as well.
+    closed pipe, ``max_seconds``, SIGTERM, or the parent's end however it ends
+    (:func:`~drake_skin.bus.transport.supervise_child`, also while the station is
+    still being built) end it as well, with the buses closed.  SIGINT is ignored:
+    the parent stops it.
     """
+    supervise_child(EMULATOR_PROCESS_NAME)
     from drake_skin.scenario import load_scenario
 
     try:
@@ -712,7 +719,7 @@ def start_emulator_process(scenario, *, drive_bus: CanBusConfig | None = None,
         process.join(5.0)
         raise BusError(f"emulator process died while starting (exit code "
                        f"{process.exitcode}): {exc}") from exc
-    except BusError:
+    except BaseException:  # not ready in time, or SIGTERM / Ctrl-C while waiting
         process.terminate()
         process.join(5.0)
         raise

@@ -36,7 +36,7 @@ import numpy as np
 from canopen import objectdictionary as od
 from canopen.nmt import NMT_STATES
 
-from drake_skin.bus.connection import open_bus
+from drake_skin.bus.connection import describe, open_bus
 from drake_skin.errors import BusError
 from drake_skin.signals import ARM_JOINTS, ROBOT_JOINTS
 from drake_skin.station.base_driver import unicycle_step
@@ -520,10 +520,36 @@ class Cia402RobotDriver(JointDriver):
         try:
             for drive in self.drives:
                 drive.configure(timeout=cfg.startup_timeout)
+        except BusError as exc:
+            self.network.disconnect()
+            self._closed = True
+            hint = self._startup_hint()
+            if hint is None:
+                raise
+            raise BusError(f"{exc}; {hint}") from exc
         except BaseException:
             self.network.disconnect()
             self._closed = True
             raise
+
+    def _startup_hint(self) -> str | None:
+        """The likely cause when a drive sent no boot-up message (None otherwise)."""
+        failed = next(d for d in self.drives if not d._configured)
+        if failed._bootups:
+            return None
+        answered = [d.node_id for d in self.drives if d._bootups]
+        if answered:
+            return (f"nodes {answered} answered on the same bus, so check node "
+                    f"{failed.node_id}'s id (hardware.cia402) and its power")
+        bus = self.config.bus
+        text = (f"no drive answered on {describe(bus)}: is the robot (or `drake-skin "
+                "emulate` with the same scenario) running on that bus and channel, and the "
+                "bus up?")
+        if bus.interface == "socketcand":
+            text += (" A socketcand hub left over from an earlier run accepts connections "
+                     "but relays nothing; `drake-skin emulate` names a stale one when it "
+                     "cannot start its own")
+        return text
 
     @classmethod
     def from_hardware_config(cls, hardware: HardwareConfig,
