@@ -654,10 +654,11 @@ def test_separation_bound_never_exceeds_the_distance(model, arm, finger, base, d
     with_normals = model.separation_bounds(q1, cache.n_ref)
     assert np.all(with_normals <= d1 + 1e-9)
     if size == 0.0:
-        # The normal of the very pose gives the distance itself, where Drake's
-        # distance is exact (below 5 cm; DISTANCE_RELATIVE_TOLERANCE).
+        # The normal of the very pose gives the distance itself, to within Drake's
+        # drift below 5 cm (measured up to 0.02 mm at 4.1 cm; the cache allows
+        # DISTANCE_RELATIVE_TOLERANCE of it).
         near = (d1 > 0) & (d1 < 0.05)
-        np.testing.assert_allclose(with_normals[near], d1[near], atol=1e-6)
+        np.testing.assert_allclose(with_normals[near], d1[near], rtol=1e-3, atol=1e-6)
 
 
 def test_a_too_large_drake_distance_does_not_become_the_reference(model):
