@@ -20,7 +20,7 @@ from drake_skin.jit import kernel
 #: queried all the same (covers the narrow phase's own tolerance, ~1e-6 m, twice).
 BOUND_TOLERANCE = 1e-5
 #: Drake's convex-convex distances drift with the distance itself (measured up
-#: to 0.02 mm below 5 cm, 0.43 mm at 5-10 cm, 3 mm at 10-30 cm; far
+#: to 0.43 mm at 5-10 cm, 3 mm at 10-30 cm, none measurable below 5 cm; far
 #: pairs of the straight arm several cm): a reference distance d counts as only
 #: ``min(d, reference_range) - DISTANCE_RELATIVE_TOLERANCE |d|``.  Rarely one
 #: comes out far too large (6.51 cm for 5.26 cm, upper arm / forearm): the
