@@ -58,8 +58,8 @@ CHROMIUM_FLAGS = (
 )
 #: The screenshot's size, CSS pixels at scale 1.
 WIDTH, HEIGHT = 800, 600
-#: Real time the page gets before the screenshot: the recorded animation (0.6 s)
-#: plays once and rests on its last frame.
+#: Real time the page gets before the screenshot; then the recorded animation
+#: (0.6 s) is paused on its last frame, whatever a loaded machine's frame rate.
 SETTLE_MS = 2500
 #: A camera on the side the hand comes from (position, target), world frame.
 CAMERA = ((0.75, 1.2, 1.05), (0.1, 0.0, 0.6))
@@ -163,6 +163,10 @@ def screenshot_once(html: Path, profile: Path, timeout: float) -> bytes:
                 if (document.readyState === "complete" && location.href === {json.dumps(url)}
                     && typeof viewer !== "undefined" && texturesReady()
                     && performance.now() - start > {SETTLE_MS}) {{
+                  // The picture is the recording's last frame, however far the
+                  // animation got on a slow machine (seek clamps to each clip).
+                  viewer.animator.pause();
+                  viewer.animator.seek(Infinity);
                   window.dispatchEvent(new Event("resize"));
                   frames(2);
                 }} else setTimeout(poll, 100);
