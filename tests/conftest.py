@@ -3,6 +3,7 @@
 import can
 import pytest
 from hypothesis import settings
+from support.processes import reaped  # noqa: F401 (a fixture for the process tests)
 
 # Deterministic property tests: the same examples on every run and machine, no
 # example database carried between runs.

@@ -10,7 +10,8 @@ Per tick, all segments at once (the common tick compiled, see below):
 
 1. decode and validate every frame (:class:`~drake_skin.skin.frames.FaultKind`);
    frames of ids not in the layout are ``UNKNOWN_ID``;
-2. follow each segment's frames in arrival order (:func:`sequence_frames`):
+2. follow each segment's frames in arrival order
+   (:mod:`~drake_skin.controller.frame_sequence`):
    a frame repeating the last counter is a ``DUPLICATE`` (ignored) up to
    ``max_repeats`` in a row and ``STUCK`` beyond; a jump counts ``COUNTER_GAP``
    by the number of frames missed (not for the first frame after the segment
@@ -63,6 +64,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_skin.controller.config import MapperConfig
+from drake_skin.controller.frame_sequence import (
+    Q_RESYNC,
+    frame_kinds,
+    latest_per_segment,
+    new_sequence,
+    sequence_batch,
+    sequence_step,
+)
+from drake_skin.controller.skin_diagnostics import NUM_KINDS, FaultRecord, SkinDiagnostics
 from drake_skin.controller.stage import Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
@@ -94,101 +104,37 @@ from drake_skin.skin.segments import (
 )
 
 __all__ = [
-    "PORT_SKIN_CONTACTS",
-    "FaultRecord",
     "MapperState",
     "SegmentMapper",
-    "SkinDiagnostics",
-    "frame_kinds",
     "hysteresis",
     "ingest_plain_frames",
-    "latest_per_segment",
     "pressure_from_voltage",
-    "sequence_batch",
-    "sequence_frames",
 ]
 
 _logger = logging.getLogger(__name__)
 
 
-NUM_KINDS = len(FaultKind)
 
 # Plain ints for the per-tick path (IntEnum attribute access is slow).
 _OK = int(FaultKind.OK)
 _NON_FINITE = int(FaultKind.NON_FINITE)
 _OUT_OF_RANGE = int(FaultKind.OUT_OF_RANGE)
-_SENSOR_FAULT = int(FaultKind.SENSOR_FAULT)
 _OUTSIDE_QUAD = int(FaultKind.OUTSIDE_QUAD)
 _NO_PREIMAGE = int(FaultKind.NO_PREIMAGE)
 _COUNTER_GAP = int(FaultKind.COUNTER_GAP)
 _DUPLICATE = int(FaultKind.DUPLICATE)
 _SATURATED = int(FaultKind.SATURATED)
 _STALE = int(FaultKind.STALE)
-_STUCK = int(FaultKind.STUCK)
-_FAULT_BIT = int(Status.FAULT)
 _SATURATED_BIT = int(Status.SATURATED)
 _IDLE_BIT = int(Status.IDLE)
 _R_OUTSIDE = int(ReadingStatus.OUTSIDE)
 _R_NO_PREIMAGE = int(ReadingStatus.NO_PREIMAGE)
 _INFO_KINDS = (FaultKind.SATURATED,)  # logged at INFO, the others at WARNING
 
-# Codec kinds whose frames carry a valid counter (payload decoded).
-_CARRIES_COUNTER = np.zeros(NUM_KINDS, bool)
-_CARRIES_COUNTER[[_OK, _NON_FINITE, _OUT_OF_RANGE]] = True
 # FaultKind of a reading by its ReadingStatus (INSIDE, CLAMPED: usable).
 _READING_KIND = np.zeros(len(ReadingStatus), np.int64)
 _READING_KIND[_R_OUTSIDE] = _OUTSIDE_QUAD
 _READING_KIND[_R_NO_PREIMAGE] = _NO_PREIMAGE
-
-
-@dataclass(frozen=True)
-class FaultRecord:
-    """The first occurrence of one fault kind."""
-
-    kind: FaultKind
-    time: float  # tick time [s]
-    segment: int  # layout index, -1 if the frame belongs to no segment
-    can_id: int  # the frame's arbitration id (-1 if unreadable)
-    frame: str  # repr of the frame
-    detail: str = ""
-
-
-@dataclass
-class SkinDiagnostics:
-    """Fault counts of the mapper: the value on ``skin.diagnostics``.
-
-    ``counts[kind, i]`` counts kind ``kind`` (:class:`FaultKind`) for layout
-    index ``i``; the last column (``i = N``) counts frames that belong to no
-    segment (unknown ids, error frames, extended ids).  ``COUNTER_GAP`` counts
-    frames missed, ``SATURATED`` good frames with that bit, ``STALE`` the times a
-    segment went silent; every other kind counts frames, one kind per frame.
-    """
-
-    counts: np.ndarray  # (len(FaultKind), N + 1) int64
-    first: dict[FaultKind, FaultRecord] = field(default_factory=dict)
-    frames: int = 0  # frames ingested
-    readings: int = 0  # good frames used (pressed readings and idle keep-alives)
-
-    @classmethod
-    def zeros(cls, n: int) -> "SkinDiagnostics":
-        return cls(np.zeros((NUM_KINDS, n + 1), np.int64))
-
-    def copy(self) -> "SkinDiagnostics":
-        return SkinDiagnostics(self.counts.copy(), dict(self.first), self.frames, self.readings)
-
-    def count(self, kind: FaultKind, segment: int | None = None) -> int:
-        """Count of ``kind`` in total, or for layout index ``segment`` (-1: no segment)."""
-        row = self.counts[int(kind)]
-        return int(row.sum() if segment is None else row[segment])
-
-    def by_kind(self) -> dict[str, int]:
-        """Non-zero totals by kind name."""
-        totals = self.counts.sum(axis=1)
-        return {FaultKind(k).name: int(v) for k, v in enumerate(totals) if v}
-
-    def by_segment(self, kind: FaultKind) -> np.ndarray:
-        """Counts of ``kind`` per layout index (N,), without the no-segment column."""
-        return self.counts[int(kind), :-1].copy()
 
 
 @dataclass
@@ -200,9 +146,8 @@ class MapperState:
 
     contacts: SkinContacts
     diagnostics: SkinDiagnostics
-    # (4, N) int64 per segment (rows _Q_COUNTER ...): its last counter (-1: none yet),
-    # repeats of it in a row, 1 if the next frame counts no gap (it went stale), the
-    # data bits of its last frame that advanced the counter (-1: none yet).
+    # (4, N) int64 per segment (rows frame_sequence.Q_COUNTER ...): its last counter,
+    # its repeats in a row, no gap next, the data bits of the last advancing frame.
     sequence: np.ndarray
     since: np.ndarray  # (N,) float64 tick time at which those data bits arrived
     # (contacts, F, B): the blocks that the arrays of ``contacts`` are views of (see
@@ -227,98 +172,6 @@ def pressure_from_voltage(up: np.ndarray, k_press: np.ndarray, tare: np.ndarray)
 def hysteresis(active: np.ndarray, pressure: np.ndarray, on: float, off: float) -> np.ndarray:
     """Contact state after a reading: start at ``p >= on``, keep while ``p > off``."""
     return np.where(active, pressure > off, pressure >= on)
-
-
-# Rows of MapperState.sequence.
-_Q_COUNTER, _Q_REPEATS, _Q_RESYNC, _Q_DATA = 0, 1, 2, 3
-
-
-@kernel(_nrt=False)  # no refcounting: a scalar helper, inlined
-def _sequence_step(seq, since, i, c, data, t):
-    """One frame of segment ``i`` (counter ``c``, data bits ``data``) at ``t``: steps
-    ``seq`` and ``since`` in place; ``(repeats, missed, age)``: the repeats of the
-    last counter in a row (0: the frame advances it), frames missed, and the age
-    of the frame's data [s] (0 for a repeat)."""
-    prev = seq[_Q_COUNTER, i]
-    if prev >= 0 and c == prev:
-        seq[_Q_REPEATS, i] += 1
-        return seq[_Q_REPEATS, i], 0, 0.0
-    missed = (c - prev - 1) & 15 if prev >= 0 and seq[_Q_RESYNC, i] == 0 else 0
-    seq[_Q_COUNTER, i], seq[_Q_REPEATS, i], seq[_Q_RESYNC, i] = c, 0, 0
-    if data != seq[_Q_DATA, i]:
-        seq[_Q_DATA, i], since[i] = data, t
-    return 0, missed, t - since[i]
-
-
-@kernel
-def sequence_frames(seg, counter, data, t, seq, since, repeats, missed, age) -> None:
-    """Step 2 over frames ``k`` in arrival order: ``seg`` (n,) the layout index of each
-    frame that carries a counter (else -1: skipped, zeros), ``counter``, ``data`` (n,)
-    int64; steps ``seq`` (4, N), ``since`` (N,) (:class:`MapperState`) in place and
-    writes ``repeats``, ``missed`` (n,) int64, ``age`` (n,) (:func:`_sequence_step`)."""
-    for k in range(len(seg)):
-        if seg[k] < 0:
-            repeats[k], missed[k], age[k] = 0, 0, 0.0
-        else:
-            repeats[k], missed[k], age[k] = _sequence_step(seq, since, seg[k], counter[k],
-                                                           data[k], t)
-
-
-def sequence_batch(d, data_mask: int, seq: np.ndarray, since: np.ndarray, t: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`sequence_frames` for decoded frames ``d`` (those that carry a counter:
-    the codec decoded their payload and they belong to a segment); ``data_mask``
-    the codec's :attr:`~drake_skin.skin.frames.SkinFrameCodec.data_mask`.  Steps
-    ``seq``, ``since`` in place; returns ``(repeats, missed, age)`` per frame."""
-    n = len(d)
-    seg = np.where(_CARRIES_COUNTER[d.error] & (d.index >= 0), d.index, -1)
-    data = d.word.view(np.int64) & np.int64(data_mask)
-    out = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
-    sequence_frames(seg, d.counter.astype(np.int64), data, float(t), seq, since, *out)
-    return out
-
-
-def frame_kinds(d, repeats: np.ndarray, age: np.ndarray, max_repeats: int,
-                stuck_timeout: float) -> np.ndarray:
-    """Each frame's kind (n,) int64 before the quad check (step 3's second half).
-
-    The codec's kind; for a frame it accepts: ``DUPLICATE`` (a repeated counter,
-    at most ``max_repeats`` in a row) or ``STUCK`` (more), else ``SENSOR_FAULT``
-    (fault bit), else ``STUCK`` for a pressed frame whose data are older than
-    ``stuck_timeout``, else ``OK``.  ``repeats``, ``age``: :func:`sequence_batch`.
-    """
-    kind = np.empty(len(d), np.int64)
-    _frame_kinds(d.error, d.flags, repeats, age, int(max_repeats), float(stuck_timeout), kind)
-    return kind
-
-
-@kernel
-def _frame_kinds(error, flags, repeats, age, max_repeats, stuck_timeout, kind) -> None:
-    for k in range(len(kind)):
-        if error[k] != _OK:
-            kind[k] = error[k]
-        elif repeats[k] > 0:
-            kind[k] = _STUCK if repeats[k] > max_repeats else _DUPLICATE
-        elif flags[k] & _FAULT_BIT:
-            kind[k] = _SENSOR_FAULT
-        elif (flags[k] & _IDLE_BIT) == 0 and age[k] > stuck_timeout:
-            kind[k] = _STUCK
-        else:
-            kind[k] = _OK
-
-
-def latest_per_segment(seg: np.ndarray, mask: np.ndarray, num_segments: int
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """``(segments, positions)``: for each segment with a frame in ``mask``, the
-    segment index and the position of its last such frame."""
-    pos = np.flatnonzero(mask)
-    segments = seg[pos]
-    if len(pos) == 0 or np.bincount(segments, minlength=num_segments).max() == 1:
-        return segments, pos  # the common case: at most one frame per segment
-    latest = np.full(num_segments, -1, np.int64)
-    np.maximum.at(latest, segments, pos)
-    segments = np.flatnonzero(latest >= 0)
-    return segments, latest[segments]
 
 
 # Layout of the compiled tick's float state block F (13 N,): the contacts' float arrays
@@ -386,7 +239,7 @@ def ingest_plain_frames(ids, data, codes, table, settings, t, old_f, old_b, old_
         if i < 0 or not ok or (flags & 3) != 0 or seen[i]:  # fault or saturated bit
             return 0
         seen[i] = True
-        repeats, missed, age = _sequence_step(seq, since, i, c, word & data_mask, t)
+        repeats, missed, age = sequence_step(seq, since, i, c, word & data_mask, t)
         if repeats or missed or ((flags & 4) == 0 and age > stuck_timeout):
             return 0  # a repeat, a gap, or stuck
         b[2 * n_seg + i] = False  # fault
@@ -573,9 +426,7 @@ class SegmentMapper(Stage):
         contacts = SkinContacts.zeros(n)
         for array in contacts.__dict__.values():
             array.setflags(write=False)  # like every state's contacts (see MapperState)
-        sequence = np.zeros((4, n), np.int64)
-        sequence[_Q_COUNTER] = sequence[_Q_DATA] = -1
-        return MapperState(contacts, SkinDiagnostics.zeros(n), sequence, np.full(n, -np.inf))
+        return MapperState(contacts, SkinDiagnostics.zeros(n), *new_sequence(n))
 
     def ingest(self, state: MapperState, frames, t: float) -> MapperState:
         """The state after ingesting ``frames`` at tick time ``t`` (``state`` is not changed).
@@ -618,7 +469,7 @@ class SegmentMapper(Stage):
                 counts[_STALE, went_stale] += 1
                 # After a silence the counter says nothing about frames missed.
                 seq = seq.copy() if seq is state.sequence else seq
-                seq[_Q_RESYNC, went_stale] = 1
+                seq[Q_RESYNC, went_stale] = 1
                 gone = int(went_stale[0])
                 records.append((_STALE, -1 - gone,
                                 f"no good frame for {t - old.stamp[gone]:.4g} s"))
@@ -645,7 +496,7 @@ class SegmentMapper(Stage):
         counts[_STALE, went_stale] += 1
         counts[_NON_FINITE, self._n] += len(frames)
         seq = state.sequence.copy()
-        seq[_Q_RESYNC, went_stale] = 1
+        seq[Q_RESYNC, went_stale] = 1
         new.stale[:] = True
         _drop(new, slice(None))
         first = dict(state.diagnostics.first)

@@ -90,7 +90,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from drake_skin.bus.connection import open_bus
 from drake_skin.bus.sources import BusFrameSource, BusStatus
 from drake_skin.controller.config import MapperConfig
-from drake_skin.controller.segment_mapper import frame_kinds, sequence_batch
+from drake_skin.controller.frame_sequence import frame_kinds, new_sequence, sequence_batch
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
@@ -168,8 +168,8 @@ class SkinWatchdogStatus:
 @dataclass
 class _SkinSight:
     """The watchdog's state: per segment, when it was last heard and last usable, the
-    kind of its last unusable frame, and its counter and data (segment_mapper's
-    ``MapperState.sequence`` and ``since``)."""
+    kind of its last unusable frame, and its counter and data (the sequence state of
+    :mod:`~drake_skin.controller.frame_sequence`)."""
 
     seen: np.ndarray
     usable: np.ndarray
@@ -179,10 +179,8 @@ class _SkinSight:
 
     @classmethod
     def start(cls, n: int) -> "_SkinSight":
-        sequence = np.zeros((4, n), np.int64)
-        sequence[0] = sequence[3] = -1  # no counter, no data yet
-        return cls(np.full(n, -_INF), np.full(n, -_INF), np.zeros(n, np.int64), sequence,
-                   np.full(n, -_INF))
+        return cls(np.full(n, -_INF), np.full(n, -_INF), np.zeros(n, np.int64),
+                   *new_sequence(n))
 
     def copy(self) -> "_SkinSight":
         return _SkinSight(*(a.copy() for a in dataclasses.astuple(self)))
@@ -204,7 +202,7 @@ class SkinWatchdog(LeafSystem):
     segment it hears (a valid frame: a segment's id, 8 data bytes, a classic data
     frame) and each that delivers a usable reading: a frame the mapper's checks
     before the quad accept (the codec's, the counter, the fault bit, stuck data:
-    :func:`~drake_skin.controller.segment_mapper.frame_kinds` with the ``mapper``
+    :func:`~drake_skin.controller.frame_sequence.frame_kinds` with the ``mapper``
     config's ``max_repeats`` and ``stuck_timeout``), idle keep-alives included.
     skin_ok goes low when more than ``max_stale_segments`` segments were not heard
     for ``segment_timeout`` (before any frame, none was), when more than

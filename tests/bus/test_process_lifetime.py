@@ -15,9 +15,18 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
+from support.processes import (
+    HAVE_PROC,
+    alive,
+    comm,
+    descendants,
+    free_port,
+    port_free,
+    process_stat,
+    wait_for,
+)
 
 from drake_skin.bus.transport import (
     EXIT_SIGTERM,
@@ -28,7 +37,7 @@ from drake_skin.bus.transport import (
     start_hub_process,
 )
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(),
+pytestmark = pytest.mark.skipif(not HAVE_PROC,
                                 reason="finds processes through /proc (Linux)")
 
 #: Bounds of every wait, generous for a loaded 2-core machine (each is polled).
@@ -37,71 +46,6 @@ END_TIMEOUT = 10.0
 
 
 # -- helpers ------------------------------------------------------------------------------
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(condition, timeout: float, step: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while True:
-        if condition():
-            return True
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(step)
-
-
-def _stat(pid: int) -> tuple[str, int] | None:
-    """(state, parent pid) of a process, None when it does not exist."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text.rpartition(")")[2].split()  # the name, in (), may hold anything
-    return fields[0], int(fields[1])
-
-
-def alive(pid: int) -> bool:
-    """True while ``pid`` runs (a zombie, which only waits to be reaped, does not)."""
-    stat = _stat(pid)
-    return stat is not None and stat[0] not in ("Z", "X")
-
-
-def descendants(pid: int) -> set[int]:
-    """Every living process below ``pid``."""
-    children: dict[int, list[int]] = {}
-    for entry in os.scandir("/proc"):
-        if entry.name.isdigit():
-            stat = _stat(int(entry.name))
-            if stat is not None:
-                children.setdefault(stat[1], []).append(int(entry.name))
-    found, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            if child not in found and alive(child):
-                found.add(child)
-                todo.append(child)
-    return found
-
-
-def comm(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/comm").read_text().strip()
-    except OSError:
-        return ""
-
-
-def port_free(port: int) -> bool:
-    """True when a new hub can listen at 127.0.0.1:``port`` (as the next run would)."""
-    try:
-        SocketcandHub(port=port).shutdown()
-    except AddressInUseError:
-        return False
-    return True
-
 
 def python(code: str, **kwargs) -> subprocess.Popen:
     """A Python child running ``code``, its stdout a text pipe."""
@@ -119,14 +63,6 @@ def read_line(process: subprocess.Popen, timeout: float = START_TIMEOUT) -> str:
     return line.strip()
 
 
-@pytest.fixture
-def reaped():
-    """Kills (SIGKILL) every process a test registered that is still there at its end."""
-    pids: list[int] = []
-    yield pids
-    for pid in pids:
-        if alive(pid):
-            os.kill(pid, signal.SIGKILL)
 
 
 # -- a child ends with its parent -----------------------------------------------------------
@@ -320,7 +256,7 @@ def stale_hub(port: int, reaped: list[int]) -> int:
     pid = int(read_line(launcher))
     reaped.append(pid)
     assert launcher.wait(END_TIMEOUT) == 0
-    assert wait_for(lambda: _stat(pid) is not None and _stat(pid)[1] != launcher.pid, 5.0)
+    assert wait_for(lambda: (process_stat(pid) or (None, launcher.pid))[1] != launcher.pid, 5.0)
     return pid
 
 

@@ -18,14 +18,13 @@ from pydrake.systems.framework import DiagramBuilder
 
 from drake_skin.bus.sources import FrameSource
 from drake_skin.controller.config import MapperConfig
+from drake_skin.controller.frame_sequence import latest_per_segment, sequence_frames
 from drake_skin.controller.segment_mapper import (
     SegmentMapper,
-    SkinDiagnostics,
     hysteresis,
-    latest_per_segment,
     pressure_from_voltage,
-    sequence_frames,
 )
+from drake_skin.controller.skin_diagnostics import SkinDiagnostics
 from drake_skin.controller.stage import StageSystem
 from drake_skin.errors import CalibrationError, ConfigError
 from drake_skin.signals import PORT_SKIN_FRAMES, SkinContacts

@@ -8,7 +8,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
 from drake_skin.controller.p_controller import NUM_STATUS, Status
-from drake_skin.controller.segment_mapper import SkinDiagnostics
+from drake_skin.controller.skin_diagnostics import SkinDiagnostics
 from drake_skin.run.builder import make_controller_plant
 from drake_skin.run.monitors.base_motion import BaseMotionMonitor, lateral_slip
 from drake_skin.run.monitors.contact import ContactMonitor

@@ -18,17 +18,24 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import can
 import pytest
+from support.processes import (
+    HAVE_PROC,
+    alive,
+    comm,
+    descendants,
+    free_port,
+    port_free,
+    wait_for,
+)
 
 from drake_skin.bus.config import CanBusConfig, socketcand_config
 from drake_skin.bus.transport import (
     EXIT_SIGINT,
     EXIT_SIGTERM,
     HUB_PROCESS_NAME,
-    AddressInUseError,
     SocketcandHub,
     start_hub_process,
 )
@@ -37,7 +44,7 @@ from drake_skin.station.drivers.cia402 import Cia402RobotConfig, Cia402RobotDriv
 from drake_skin.station.drivers.cia402_slave import DriveEmulator
 from drake_skin.station.emulator import EMULATOR_PROCESS_NAME
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(),
+pytestmark = pytest.mark.skipif(not HAVE_PROC,
                                 reason="finds processes through /proc (Linux)")
 
 #: Bounds of the waits, generous for a loaded 2-core machine (each is polled).  Building
@@ -48,64 +55,7 @@ BUILD_TIMEOUT = 120.0
 END_TIMEOUT = 15.0
 
 
-# -- helpers (as in tests/bus/test_process_lifetime.py) -------------------------------------
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(condition, timeout: float, step: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(step)
-    return True
-
-
-def _stat(pid: int) -> tuple[str, int] | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-    except OSError:
-        return None
-    return fields[0], int(fields[1])
-
-
-def alive(pid: int) -> bool:
-    stat = _stat(pid)
-    return stat is not None and stat[0] not in ("Z", "X")
-
-
-def descendants(pid: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for entry in os.scandir("/proc"):
-        if entry.name.isdigit() and (stat := _stat(int(entry.name))) is not None:
-            children.setdefault(stat[1], []).append(int(entry.name))
-    found, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            if child not in found and alive(child):
-                found.add(child)
-                todo.append(child)
-    return found
-
-
-def comm(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/comm").read_text().strip()
-    except OSError:
-        return ""
-
-
-def port_free(port: int) -> bool:
-    try:
-        SocketcandHub(port=port).shutdown()
-    except AddressInUseError:
-        return False
-    return True
-
+# -- helpers ------------------------------------------------------------------------------
 
 def wait_for_line(stream, text: str, timeout: float = START_TIMEOUT) -> str:
     """Reads ``stream`` until a whole line holds ``text``; returns what was read.
@@ -125,14 +75,6 @@ def wait_for_line(stream, text: str, timeout: float = START_TIMEOUT) -> str:
     return seen
 
 
-@pytest.fixture
-def reaped():
-    """Kills (SIGKILL) every registered process still there at the end of the test."""
-    pids: list[int] = []
-    yield pids
-    for pid in pids:
-        if alive(pid):
-            os.kill(pid, signal.SIGKILL)
 
 
 def on_port(port: int) -> str:

@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context
 
 from drake_skin.controller.p_controller import NUM_STATUS, Status
-from drake_skin.controller.segment_mapper import SkinDiagnostics
+from drake_skin.controller.skin_diagnostics import SkinDiagnostics
 from drake_skin.run.monitors.monitor import Monitor
 from drake_skin.signals import PORT_CONTROLLER_STATUS, PORT_SKIN_DIAGNOSTICS
 from drake_skin.skin.frames import FaultKind
