@@ -30,6 +30,7 @@ class ConfigError(DrakeSkinError, ValueError):
 
     def __init__(self, message: str, *, where: str | None = None, item: str | None = None,
                  field: str | None = None):
+        self.message = message
         self.where = where
         self.item = item
         self.field = field

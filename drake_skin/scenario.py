@@ -21,6 +21,7 @@ for a file, the current folder for overrides.
 # No `from __future__ import annotations` here: yaml_load_typed reads the real
 # field types of these dataclasses.
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -33,16 +34,21 @@ from pydrake.common.yaml import yaml_load, yaml_load_file, yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
-from drake_skin.checks import NON_NEGATIVE, NON_NEGATIVE_INT, check_config, checked
+from drake_skin.checks import NON_NEGATIVE, NON_NEGATIVE_INT, POSITIVE, check_config, checked
 from drake_skin.controller.autonomy.config import AutonomyConfig
 from drake_skin.controller.config import (
     ControllerConfig,
     ForceLawConfig,
     MapperConfig,
     ModeManagerConfig,
+    validate_controller_config,
 )
-from drake_skin.controller.self_collision.config import SelfCollisionConfig
+from drake_skin.controller.self_collision.config import (
+    SelfCollisionConfig,
+    validate_self_collision_config,
+)
 from drake_skin.errors import ConfigError, config_error_from, first_line
+from drake_skin.expectations import Expectation, validate_checks
 from drake_skin.resources import MODELS_DIR, SCENARIOS_DIR
 from drake_skin.signals import NUM_ARM_JOINTS
 from drake_skin.skin.layout import SkinLayout, load_skin_layout
@@ -85,7 +91,7 @@ class RobotConfig:
     arm_positions: list[float] = field(
         default_factory=lambda: [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0, 0.0])
     # Initial gap between the gripper fingers [m].
-    gripper_opening: float = 0.06
+    gripper_opening: float = checked(NON_NEGATIVE, default=0.06)
 
 
 @dataclass
@@ -94,13 +100,13 @@ class BoxObstacle:
 
     name: str = "box"
     # Edge lengths [x, y, z] in metres.
-    size: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.2])
+    size: list[float] = checked(POSITIVE, default_factory=lambda: [0.2, 0.2, 0.2])
     # Position of the box centre in the world [m].
     position: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.1])
     # Orientation as roll, pitch, yaw [deg].
     rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     # 0 welds the box to the world; > 0 makes it a free body of that mass [kg].
-    mass: float = 0.0
+    mass: float = checked(NON_NEGATIVE, default=0.0)
     # Coulomb friction coefficient (static = dynamic).
     friction: float = checked(NON_NEGATIVE, default=0.8)
     # RGBA colour for visualization.
@@ -116,7 +122,7 @@ class Scenario:
     # One line saying what the scenario shows.
     description: str = "The robot holds its initial pose; nothing touches it."
     # Simulated duration [s] of `drake-skin simulate`.
-    duration: float = 2.0
+    duration: float = checked(POSITIVE, default=2.0)
     # Seed of every random generator of the run (sensor noise, distortions).
     random_seed: int = checked(NON_NEGATIVE_INT, default=0)
     # Drake's own plant settings (time step, contact model and approximation).
@@ -148,6 +154,9 @@ class Scenario:
     # Autonomous motions of the task phases, Obstacle Detection, Exploration, the
     # environment model and the grasp / hand-over dialogue (drake_skin.controller.autonomy).
     autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
+    # What the run must show (drake_skin.expectations): metrics within bounds, events
+    # in order; evaluated on the summary and shown in report.html.
+    checks: list[Expectation] = field(default_factory=list)
 
 
 def _use_real_field_types(cls, seen: set | None = None) -> None:
@@ -258,14 +267,17 @@ def _field_of_bad_value(exc: BaseException, filename: Path | None,
 
 def load_scenario(filename: str | Path | None = None, *, scenario_name: str | None = None,
                   overrides: str | typing.Sequence[str] | None = None,
-                  defaults: Scenario | None = None) -> Scenario:
+                  defaults: Scenario | None = None,
+                  override_names: typing.Sequence[str] | None = None) -> Scenario:
     """Load a scenario in layers: defaults, then ``filename``, then ``overrides``.
 
     ``filename`` may also be the name of a bundled scenario (``"push"``).
     ``scenario_name`` picks one named scenario from a file holding several.
     ``overrides``: a YAML string, or several applied in order (each over the
-    last, as repeated ``--set`` options).
-    Raises ConfigError naming the file and the field on any problem.
+    last, as repeated ``--set`` options); errors name them ``override_names``
+    (default ``<overrides>``, or ``<overrides 1>``, ``<overrides 2>``, ...).
+    Raises ConfigError naming the file (or the last override layer that set the
+    field) and the field on any problem.
     """
     scenario = dataclasses.replace(defaults) if defaults is not None else Scenario()
     if filename is not None:
@@ -280,13 +292,99 @@ def load_scenario(filename: str | Path | None = None, *, scenario_name: str | No
     else:
         where = "<defaults>"
     layers = [overrides] if isinstance(overrides, str) else list(overrides or ())
-    for k, data in enumerate(layers):
-        name = "<overrides>" if len(layers) == 1 else f"<overrides {k + 1}>"
+    if override_names is not None:
+        names = list(override_names)
+        if len(names) != len(layers):
+            raise ValueError(f"{len(layers)} overrides but {len(names)} override_names")
+    else:
+        names = ["<overrides>"] if len(layers) == 1 else [
+            f"<overrides {k + 1}>" for k in range(len(layers))]
+    for data, name in zip(layers, names, strict=True):
         scenario = _load_layer(scenario, data=data, name=name)
-    if layers:
-        where = f"{where} + <overrides>"
-    validate_scenario(scenario, where=where)
+    try:
+        validate_scenario(scenario, where=where)
+    except ConfigError as exc:  # blame the last layer that set the field
+        for data, name in reversed(list(zip(layers, names, strict=True))):
+            if _sets(yaml_load(data=data) if data.strip() else None, _error_path(exc)):
+                raise ConfigError(exc.message, where=name, item=exc.item,
+                                  field=exc.field) from None
+        raise
     return scenario
+
+
+def set_option_names(overrides: typing.Sequence[str] | None) -> list[str] | None:
+    """How errors name repeated ``--set`` options: ``--set`` alone, else ``--set 1``, ..."""
+    if not overrides:
+        return None
+    return ["--set"] if len(overrides) == 1 else [f"--set {k + 1}" for k in range(len(overrides))]
+
+
+def _error_path(exc: ConfigError) -> list[str | int]:
+    """The keys of the field a validation error names (``obstacles[0] (box)`` + ``size``
+    -> ["obstacles", 0, "size"]; a free-text item contributes its first word)."""
+    text = ".".join(p for p in ((exc.item or "").split(" ")[0], exc.field or "") if p)
+    return [int(key[1:-1]) if key.startswith("[") else key
+            for key in re.findall(r"\[\d+\]|[^.\[\]]+", text)]
+
+
+def _sets(data, path: list[str | int]) -> bool:
+    """Whether the YAML ``data`` of a layer sets ``path`` (or a part of the tree above)."""
+    for key in path:
+        if not (isinstance(data, dict) and isinstance(key, str) and key in data):
+            return isinstance(data, list)  # a list is set as a whole
+        data = data[key]
+    return True
+
+
+@contextlib.contextmanager
+def _section(name: str):
+    """Re-raise a config's own ConfigError with its field under ``name`` (``mapper.x``)."""
+    try:
+        yield
+    except ConfigError as exc:
+        if exc.item is not None:
+            raise
+        raise ConfigError(exc.message, where=exc.where,
+                          field=f"{name}.{exc.field}" if exc.field else name) from None
+
+
+def _whole_multiple(period: float, tick: float) -> bool:
+    ratio = period / tick
+    return round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-6 * ratio
+
+
+def _check_periods(scenario: "Scenario", where: str) -> None:
+    """Every period a whole multiple of the tick it runs on.
+
+    The plant steps every ``plant_config.time_step``; the controller ticks every
+    ``controller.period``, a whole number of plant steps; every other stage of
+    the controller runs on whole ticks, and the simulated skin's timing on whole
+    steps of its electronics.  A period between ticks would sample a stage's
+    inputs at drifting phases of the loop.
+    """
+    step = scenario.plant_config.time_step
+    tick = scenario.controller.period
+    skin_tick = scenario.sim_skin.period
+    auto = scenario.autonomy
+    rules = [
+        ("controller.period", tick, step, "plant_config.time_step"),
+        ("sim_skin.period", skin_tick, step, "plant_config.time_step"),
+        ("sim_skin.min_interval", scenario.sim_skin.min_interval, skin_tick, "sim_skin.period"),
+        ("sim_skin.keepalive_period", scenario.sim_skin.keepalive_period, skin_tick,
+         "sim_skin.period"),
+        ("hardware.interface.period", scenario.hardware.interface.period, tick,
+         "controller.period"),
+    ]
+    rules += [(name, value, tick, "controller.period") for name, value in (
+        ("mapper.period", scenario.mapper.period),
+        ("modes.period", scenario.modes.period),
+        ("autonomy.period", auto.period),
+        ("autonomy.environment.update_period", auto.environment.update_period),
+        ("self_collision.query_period", scenario.self_collision.query_period))]
+    for name, period, base, base_name in rules:
+        if not _whole_multiple(period, base):
+            raise ConfigError(f"must be a whole multiple of {base_name} ({base:g} s), got "
+                              f"{period:g} s", where=where, field=name)
 
 
 def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
@@ -299,8 +397,6 @@ def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
 
     check_config(scenario, where=where)  # every declared rule, and no NaN anywhere
 
-    need(math.isfinite(scenario.duration) and scenario.duration > 0, "scenario", "duration",
-         f"must be a positive number of seconds, got {scenario.duration!r}")
     need(scenario.plant_config.time_step > 0, "plant_config", "time_step",
          "must be > 0: the skin pipeline needs a discrete plant")
     need(scenario.plant_config.discrete_contact_approximation in ("lagged", "sap", "similar"),
@@ -324,9 +420,16 @@ def validate_scenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         item = f"obstacles[{i}] ({box.name})"
         need(box.name not in names, item, "name", "duplicate obstacle name")
         names.add(box.name)
-        need(len(box.size) == 3 and all(s > 0 for s in box.size), item, "size",
-             f"needs 3 positive edge lengths, got {box.size}")
+        need(len(box.size) == 3, item, "size", f"needs 3 edge lengths, got {box.size}")
         need(len(box.position) == 3, item, "position", "needs [x, y, z]")
         need(len(box.rpy_deg) == 3, item, "rpy_deg", "needs [roll, pitch, yaw]")
-        need(box.mass >= 0, item, "mass", f"must be >= 0, got {box.mass}")
         need(len(box.color) == 4, item, "color", "needs RGBA")
+    # Each config's own consistency checks, their fields named from the scenario's top.
+    for section, check in (("controller", validate_controller_config),
+                           ("mapper", MapperConfig.validate),
+                           ("self_collision", validate_self_collision_config),
+                           ("hardware", HardwareConfig.check)):
+        with _section(section):
+            check(getattr(scenario, section), where=where)
+    _check_periods(scenario, where)
+    validate_checks(scenario.checks, where=where)

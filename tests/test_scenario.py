@@ -105,3 +105,64 @@ def test_bundled_data_comes_from_the_package():
     assert (MODELS_DIR / "sdf" / "robot.sdf").is_file()
     assert set(bundled_scenarios()) == {p.stem for p in SCENARIOS_DIR.glob("*.yaml")}
     assert "push" in bundled_scenarios()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("{controller: {period: 0.0015}}",
+     "controller.period: must be a whole multiple of plant_config.time_step (0.001 s)"),
+    ("{controller: {period: 0.002}, mapper: {period: 0.001}}",
+     "mapper.period: must be a whole multiple of controller.period (0.002 s)"),
+    ("{autonomy: {environment: {update_period: 0.0125}}}",
+     "autonomy.environment.update_period: must be a whole multiple of controller.period"),
+    ("{self_collision: {query_period: 0.0005}}",
+     "self_collision.query_period: must be a whole multiple of controller.period"),
+    ("{sim_skin: {min_interval: 0.0105}}",
+     "sim_skin.min_interval: must be a whole multiple of sim_skin.period (0.001 s)"),
+    ("{hardware: {interface: {period: 0.0125}}}",
+     "hardware.interface.period: must be a whole multiple of controller.period"),
+])
+def test_periods_are_whole_multiples_of_their_tick(override, message):
+    with pytest.raises(ConfigError) as info:
+        load_scenario("push", overrides=override)
+    assert str(info.value).startswith(f"<overrides>: {message}")
+
+
+def test_whole_multiples_pass():
+    scenario = load_scenario("push", overrides=(
+        "{controller: {period: 0.002}, mapper: {period: 0.004}, modes: {period: 0.002}, "
+        "autonomy: {period: 0.002}, self_collision: {query_period: 0.002}}"))
+    assert scenario.mapper.period == 0.004
+
+
+@pytest.mark.parametrize("override, message", [
+    ("{controller: {gripper_initial_gap: 0.5}}",
+     "controller.gripper_initial_gap: must lie in [gripper_gap_min, gripper_gap_max]"),
+    ("{controller: {gripper_gap_min: 0.2, gripper_gap_max: 0.1}}",
+     "controller.gripper_gap_min: must be <= gripper_gap_max (0.1)"),
+    ("{controller: {arm_gain: [1, 2]}}",
+     "controller.arm_gain: needs 1 value (for every joint) or 8, got 2"),
+    ("{mapper: {off_threshold: 2.0}}", "mapper.off_threshold: must be <= on_threshold"),
+    ("{self_collision: {d_min: 0.1}}", "self_collision.d_min: must not exceed d_influence"),
+])
+def test_inconsistent_limits_are_refused_at_load(override, message):
+    with pytest.raises(ConfigError) as info:
+        load_scenario(None, overrides=override)
+    assert str(info.value).startswith(f"<overrides>: {message}")
+
+
+def test_a_validation_error_names_the_layer_that_set_the_field(tmp_path):
+    layers = ["{duration: 1}", "{controller: {arm_gain: [-5]}}", "{mapper: {period: 0.002}}"]
+    with pytest.raises(ConfigError, match=r"^<overrides 2>: controller\.arm_gain\[0\]: "):
+        load_scenario("push", overrides=layers)
+    with pytest.raises(ConfigError, match=r"^--set 2: controller\.arm_gain\[0\]: "):
+        load_scenario("push", overrides=layers, override_names=["--set 1", "--set 2",
+                                                                "--set 3"])
+    # A later layer that sets the field again takes the blame; a list counts as a whole.
+    with pytest.raises(ConfigError, match=r"^<overrides 2>: obstacles\[0\]\.size\[2\]: must be "):
+        load_scenario(None, overrides=["{obstacles: [{size: [1, 1, 1]}]}",
+                                       "{obstacles: [{size: [1, 1, -1]}]}", "{duration: 2}"])
+    # A field no override touched: the file is named.
+    f = tmp_path / "mine.yaml"
+    f.write_text("controller: {gripper_initial_gap: 0.5}\n")
+    with pytest.raises(ConfigError, match=rf"^{f}: controller\.gripper_initial_gap: "):
+        load_scenario(f, overrides=["{duration: 1}"])

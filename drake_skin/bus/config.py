@@ -1,10 +1,13 @@
 """How to reach a CAN bus: the settings a scenario names (``hardware.skin_bus``, …).
 
-Dataclasses only, so that :mod:`drake_skin.scenario` composes them without
-importing python-can.  :func:`drake_skin.bus.connection.open_bus` opens one.
+Dataclasses only (their rules declared with :mod:`drake_skin.checks`), so that
+:mod:`drake_skin.scenario` composes them without importing python-can.
+:func:`drake_skin.bus.connection.open_bus` opens one.
 """
 
 from dataclasses import dataclass, field
+
+from drake_skin.checks import POSITIVE_INT, checked
 
 __all__ = ["SOCKETCAND_DEFAULT_PORT", "CanBusConfig", "socketcand_config"]
 
@@ -18,7 +21,7 @@ class CanBusConfig:
     # Interface channel: "can0", "PCAN_USBBUS1", "0", "/dev/ttyACM0", a virtual name...
     channel: str = "drake_skin"
     # Nominal bitrate [bit/s]; None leaves it to the interface (e.g. socketcan, set by ip link).
-    bitrate: int | None = 1_000_000
+    bitrate: int | None = checked(POSITIVE_INT, default=1_000_000)
     # Open the bus in CAN FD mode (skin frames are classic; FD frames are rejected).
     fd: bool = False
     # Also receive the frames this process sends.

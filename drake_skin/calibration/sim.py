@@ -52,6 +52,14 @@ from pydrake.systems.primitives import ConstantVectorSource
 from drake_skin.calibration.config import CalibrationConfig
 from drake_skin.calibration.points import localisation_errors
 from drake_skin.calibration.session import CalibrationSession, Prompt
+from drake_skin.checks import (
+    FRACTION,
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    check_config,
+    checked,
+)
 from drake_skin.errors import CalibrationError, ConfigError
 from drake_skin.scenario import Scenario, load_layout
 from drake_skin.signals import PORT_SKIN_FRAMES, ROBOT_INSTANCE
@@ -317,9 +325,9 @@ class ForcedMistake:
     """A scripted mistake of the virtual user (tests)."""
 
     # Segment id and point index of the prompt, and which attempt (0 = the first).
-    segment: int = 0
-    point: int = 0
-    attempt: int = 0
+    segment: int = checked(NON_NEGATIVE_INT, default=0)
+    point: int = checked(NON_NEGATIVE_INT, default=0)
+    attempt: int = checked(NON_NEGATIVE_INT, default=0)
     # wrong_segment or late.
     kind: str = "wrong_segment"
     # A check point rather than a calibration point.
@@ -331,37 +339,38 @@ class VirtualUserConfig:
     """How the virtual user presses (all random draws seeded per attempt)."""
 
     # Seed of the user's draws (mixed with segment, point and attempt).
-    seed: int = 0
+    seed: int = checked(NON_NEGATIVE_INT, default=0)
     # Standard deviation [m] of the spot's offset from the highlighted point, per
     # tangential direction.
-    offset: float = 0.002
+    offset: float = checked(NON_NEGATIVE, default=0.002)
     # Press force [N] and its relative spread (one sigma).
-    force: float = 4.0
-    force_spread: float = 0.15
+    force: float = checked(POSITIVE, default=4.0)
+    force_spread: float = checked(NON_NEGATIVE, default=0.15)
     # Probability of pressing the nearest other segment instead.
-    wrong_segment_probability: float = 0.05
+    wrong_segment_probability: float = checked(FRACTION, default=0.05)
     # Probability of pressing too late (after the session's press timeout).
-    late_probability: float = 0.05
+    late_probability: float = checked(FRACTION, default=0.05)
     # Reaction time before moving [s]: uniform in [min, max].
-    reaction_time: list[float] = field(default_factory=lambda: [0.03, 0.12])
+    reaction_time: list[float] = checked(NON_NEGATIVE, default_factory=lambda: [0.03, 0.12])
     # Time to move in from the standoff to full depth [s], and to retract [s].
-    approach_time: float = 0.1
-    retract_time: float = 0.04
+    approach_time: float = checked(POSITIVE, default=0.1)
+    retract_time: float = checked(POSITIVE, default=0.04)
     # Distance of the fingertip's surface from the skin before and after a press [m].
-    standoff: float = 0.015
+    standoff: float = checked(NON_NEGATIVE, default=0.015)
     # Scripted mistakes (besides the random ones).
     forced_mistakes: list[ForcedMistake] = field(default_factory=list)
 
-    def validate(self) -> None:
+    def validate(self, where: str = "virtual user") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`), then the
+        mistake kinds and the reaction-time window; ConfigError naming the field."""
+        check_config(self, where=where)
         for i, m in enumerate(self.forced_mistakes):
             if m.kind not in MISTAKE_KINDS:
                 raise ConfigError(f"must be one of {', '.join(MISTAKE_KINDS)}, got {m.kind!r}",
-                                  where="virtual user", item=f"forced_mistakes[{i}]",
-                                  field="kind")
-        if len(self.reaction_time) != 2 or not 0 <= self.reaction_time[0] <= \
-                self.reaction_time[1]:
-            raise ConfigError("needs [min, max] with 0 <= min <= max", where="virtual user",
-                              field="reaction_time")
+                                  where=where, field=f"forced_mistakes[{i}].kind")
+        if len(self.reaction_time) != 2 or self.reaction_time[0] > self.reaction_time[1]:
+            raise ConfigError(f"needs [min, max] with min <= max, got {self.reaction_time}",
+                              where=where, field="reaction_time")
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,16 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
-from drake_skin.checks import NON_NEGATIVE, POSITIVE, checked
+from drake_skin.checks import (
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    check_config,
+    checked,
+)
 from drake_skin.errors import ConfigError, config_error_from
-from drake_skin.signals import DEFAULT_OUTSIDE_TOL
+from drake_skin.signals import DEFAULT_OUTSIDE_TOL, NUM_ARM_JOINTS
 
 # --------------------------------------------------------------------------- segment mapper
 
@@ -44,7 +51,7 @@ class MapperConfig:
     # A segment's frames may repeat its last counter this many times in a row
     # (DUPLICATE, ignored: CAN delivers a frame twice when an error hits the last bit
     # of its end of frame); the next repeat is STUCK.  A whole number >= 0.
-    max_repeats: int = checked(NON_NEGATIVE, default=1)
+    max_repeats: int = checked(NON_NEGATIVE_INT, default=1)
     # A pressed frame whose data (voltage codes and status bits, all but the counter)
     # arrived unchanged more than this long ago is STUCK [s]: a frozen ADC behind a
     # running counter.  A pressed segment sends every 10 ms and its ADC noise moves
@@ -60,24 +67,11 @@ class MapperConfig:
     def validate(self, where: str = "mapper") -> None:
         """Raise ``ConfigError`` (a ``ValueError``) naming the field of a value out of its
         range or inconsistent (YAML loading skips __post_init__)."""
-        for name in ("period", "stale_timeout", "stuck_timeout"):
-            value = getattr(self, name)
-            if not 0.0 < value < float("inf"):  # NaN fails too
-                raise ConfigError(f"must be a finite number > 0 [s], got {value!r}",
-                                  where=where, field=name)
-        for name in ("on_threshold", "off_threshold", "outside_tol"):
-            value = getattr(self, name)
-            if not 0.0 <= value < float("inf"):
-                raise ConfigError(f"must be a finite number >= 0, got {value!r}",
-                                  where=where, field=name)
+        check_config(self, where=where)
         if self.off_threshold > self.on_threshold:
             raise ConfigError(f"must be <= on_threshold, got off_threshold="
                               f"{self.off_threshold}, on_threshold={self.on_threshold}",
                               where=where, field="off_threshold")
-        if isinstance(self.max_repeats, bool) or not (
-                isinstance(self.max_repeats, int) and self.max_repeats >= 0):
-            raise ConfigError(f"must be a whole number >= 0, got {self.max_repeats!r}",
-                              where=where, field="max_repeats")
 
 
 # --------------------------------------------------------------------------- tactile alphabet
@@ -120,7 +114,7 @@ class PatternConfig:
     # Per break between consecutive taps (len(taps) - 1): "short", "long" or "any".
     breaks: list[str] = field(default_factory=list)
     # Total window [s] from the first press to the last release; None = no limit.
-    max_duration: float | None = None
+    max_duration: float | None = checked(POSITIVE, default=None)
     # What the pattern does when recognised.
     action: ActionConfig = field(default_factory=ActionConfig)
 
@@ -152,19 +146,19 @@ class AlphabetConfig:
     """
 
     # A press of this length is a tap (a pulse); shorter is chatter, longer is motion.
-    pulse: list[float] = field(default_factory=lambda: [0.03, 0.25])
+    pulse: list[float] = checked(POSITIVE, default_factory=lambda: [0.03, 0.25])
     # A break (release -> next press) in this window is "short".
-    short_break: list[float] = field(default_factory=lambda: [0.08, 0.30])
+    short_break: list[float] = checked(NON_NEGATIVE, default_factory=lambda: [0.08, 0.30])
     # A break in this window is "long"; it must lie above `short_break`.
-    long_break: list[float] = field(default_factory=lambda: [0.40, 0.90])
+    long_break: list[float] = checked(NON_NEGATIVE, default_factory=lambda: [0.40, 0.90])
     # A sustained (motion) press survives contact dropouts up to this long [s]
     # (a finger chasing an evading link bounces); must be below short_break min.
-    release_debounce: float = 0.05
+    release_debounce: float = checked(NON_NEGATIVE, default=0.05)
     # A press that starts while a sustained press on the same link is held, or this
     # soon [s] after one ended, is motion at once, with no hold-back: the user is
     # guiding the robot (a finger following an evading link touches it again and
     # again; a second contact on a guided link pushes at once).  0 turns it off.
-    motion_resume: float = 0.5
+    motion_resume: float = checked(NON_NEGATIVE, default=0.5)
     # Named sets of links ("roles"), usable as tap selectors and action targets.
     groups: dict[str, list[str]] = field(default_factory=_default_groups)
     # The words; the first that matches a finished sequence wins.
@@ -198,9 +192,9 @@ class PhaseConfig:
     # Name, shown in the event log.
     name: str = ""
     # Start time [s]; None: when the previous phase's `duration` ends (first phase: 0).
-    start: float | None = None
+    start: float | None = checked(NON_NEGATIVE, default=None)
     # Length [s]; None: until the next phase starts (the last phase: forever).
-    duration: float | None = None
+    duration: float | None = checked(POSITIVE, default=None)
     # Modes the phase's segments need, applied when it starts.
     modes: ModeAssignment = field(default_factory=ModeAssignment)
     # Name of the phase's autonomous motion, interpreted by later stages ("" = none).
@@ -216,7 +210,7 @@ class ModeManagerConfig:
     """The mode manager: initial modes, task phases, alphabet, hold-back."""
 
     # Control period [s] of the mode machine's update.
-    period: float = 1e-3
+    period: float = checked(POSITIVE, default=1e-3)
     # Modes at t = 0 (before the first phase applies its own).
     initial: ModeAssignment = field(default_factory=_default_initial_modes)
     # The task description: phases in time order (empty: no phases).
@@ -226,7 +220,7 @@ class ModeManagerConfig:
     # Modes whose contacts reach the motion stage without the hold-back.
     immediate_modes: list[ModeName] = field(default_factory=lambda: ["OBSTACLE", "EXPLORE"])
     # Most events kept in the event log.
-    max_events: int = 10000
+    max_events: int = checked(POSITIVE_INT, default=10000)
 
 
 def load_mode_config(filename: str | Path | None = None, *,
@@ -314,3 +308,22 @@ class ControllerConfig:
     # Run the stage table in one LeafSystem (drake_skin.controller.fused.FusedStages:
     # the same numbers, less per-tick dispatch) instead of one LeafSystem per stage.
     fused: bool = False
+
+
+def validate_controller_config(config: ControllerConfig, where: str = "controller") -> None:
+    """Raise ``ConfigError`` naming the field of a value out of its range (the declared
+    rules) or inconsistent with another (list sizes, the gripper's gaps)."""
+    check_config(config, where=where)
+    for name in ("arm_gain", "arm_v_max", "arm_a_max"):
+        size = len(getattr(config, name))
+        if size not in (1, NUM_ARM_JOINTS):
+            raise ConfigError(f"needs 1 value (for every joint) or {NUM_ARM_JOINTS}, got "
+                              f"{size}", where=where, field=name)
+    if config.gripper_gap_min > config.gripper_gap_max:
+        raise ConfigError(f"must be <= gripper_gap_max ({config.gripper_gap_max}), got "
+                          f"{config.gripper_gap_min}", where=where, field="gripper_gap_min")
+    if not config.gripper_gap_min <= config.gripper_initial_gap <= config.gripper_gap_max:
+        raise ConfigError(f"must lie in [gripper_gap_min, gripper_gap_max] = "
+                          f"[{config.gripper_gap_min}, {config.gripper_gap_max}], got "
+                          f"{config.gripper_initial_gap}", where=where,
+                          field="gripper_initial_gap")

@@ -69,9 +69,10 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
-from drake_skin.controller.config import ControllerConfig
+from drake_skin.controller.config import ControllerConfig, validate_controller_config
 from drake_skin.controller.jacobian_torque import resolve_model_instance
 from drake_skin.controller.stage import Input, Output, Stage, Var
+from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
 from drake_skin.signals import (
     ARM_JOINTS,
@@ -171,11 +172,9 @@ class ArmLimits:
                 raise ValueError(f"ArmLimits.{name}: must be finite and > 0 (got {value})")
 
 
-def _per_joint(values, name: str) -> np.ndarray:
+def _per_joint(values) -> np.ndarray:
+    """One value per arm joint from a validated list of 1 or NUM_ARM_JOINTS values."""
     array = np.asarray(values, float).reshape(-1)
-    if array.size not in (1, NUM_ARM_JOINTS):
-        raise ValueError(f"ControllerConfig.{name}: need 1 or {NUM_ARM_JOINTS} values, "
-                         f"got {array.size}")
     return np.broadcast_to(array, (NUM_ARM_JOINTS,)).copy()
 
 
@@ -184,6 +183,7 @@ def arm_limits_from_plant(plant: MultibodyPlant, config: ControllerConfig | None
     """The arm joints' position limits from the plant; velocity and acceleration
     limits are the smaller of the plant's and the config's."""
     config = config or ControllerConfig()
+    validate_controller_config(config)
     instance = resolve_model_instance(plant, model_instance)
     joints = [plant.GetJointByName(name, instance) for name in ARM_JOINTS]
 
@@ -193,9 +193,9 @@ def arm_limits_from_plant(plant: MultibodyPlant, config: ControllerConfig | None
     return ArmLimits(
         q_min=limits("position_lower_limits"), q_max=limits("position_upper_limits"),
         v_max=np.minimum(limits("velocity_upper_limits"),
-                         _per_joint(config.arm_v_max, "arm_v_max")),
+                         _per_joint(config.arm_v_max)),
         a_max=np.minimum(limits("acceleration_upper_limits"),
-                         _per_joint(config.arm_a_max, "arm_a_max")))
+                         _per_joint(config.arm_a_max)))
 
 
 # --------------------------------------------------------------------------- kernels
@@ -456,26 +456,19 @@ class ReactiveController(Stage):
                  config: ControllerConfig | None = None, *,
                  model_instance: ModelInstanceIndex | str | None = None):
         self.config = config = config or ControllerConfig()
+        validate_controller_config(config)
         if isinstance(limits, MultibodyPlant):
             limits = arm_limits_from_plant(limits, config, model_instance)
         self.limits = limits
         self._dt = dt = float(config.period)
-        if not (np.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"ControllerConfig.period must be > 0 (got {config.period})")
-        self._gain = _per_joint(config.arm_gain, "arm_gain")
+        self._gain = _per_joint(config.arm_gain)
         self._margin = float(config.arm_limit_margin)
         half_range = 0.5 * np.min(limits.q_max - limits.q_min)
-        if not 0.0 <= self._margin < half_range:
-            raise ValueError(f"ControllerConfig.arm_limit_margin must be in [0, {half_range}) "
-                             f"(half the smallest joint range), got {self._margin}")
+        if not self._margin < half_range:
+            raise ConfigError(f"must be below half the smallest joint range ({half_range}), "
+                              f"got {self._margin}", where="controller",
+                              field="arm_limit_margin")
         self._bound = float(config.arm_tracking_bound)
-        for name in ("arm_tracking_bound", "base_v_max", "base_omega_max", "base_a_max",
-                     "base_alpha_max", "gripper_speed_max"):
-            if not getattr(config, name) > 0.0:
-                raise ValueError(f"ControllerConfig.{name} must be > 0 "
-                                 f"(got {getattr(config, name)})")
-        if not config.gripper_gap_min <= config.gripper_gap_max:
-            raise ValueError("ControllerConfig: need gripper_gap_min <= gripper_gap_max")
 
         # The kernel's parameters (see controller_tick_kernel).
         self._joint_rows = np.ascontiguousarray(

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drake_skin.checks import POSITIVE, check_config, checked
+from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
 
 __all__ = [
@@ -85,19 +87,21 @@ class TransmitConfig:
     """Timing of a segment's transmit rule."""
 
     # Shortest time between two frames of one segment [s]: the rate while pressed.
-    min_interval: float = 0.010
-    # Time between keep-alive (idle) frames of an unpressed segment [s].
-    keepalive_period: float = 0.100
+    min_interval: float = checked(POSITIVE, default=0.010)
+    # Time between keep-alive (idle) frames of an unpressed segment [s] (>= min_interval).
+    keepalive_period: float = checked(POSITIVE, default=0.100)
 
     def __post_init__(self):
         self.validate()
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` for inconsistent values (YAML loading skips __post_init__)."""
-        if not 0.0 < self.min_interval <= self.keepalive_period:
-            raise ValueError(f"TransmitConfig needs 0 < min_interval <= keepalive_period, "
-                             f"got min_interval={self.min_interval}, "
-                             f"keepalive_period={self.keepalive_period}")
+    def validate(self, where: str = "TransmitConfig") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`), then
+        ``min_interval <= keepalive_period``; a ``ConfigError`` (a ``ValueError``)
+        otherwise.  YAML loading skips __post_init__: users call this."""
+        check_config(self, where=where)
+        if self.min_interval > self.keepalive_period:
+            raise ConfigError(f"must be <= keepalive_period ({self.keepalive_period}), got "
+                              f"{self.min_interval}", where=where, field="min_interval")
 
 
 def worst_case_bus_load(num_segments: int, config: TransmitConfig | None = None,

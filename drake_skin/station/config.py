@@ -12,8 +12,16 @@ are in :mod:`drake_skin.station.hardware_config`.)
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
+from drake_skin.checks import (
+    FINITE,
+    FRACTION,
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    check_config,
+    checked,
+)
 from drake_skin.errors import ConfigError
 
 
@@ -23,29 +31,31 @@ class SimSkinConfig:
 
     # Standard deviation [V] of the seeded per-corner distortion of the true
     # voltage quads against the nominal calibration (0: the nominal is true).
-    quad_distortion: float = 0.15
+    quad_distortion: float = checked(NON_NEGATIVE, default=0.15)
     # Relative spread of the true pressure gains (0.05 = ±5 % one sigma).
-    k_press_spread: float = 0.0
+    k_press_spread: float = checked(NON_NEGATIVE, default=0.0)
     # Standard deviation [V] of the true zero-pressure baselines (the tare).
-    tare_spread: float = 0.0
+    tare_spread: float = checked(NON_NEGATIVE, default=0.0)
     # Reading noise [V] (one sigma) on u_x, u_y and on the pressure channel.
-    voltage_noise: float = 0.002
-    pressure_noise: float = 0.002
+    voltage_noise: float = checked(NON_NEGATIVE, default=0.002)
+    pressure_noise: float = checked(NON_NEGATIVE, default=0.002)
     # A segment counts as pressed (sends at its fast rate) above this force [N].
-    press_threshold: float = 0.1
+    press_threshold: float = checked(NON_NEGATIVE, default=0.1)
     # Tick of the skin's electronics [s].
-    period: float = 0.001
+    period: float = checked(POSITIVE, default=0.001)
     # Shortest interval between frames of a pressed segment [s]; 10 ms keeps 45
     # pressed segments at 61 % of a 1 Mbit/s bus (docs/can_protocol.md).
-    min_interval: float = 0.010
-    # Keep-alive period of an idle segment [s].
-    keepalive_period: float = 0.1
+    min_interval: float = checked(POSITIVE, default=0.010)
+    # Keep-alive period of an idle segment [s] (>= min_interval).
+    keepalive_period: float = checked(POSITIVE, default=0.1)
     # Segment ids that never send (dead electronics), for fault tests.
-    dead_segments: list[int] = field(default_factory=list)
+    dead_segments: list[int] = checked(POSITIVE_INT, default_factory=list)
 
 
 ACTIONS = ("move", "approach", "press", "hold", "advance", "retract", "slide", "tap")
-# Time to go in or out for one tap [s] (part of the press and break durations).
+# A tap step's time from its standoff to its first contact, and from its last
+# contact back to the standoff [s]; taps and breaks are contact times
+# (drake_skin.station.sim_hand).
 TAP_RAMP = 0.015
 
 
@@ -55,26 +65,28 @@ class HandStep:
 
     # One of move, approach, press, hold, advance, retract, slide, tap.
     action: str = "hold"
-    # Duration of the step [s] (for tap: of the jump to a new segment, if any).
-    duration: float = 0.5
+    # Duration of the step [s]; press: until pressed at depth; tap: of the jump
+    # to `segment`, if any (the taps then take sum(taps) + sum(breaks) + 2 TAP_RAMP).
+    duration: float = checked(NON_NEGATIVE, default=0.5)
     # Segment id for approach / slide / tap (0: the current one).
-    segment: int = 0
+    segment: int = checked(NON_NEGATIVE_INT, default=0)
     # Spot on the segment's patch (lambda, alpha in [0, 1]).
-    lam: float = 0.5
-    alpha: float = 0.5
+    lam: float = checked(FRACTION, default=0.5)
+    alpha: float = checked(FRACTION, default=0.5)
     # World position for move [m].
-    position: list[float] = field(default_factory=list)
+    position: list[float] = checked(FINITE, default_factory=list)
     # Distance outside the skin for approach and between taps [m].
-    standoff: float = 0.02
+    standoff: float = checked(NON_NEGATIVE, default=0.02)
     # Depth below the skin surface for press, slide and tap [m].
-    depth: float = 0.004
+    depth: float = checked(NON_NEGATIVE, default=0.004)
     # Press force [N] for press / tap; > 0 overrides depth.
-    force: float = 0.0
-    # Distance [m] for advance and retract.
-    distance: float = 0.0
-    # Tap press durations [s] and the breaks between them [s] (len = len(taps) - 1).
-    taps: list[float] = field(default_factory=list)
-    breaks: list[float] = field(default_factory=list)
+    force: float = checked(NON_NEGATIVE, default=0.0)
+    # Distance [m] for advance (inward) and retract (outward).
+    distance: float = checked(NON_NEGATIVE, default=0.0)
+    # Tap contact durations [s] and the breaks without contact between them [s]
+    # (len = len(taps) - 1), as the skin feels them.
+    taps: list[float] = checked(POSITIVE, default_factory=list)
+    breaks: list[float] = checked(POSITIVE, default_factory=list)
 
 
 @dataclass
@@ -84,26 +96,25 @@ class HandConfig:
     # Add the hand to the simulation at all.
     enabled: bool = False
     # Fingertip radius [m].
-    radius: float = 0.008
+    radius: float = checked(POSITIVE, default=0.008)
     # Fingertip mass [kg] (gravity is off for the hand).
-    mass: float = 0.1
+    mass: float = checked(POSITIVE, default=0.1)
     # PD stiffness of the hand per axis [N/m] and damping [N s/m].
-    stiffness: float = 3000.0
-    damping: float = 60.0
+    stiffness: float = checked(POSITIVE, default=3000.0)
+    damping: float = checked(POSITIVE, default=60.0)
     # The skin's contact stiffness [N/m] used to turn a force into a depth.
-    skin_stiffness: float = 20000.0
+    skin_stiffness: float = checked(POSITIVE, default=20000.0)
     # Where the hand waits before and after its script (world) [m].
-    park: list[float] = field(default_factory=lambda: [1.5, 1.0, 0.3])
+    park: list[float] = checked(FINITE, default_factory=lambda: [1.5, 1.0, 0.3])
     # The script.
     script: list[HandStep] = field(default_factory=list)
 
 
 def check_hand_script(config: HandConfig, *, where: str = "hand.script") -> None:
-    """The checks that need no robot: actions, durations, sizes.  Raises ConfigError."""
-    for name in ("radius", "mass", "stiffness", "damping", "skin_stiffness"):
-        value = getattr(config, name)
-        if not (np.isfinite(value) and value > 0):
-            raise ConfigError(f"must be > 0, got {value}", where=where, item="hand", field=name)
+    """The checks that need no robot: the declared rules of every field
+    (:func:`~drake_skin.checks.check_config`, paths under ``hand``), then actions,
+    sizes and tap lengths.  Raises ConfigError."""
+    check_config(config, where=where, prefix="hand")
     if len(config.park) != 3:
         raise ConfigError("needs [x, y, z]", where=where, item="hand", field="park")
     for i, step in enumerate(config.script):
@@ -111,9 +122,6 @@ def check_hand_script(config: HandConfig, *, where: str = "hand.script") -> None
         if step.action not in ACTIONS:
             raise ConfigError(f"unknown action {step.action!r}; one of {', '.join(ACTIONS)}",
                               where=where, item=f"hand.script step {i}", field="action")
-        if not (np.isfinite(step.duration) and step.duration >= 0):
-            raise ConfigError(f"must be >= 0, got {step.duration}", where=where, item=item,
-                              field="duration")
         if step.action == "move" and len(step.position) != 3:
             raise ConfigError("needs [x, y, z]", where=where, item=item, field="position")
         if step.action == "tap":
@@ -121,6 +129,10 @@ def check_hand_script(config: HandConfig, *, where: str = "hand.script") -> None
                 raise ConfigError(f"needs {max(len(step.taps) - 1, 0)} breaks for "
                                   f"{len(step.taps)} taps, got {len(step.breaks)}",
                                   where=where, item=item, field="breaks")
-            if any(length <= 2 * TAP_RAMP for length in step.taps):
-                raise ConfigError(f"a tap must last more than {2 * TAP_RAMP} s, got "
-                                  f"{min(step.taps)}", where=where, item=item, field="taps")
+            if not step.taps:
+                raise ConfigError("needs at least one tap", where=where, item=item,
+                                  field="taps")
+            if step.standoff <= 0:
+                raise ConfigError(f"must be > 0 for a tap (the fingertip leaves the skin "
+                                  f"between taps), got {step.standoff}", where=where,
+                                  item=item, field="standoff")

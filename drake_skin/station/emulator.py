@@ -73,6 +73,7 @@ import numpy as np
 from drake_skin.bus.config import CanBusConfig
 from drake_skin.bus.connection import describe, open_bus
 from drake_skin.bus.transport import SocketcandHub, supervise_child
+from drake_skin.checks import POSITIVE, check_config, checked
 from drake_skin.errors import BusError
 from drake_skin.signals import (
     ARM_SLICE,
@@ -124,36 +125,31 @@ class EmulatorConfig:
     # Emulator step [s]: the plant advances this much, the drives step once and the
     # simulated skin ticks once (its period is set to this).  A multiple of the plant's
     # time step.
-    period: float = 0.005
+    period: float = checked(POSITIVE, default=0.005)
     # Start the scenario's clock when every drive first reaches operation enabled; until
     # then the plant stands still and the skin sends keep-alives.  False: start at once.
     start_on_enable: bool = True
     # The axes' integrated set-point stays within this of the measured joint [rad]
     # (a drive's position loop saturates instead of winding up).
-    tracking_bound: float = 0.05
+    tracking_bound: float = checked(POSITIVE, default=0.05)
     # Sim seconds per wall second; None: the scenario's hardware.realtime_rate (1.0, as a
     # real robot).  Below 1 the emulated world runs in slow motion, which is consistent
     # only if the controller's simulator runs at the same rate: for a machine too busy
     # to run both in real time.
-    realtime_rate: float | None = None
+    realtime_rate: float | None = checked(POSITIVE, default=None)
     # Record the robot's state every this many seconds of sim time ...
-    record_period: float = 0.01
+    record_period: float = checked(POSITIVE, default=0.01)
     # ... and keep the last this many seconds of records and step trace.
-    record_seconds: float = 300.0
+    record_seconds: float = checked(POSITIVE, default=300.0)
     # When the emulator falls more than this behind real time [s], it stops catching up
     # (the plant then runs slower than real time; reported as lag).
-    max_catch_up: float = 0.1
+    max_catch_up: float = checked(POSITIVE, default=0.1)
     # Stop after this much wall time [s], whatever happens (bounds a forgotten process).
-    max_seconds: float = 600.0
+    max_seconds: float = checked(POSITIVE, default=600.0)
 
-    def check(self) -> None:
-        for name in ("period", "record_period", "record_seconds", "max_catch_up",
-                     "max_seconds", "tracking_bound", "realtime_rate"):
-            if name == "realtime_rate" and self.realtime_rate is None:
-                continue
-            if not getattr(self, name) > 0:
-                raise ValueError(f"EmulatorConfig.{name} must be > 0, is "
-                                 f"{getattr(self, name)}")
+    def check(self, where: str = "EmulatorConfig") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`); ConfigError."""
+        check_config(self, where=where)
 
 
 @dataclass

@@ -23,9 +23,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_skin.bus.config import SOCKETCAND_DEFAULT_PORT, CanBusConfig, socketcand_config
-from drake_skin.checks import NON_NEGATIVE_INT, checked
+from drake_skin.checks import (
+    FINITE,
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    check_config,
+    checked,
+    dotted,
+)
 from drake_skin.errors import ConfigError
-from drake_skin.signals import ARM_JOINTS
+from drake_skin.signals import ARM_JOINTS, ROBOT_JOINTS
 
 __all__ = [
     "CYCLIC_SYNC_POSITION",
@@ -65,31 +74,31 @@ class DriverLimits:
     # Highest position [rad or m] per joint.
     position_upper: list[float] = field(
         default_factory=_robot_default([_INF, _INF, _INF], 2.9, 0.05))
-    # Largest |velocity| [rad/s or m/s] per joint.
-    velocity: list[float] = field(default_factory=_robot_default([0.5, 0.5, 1.0], 1.5, 0.05))
+    # Largest |velocity| [rad/s or m/s] per joint (0 holds the joint).
+    velocity: list[float] = checked(
+        NON_NEGATIVE, default_factory=_robot_default([0.5, 0.5, 1.0], 1.5, 0.05))
     # Largest |acceleration| [rad/s² or m/s²] per joint.
-    acceleration: list[float] = field(
-        default_factory=_robot_default([1.0, 1.0, 2.0], 5.0, 0.5))
+    acceleration: list[float] = checked(
+        NON_NEGATIVE, default_factory=_robot_default([1.0, 1.0, 2.0], 5.0, 0.5))
 
-    def arrays(self, num_joints: int, *, where: str = "driver limits") -> tuple[np.ndarray, ...]:
-        """(lower, upper, velocity, acceleration) as arrays; ConfigError when malformed."""
+    def arrays(self, num_joints: int, *, where: str = "driver limits",
+               prefix: str = "") -> tuple[np.ndarray, ...]:
+        """(lower, upper, velocity, acceleration) as arrays, after the declared rules
+        (:func:`~drake_skin.checks.check_config`), one entry per joint and lower <= upper;
+        ConfigError otherwise (``prefix``: the dotted path of these limits in errors)."""
+        check_config(self, where=where, prefix=prefix)
         out = []
         for name in ("position_lower", "position_upper", "velocity", "acceleration"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (num_joints,):
                 raise ConfigError(f"has {value.size} entries, the driver has {num_joints} joints",
-                                  where=where, field=name)
-            if np.any(np.isnan(value)):
-                raise ConfigError("contains NaN", where=where, field=name)
+                                  where=where, field=dotted(prefix, name))
             out.append(value)
         lower, upper, velocity, acceleration = out
         if np.any(lower > upper):
             j = int(np.argmax(lower > upper))
             raise ConfigError(f"joint {j}: lower {lower[j]} > upper {upper[j]}", where=where,
-                              field="position_lower")
-        for name, value in (("velocity", velocity), ("acceleration", acceleration)):
-            if np.any(value < 0) or not np.all(np.isfinite(value)):
-                raise ConfigError("must be finite and >= 0", where=where, field=name)
+                              field=dotted(prefix, "position_lower"))
         return lower, upper, velocity, acceleration
 
 
@@ -98,29 +107,24 @@ class HardwareInterfaceConfig:
     """How the HardwareInterface runs its driver."""
 
     # Control period [s]: one feedback read, watchdog check and command per period.
-    period: float = 0.01
+    period: float = checked(POSITIVE, default=0.01)
     # Trip when the oldest joint reading is older than this [s].
-    feedback_timeout: float = 0.1
+    feedback_timeout: float = checked(POSITIVE, default=0.1)
     # Trip when the drives have not reached operation this long after enable [s].
-    enable_timeout: float = 2.0
-    # Arm: v = v_d + gain · (q_d − q) [1/s].
-    arm_position_gain: float = 5.0
+    enable_timeout: float = checked(POSITIVE, default=2.0)
+    # Arm: v = v_d + gain · (q_d − q) [1/s] (0: feed-forward only).
+    arm_position_gain: float = checked(NON_NEGATIVE, default=5.0)
     # Gripper fingers: v = gain · (gap/2 − q) [1/s].
-    gripper_position_gain: float = 5.0
+    gripper_position_gain: float = checked(NON_NEGATIVE, default=5.0)
     # A tick is late (an overrun) when it comes more than (1 + this) periods after the last.
-    overrun_tolerance: float = 0.5
+    overrun_tolerance: float = checked(NON_NEGATIVE, default=0.5)
     # Without a `hardware.enable` input: True enables at the first tick (still explicit).
     enable_on_start: bool = False
 
-    def check(self, where: str = "hardware interface") -> None:
-        for name in ("period", "feedback_timeout", "enable_timeout"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"must be > 0, is {getattr(self, name)}", where=where,
-                                  field=name)
-        for name in ("arm_position_gain", "gripper_position_gain", "overrun_tolerance"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"must be >= 0, is {getattr(self, name)}", where=where,
-                                  field=name)
+    def check(self, where: str = "hardware interface", prefix: str = "") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`); ConfigError
+        (``prefix``: the dotted path of this config in errors)."""
+        check_config(self, where=where, prefix=prefix)
 
 
 # --------------------------------------------------------------------------------------
@@ -144,61 +148,66 @@ class Cia402RobotConfig:
 
     # The CAN bus the drives are on.
     bus: CanBusConfig = field(default_factory=CanBusConfig)
-    # Node ids of arm_joint1..8.
-    arm_node_ids: list[int] = field(default_factory=lambda: list(range(1, 9)))
+    # Node ids of arm_joint1..8 (every node id of the robot distinct, in 1..127).
+    arm_node_ids: list[int] = checked(POSITIVE_INT, default_factory=lambda: list(range(1, 9)))
     # Node ids of the platform's left and right wheel drives.
-    left_wheel_node_id: int = 9
-    right_wheel_node_id: int = 10
+    left_wheel_node_id: int = checked(POSITIVE_INT, default=9)
+    right_wheel_node_id: int = checked(POSITIVE_INT, default=10)
     # Node id of the gripper drive (its position is the finger gap).
-    gripper_node_id: int = 11
+    gripper_node_id: int = checked(POSITIVE_INT, default=11)
     # Encoder counts per radian of each arm joint.
-    arm_counts_per_rad: list[float] = field(default_factory=_eight(2**17 / (2 * math.pi)))
+    arm_counts_per_rad: list[float] = checked(
+        POSITIVE, default_factory=_eight(2**17 / (2 * math.pi)))
     # Encoder counts per radian of wheel rotation.
-    wheel_counts_per_rad: float = 2**14 / (2 * math.pi)
+    wheel_counts_per_rad: float = checked(POSITIVE, default=2**14 / (2 * math.pi))
     # Counts per metre of finger gap.
-    gripper_counts_per_m: float = 1e6
+    gripper_counts_per_m: float = checked(POSITIVE, default=1e6)
     # Wheel radius [m] and distance between the wheels [m].
-    wheel_radius: float = 0.1
-    track_width: float = 0.5
+    wheel_radius: float = checked(POSITIVE, default=0.1)
+    track_width: float = checked(POSITIVE, default=0.5)
     # The platform pose [x, y, yaw] odometry starts from.
-    initial_base_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    initial_base_pose: list[float] = checked(FINITE, default_factory=lambda: [0.0, 0.0, 0.0])
     # Mode of operation for every axis: 3 (profile velocity) or 9 (cyclic sync velocity).
     mode: int = PROFILE_VELOCITY
-    # Heartbeat producer period written to each drive [s], and the consumer timeout [s].
-    heartbeat_period: float = 0.05
-    heartbeat_timeout: float = 0.25
+    # Heartbeat producer period written to each drive [s], and the consumer timeout [s]
+    # (> heartbeat_period).
+    heartbeat_period: float = checked(POSITIVE, default=0.05)
+    heartbeat_timeout: float = checked(POSITIVE, default=0.25)
     # TPDO event timer [s]: how often each drive sends its feedback.  11 axes with one
     # RPDO per 10 ms tick and two TPDOs per 10 ms load a 1 Mbit/s bus to about 45 %.
-    feedback_period: float = 0.01
+    feedback_period: float = checked(POSITIVE, default=0.01)
     # Bound of each blocking start-up step (boot-up, SDO answer, first TPDO) [s].
-    startup_timeout: float = 1.0
+    startup_timeout: float = checked(POSITIVE, default=1.0)
 
     def node_ids(self) -> list[int]:
         return [*self.arm_node_ids, self.left_wheel_node_id, self.right_wheel_node_id,
                 self.gripper_node_id]
 
-    def check(self, where: str = "cia402 driver") -> None:
+    def check(self, where: str = "cia402 driver", prefix: str = "") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`), then the node
+        ids, the sizes, the mode and the heartbeat timing; ConfigError (``prefix``: the
+        dotted path of this config in errors)."""
+        check_config(self, where=where, prefix=prefix)
+
+        def fail(name: str, message: str) -> None:
+            raise ConfigError(message, where=where, field=dotted(prefix, name))
+
         ids = self.node_ids()
         if len(self.arm_node_ids) != len(ARM_JOINTS):
-            raise ConfigError(f"needs {len(ARM_JOINTS)} ids, has {len(self.arm_node_ids)}",
-                              where=where, field="arm_node_ids")
+            fail("arm_node_ids", f"needs {len(ARM_JOINTS)} ids, has {len(self.arm_node_ids)}")
         if len(set(ids)) != len(ids) or not all(1 <= i <= 127 for i in ids):
-            raise ConfigError(f"node ids must be distinct and in 1..127: {ids}", where=where,
-                              field="node ids")
-        if len(self.arm_counts_per_rad) != len(ARM_JOINTS) or not all(
-                c > 0 for c in self.arm_counts_per_rad):
-            raise ConfigError("needs 8 positive values", where=where, field="arm_counts_per_rad")
-        for name in ("wheel_counts_per_rad", "gripper_counts_per_m", "wheel_radius",
-                     "track_width", "feedback_period", "startup_timeout"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"must be > 0, is {getattr(self, name)}", where=where,
-                                  field=name)
+            fail("node ids", f"node ids must be distinct and in 1..127: {ids}")
+        if len(self.arm_counts_per_rad) != len(ARM_JOINTS):
+            fail("arm_counts_per_rad",
+                 f"needs {len(ARM_JOINTS)} values, has {len(self.arm_counts_per_rad)}")
+        if len(self.initial_base_pose) != 3:
+            fail("initial_base_pose",
+                 f"needs [x, y, yaw], has {len(self.initial_base_pose)} values")
         if self.mode not in VELOCITY_MODES:
-            raise ConfigError(f"must be one of {VELOCITY_MODES}, is {self.mode}", where=where,
-                              field="mode")
-        if not self.heartbeat_timeout > self.heartbeat_period > 0:
-            raise ConfigError("need heartbeat_timeout > heartbeat_period > 0", where=where,
-                              field="heartbeat_timeout")
+            fail("mode", f"must be one of {VELOCITY_MODES}, is {self.mode}")
+        if not self.heartbeat_timeout > self.heartbeat_period:
+            fail("heartbeat_timeout", f"must be > heartbeat_period ({self.heartbeat_period}), "
+                                      f"is {self.heartbeat_timeout}")
 
 
 # --------------------------------------------------------------------------------------
@@ -215,10 +224,10 @@ class SkinWatchdogConfig:
 
     # A segment is stale after this long without a valid frame [s]; segments send a
     # keep-alive every 100 ms (docs/can_protocol.md), so 2.5 periods by default.
-    segment_timeout: float = 0.25
+    segment_timeout: float = checked(POSITIVE, default=0.25)
     # Trip when more than this many segments are stale (0: every segment must be heard;
     # the layout's segment count or more: only bus-off / error passive trip).
-    max_stale_segments: int = 0
+    max_stale_segments: int = checked(NON_NEGATIVE_INT, default=0)
     # Trip when more than this many segments are heard but deliver no usable reading
     # for longer than segment_timeout: every frame faulted (fault bit, a voltage out
     # of range, a non-finite timestamp) or stuck (the mapper's max_repeats and
@@ -229,15 +238,10 @@ class SkinWatchdogConfig:
     # Trip on error passive as well (bus off always trips).
     trip_on_error_passive: bool = True
 
-    def check(self, where: str = "hardware.skin_watchdog") -> None:
-        if not 0 < self.segment_timeout < _INF:
-            raise ConfigError(f"must be a finite number > 0 [s], is {self.segment_timeout}",
-                              where=where, field="segment_timeout")
-        for name in ("max_stale_segments", "max_unusable_segments"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(f"must be a whole number >= 0, is {value!r}", where=where,
-                                  field=name)
+    def check(self, where: str = "hardware.skin_watchdog", prefix: str = "") -> None:
+        """The declared rules (:func:`~drake_skin.checks.check_config`); ConfigError
+        (``prefix``: the dotted path of this config in errors)."""
+        check_config(self, where=where, prefix=prefix)
 
 
 def _default_interface() -> HardwareInterfaceConfig:
@@ -274,19 +278,20 @@ class HardwareConfig:
     # The skin watchdog.
     skin_watchdog: SkinWatchdogConfig = field(default_factory=SkinWatchdogConfig)
     # Simulator real-time rate when running against the robot (1.0: real time).
-    realtime_rate: float = 1.0
+    realtime_rate: float = checked(POSITIVE, default=1.0)
     # Most frames taken from the skin bus in one tick (the rest wait for the next).
-    max_frames_per_tick: int = 1024
+    max_frames_per_tick: int = checked(POSITIVE_INT, default=1024)
 
-    def check(self, where: str = "hardware") -> None:
-        """Raises ConfigError naming the field for values the types cannot catch."""
-        self.interface.check(where=f"{where}.interface")
-        self.skin_watchdog.check(where=f"{where}.skin_watchdog")
-        if not self.realtime_rate > 0:
-            raise ConfigError(f"must be > 0 against hardware, is {self.realtime_rate}",
-                              where=where, field="realtime_rate")
-        if self.max_frames_per_tick < 1:
-            raise ConfigError(f"must be >= 1, is {self.max_frames_per_tick}", where=where,
-                              field="max_frames_per_tick")
+    def check(self, where: str = "hardware", prefix: str = "") -> None:
+        """The declared rules of every field, nested ones too
+        (:func:`~drake_skin.checks.check_config`), then the driver's name and, for the
+        cia402 driver, its section (:meth:`Cia402RobotConfig.check`) and the limits of
+        the robot's joints (:meth:`DriverLimits.arrays`).  Raises ConfigError naming the
+        field (``prefix``: the dotted path of this config in errors)."""
+        check_config(self, where=where, prefix=prefix)
         if not self.driver.strip():
-            raise ConfigError("names no driver class", where=where, field="driver")
+            raise ConfigError("names no driver class", where=where,
+                              field=dotted(prefix, "driver"))
+        if self.driver == "cia402":
+            self.cia402.check(where=where, prefix=dotted(prefix, "cia402"))
+            self.limits.arrays(len(ROBOT_JOINTS), where=where, prefix=dotted(prefix, "limits"))

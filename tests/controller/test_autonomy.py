@@ -16,13 +16,14 @@ from drake_skin.controller.autonomy.config import (
     AutonomyConfig,
     BaseDrive,
     CartesianMove,
+    EnvironmentModelConfig,
     Explore,
     JointMove,
     ObstacleConfig,
     Probe,
     Wriggle,
 )
-from drake_skin.controller.autonomy.environment_model import read_ply
+from drake_skin.controller.autonomy.environment_model import EnvironmentModelSystem, read_ply
 from drake_skin.controller.autonomy.kinematics import (
     dls_velocity,
     generalized_velocity,
@@ -611,3 +612,47 @@ def test_exploration_records_three_faces_of_the_box_and_exports_a_mesh(tmp_path)
     assert np.all(np.einsum("ij,ij->i", n, vertex_normals[faces_[:, 0]]) > 0.8)
     assert {tuple(np.round(v)) for v in n} >= {(0.0, 0.0, 1.0), (0.0, 1.0, 0.0),
                                                (0.0, -1.0, 0.0)}
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ("{autonomy: {period: 0}}", "autonomy.period: must be a finite number > 0, got 0.0"),
+    ("{autonomy: {tracking_gain: -2}}", "autonomy.tracking_gain: must be a finite number > 0"),
+    ("{autonomy: {posture_gain: .nan}}", "autonomy.posture_gain: must be a number, got nan"),
+    ("{autonomy: {max_records: -1}}", "autonomy.max_records: must be a whole number >= 0"),
+    ("{autonomy: {obstacle: {cone_deg: 190}}}",
+     "autonomy.obstacle.cone_deg: must be a finite number in [0, 180], got 190.0"),
+    ("{autonomy: {obstacle: {reverse_speed: -0.1}}}",
+     "autonomy.obstacle.reverse_speed: must be a finite number > 0, got -0.1"),
+    ("{autonomy: {obstacle: {resume_after: .nan}}}",
+     "autonomy.obstacle.resume_after: must be a number, got nan"),
+    ("{autonomy: {environment: {update_period: 0}}}",
+     "autonomy.environment.update_period: must be a finite number > 0"),
+    ("{autonomy: {handover: {grip_pressure: -2}}}",
+     "autonomy.handover.grip_pressure: must be a finite number > 0, got -2.0"),
+    ("{autonomy: {handover: {wriggle: {frequency: 0}}}}",
+     "autonomy.handover.wriggle.frequency: must be a finite number > 0, got 0.0"),
+    ("{autonomy: {motions: {up: !JointMove {acceleration: -1}}}}",
+     "autonomy.motions.up.acceleration: must be a finite number > 0, got -1.0"),
+    ("{autonomy: {motions: {m: !CartesianMove {direction: [0, 0, .nan]}}}}",
+     "autonomy.motions.m.direction[2]: must be a number, got nan"),
+    ("{autonomy: {motions: {x: !Explore {force_gain: 0}}}}",
+     "autonomy.motions.x.force_gain: must be a finite number > 0, got 0.0"),
+])
+def test_bad_autonomy_settings_fail_at_load_naming_the_field(overrides, message):
+    with pytest.raises(ConfigError) as error:
+        load_scenario(None, overrides=overrides)
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_autonomy_configs_built_in_code_are_checked_by_the_same_rules(robot):
+    plant, layout, _ = robot
+    with pytest.raises(ConfigError, match=r"autonomy\.motions\.m\.speed: must be a finite"):
+        AutonomyMachine(plant, layout, AutonomyConfig(
+            motions={"m": JointMove(target=[0.0] * 8, speed=-0.2)}))
+    with pytest.raises(ConfigError, match=r"autonomy\.motions\.d\.v: must be a finite number"):
+        AutonomyMachine(plant, layout, AutonomyConfig(motions={"d": BaseDrive(v=math.inf)}))
+    with pytest.raises(ConfigError, match=r"autonomy\.obstacle\.reverse_distance: must be"):
+        AutonomyMachine(plant, layout, AutonomyConfig(
+            obstacle=ObstacleConfig(reverse_distance=0.0)))
+    with pytest.raises(ConfigError, match="autonomy.environment: update_period: must be a"):
+        EnvironmentModelSystem(EnvironmentModelConfig(update_period=-0.01))

@@ -169,6 +169,50 @@ def test_robot_config_loads_from_yaml_and_is_checked():
         Cia402RobotConfig(mode=8).check()
 
 
+@pytest.mark.parametrize("overrides, message", [
+    ("{hardware: {cia402: {wheel_radius: -0.1}}}",
+     "hardware.cia402.wheel_radius: must be a finite number > 0, got -0.1"),
+    ("{hardware: {cia402: {arm_counts_per_rad: [1, 2, .nan, 4, 5, 6, 7, 8]}}}",
+     "hardware.cia402.arm_counts_per_rad[2]: must be a number, got nan"),
+    ("{hardware: {cia402: {gripper_node_id: 0}}}",
+     "hardware.cia402.gripper_node_id: must be a whole number >= 1, got 0"),
+    ("{hardware: {cia402: {heartbeat_period: -0.05}}}",
+     "hardware.cia402.heartbeat_period: must be a finite number > 0"),
+    ("{hardware: {cia402: {initial_base_pose: [0, .inf, 0]}}}",
+     "hardware.cia402.initial_base_pose[1]: must be a finite number, got inf"),
+    ("{hardware: {interface: {feedback_timeout: 0}}}",
+     "hardware.interface.feedback_timeout: must be a finite number > 0, got 0.0"),
+    ("{hardware: {interface: {arm_position_gain: -5}}}",
+     "hardware.interface.arm_position_gain: must be a finite number >= 0, got -5.0"),
+    ("{hardware: {limits: {velocity: [.nan]}}}", "hardware.limits.velocity[0]: must be a number"),
+    ("{hardware: {limits: {acceleration: [-1]}}}",
+     "hardware.limits.acceleration[0]: must be a finite number >= 0, got -1.0"),
+    ("{hardware: {skin_watchdog: {segment_timeout: .inf}}}",
+     "hardware.skin_watchdog.segment_timeout: must be a finite number > 0, got inf"),
+    ("{hardware: {skin_watchdog: {max_stale_segments: -1}}}",
+     "hardware.skin_watchdog.max_stale_segments: must be a whole number >= 0, got -1"),
+    ("{hardware: {drive_bus: {bitrate: -500000}}}",
+     "hardware.drive_bus.bitrate: must be a whole number >= 1, got -500000"),
+    ("{hardware: {realtime_rate: 0}}", "hardware.realtime_rate: must be a finite number > 0"),
+    ("{hardware: {max_frames_per_tick: 0}}",
+     "hardware.max_frames_per_tick: must be a whole number >= 1, got 0"),
+])
+def test_bad_hardware_settings_fail_at_load_naming_the_field(overrides, message):
+    from drake_skin.scenario import load_scenario
+
+    with pytest.raises(ConfigError) as error:
+        load_scenario(None, overrides=overrides)
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_driver_built_from_hardware_runs_the_same_rules():
+    from drake_skin.station.hardware_config import HardwareConfig
+
+    hardware = HardwareConfig(cia402=Cia402RobotConfig(startup_timeout=-1.0))
+    with pytest.raises(ConfigError, match=r"^hardware\.cia402: startup_timeout: must be a finite"):
+        Cia402RobotDriver.from_hardware_config(hardware)  # refused before the bus opens
+
+
 # -- one axis over virtual --------------------------------------------------------------------
 
 NODE = 5

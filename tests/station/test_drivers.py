@@ -143,7 +143,7 @@ def test_driver_limits_are_checked_and_load_from_yaml():
         limits.arrays(3)
     with pytest.raises(ConfigError, match="lower 1.0 > upper 0.0"):
         DriverLimits([1.0], [0.0], [1.0], [1.0]).arrays(1)
-    with pytest.raises(ConfigError, match="acceleration: must be finite"):
+    with pytest.raises(ConfigError, match=r"acceleration\[0\]: must be a finite number >= 0"):
         DriverLimits([0.0], [1.0], [1.0], [math.inf]).arrays(1)
     assert len(DriverLimits().velocity) == NUM_ROBOT_DOFS
 
@@ -448,7 +448,7 @@ def test_driver_missing_robot_joints_is_a_config_error():
 
 
 def test_bad_interface_config_is_a_config_error():
-    with pytest.raises(ConfigError, match="period: must be > 0"):
+    with pytest.raises(ConfigError, match="period: must be a finite number > 0"):
         HardwareInterface(MinimalIntegratorDriver(lambda: 0.0),
                           HardwareInterfaceConfig(period=0.0))
 

@@ -419,3 +419,23 @@ def _codec():
     if not _CODEC:
         _CODEC.append(SkinFrameCodec())
     return _CODEC[0]
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ("{sim_skin: {voltage_noise: -0.1}}",
+     "sim_skin.voltage_noise: must be a finite number >= 0, got -0.1"),
+    ("{sim_skin: {quad_distortion: .nan}}", "sim_skin.quad_distortion: must be a number, got nan"),
+    ("{sim_skin: {press_threshold: -1}}", "sim_skin.press_threshold: must be a finite number >= 0"),
+    ("{sim_skin: {min_interval: 0}}",
+     "sim_skin.min_interval: must be a finite number > 0, got 0.0"),
+    ("{sim_skin: {keepalive_period: .inf}}",
+     "sim_skin.keepalive_period: must be a finite number > 0, got inf"),
+    ("{sim_skin: {dead_segments: [3, 0]}}",
+     "sim_skin.dead_segments[1]: must be a whole number >= 1, got 0"),
+])
+def test_bad_sim_skin_settings_fail_at_load_naming_the_field(overrides, message):
+    from drake_skin.errors import ConfigError
+
+    with pytest.raises(ConfigError) as error:
+        load_scenario(None, overrides=overrides)
+    assert message in str(error.value) and "\n" not in str(error.value)

@@ -110,3 +110,35 @@ def test_command_mux_packs_set_points_in_actuator_order():
     assert mux.output.get_name() == "plant.desired_state"
     with pytest.raises(ConfigError):
         ActuatorCommandMux(["no_such_joint"])
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ("{hand: {radius: -0.01}}", "hand.radius: must be a finite number > 0, got -0.01"),
+    ("{hand: {damping: .nan}}", "hand.damping: must be a number, got nan"),
+    ("{hand: {skin_stiffness: 0}}", "hand.skin_stiffness: must be a finite number > 0, got 0.0"),
+    ("{hand: {park: [1, .nan, 0]}}", "hand.park[1]: must be a number, got nan"),
+    ("{hand: {script: [{action: approach, segment: -3}]}}",
+     "hand.script[0].segment: must be a whole number >= 0, got -3"),
+    ("{hand: {script: [{action: approach, segment: 24, alpha: -0.1}]}}",
+     "hand.script[0].alpha: must be a finite number in [0, 1], got -0.1"),
+    ("{hand: {script: [{action: approach, segment: 24}, {action: press, force: -2}]}}",
+     "hand.script[1].force: must be a finite number >= 0, got -2.0"),
+    ("{hand: {script: [{action: advance, distance: .nan}]}}",
+     "hand.script[0].distance: must be a number, got nan"),
+])
+def test_bad_hand_settings_fail_at_load_naming_the_field(overrides, message):
+    with pytest.raises(ConfigError) as error:
+        load_scenario(None, overrides=overrides)
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_hand_built_in_code_is_checked_by_the_same_rules():
+    from drake_skin.station.config import HandConfig, HandStep, check_hand_script
+
+    check_hand_script(HandConfig(script=[HandStep(action="tap", taps=[0.1])]))
+    with pytest.raises(ConfigError, match=r"hand\.stiffness: must be a finite number > 0"):
+        check_hand_script(HandConfig(stiffness=-1.0))
+    with pytest.raises(ConfigError, match=r"hand\.script\[0\]\.lam: must be a finite number in"):
+        check_hand_script(HandConfig(script=[HandStep(lam=2.0)]))
+    with pytest.raises(ConfigError, match="needs 1 breaks for 2 taps"):  # the structure after
+        check_hand_script(HandConfig(script=[HandStep(action="tap", taps=[0.1, 0.1])]))

@@ -43,6 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from drake_skin.checks import check_config
 from drake_skin.controller.autonomy.config import EnvironmentModelConfig
 from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
 from drake_skin.signals import PORT_ENVIRONMENT_MODEL, PORT_RECORDED_CONTACTS
@@ -394,9 +395,7 @@ class EnvironmentModelSystem(Stage):
 
     def __init__(self, config: EnvironmentModelConfig | None = None):
         self.config = config = config or EnvironmentModelConfig()
-        if not config.update_period > 0:
-            raise ValueError(f"EnvironmentModelConfig.update_period must be > 0, "
-                             f"got {config.update_period}")
+        check_config(config, where="autonomy.environment")
         self.period = config.update_period
         self.inputs = (Input(PORT_RECORDED_CONTACTS, model=()),)
         self.state = (Var("model", self.initial_state()),)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from drake_skin.controller.autonomy.config import Explore
-from drake_skin.controller.autonomy.motions import _positive, _vector3
+from drake_skin.controller.autonomy.motions import _vector3
 from drake_skin.controller.autonomy.state import NUM_AUTONOMY_VELOCITY, Tick
 from drake_skin.signals import Mode
 
@@ -37,16 +37,13 @@ class _ExploreRunner:
     def __init__(self, cfg: Explore, where: str, item: str):
         self.cfg = cfg
         self.point = _vector3(cfg.point, where, item, "point")
-        for name in ("free_speed", "acceleration", "search_speed", "trace_speed",
-                     "contact_force", "back_off", "tolerance"):
-            _positive(getattr(cfg, name), where, item, name)
         self.probes = []
         for k, probe in enumerate(cfg.probes):
             sub = f"{item}: probes[{k}]"
             self.probes.append((
                 [_vector3(v, where, sub, "via") for v in probe.via],
                 _vector3(probe.direction, where, sub, "direction", unit=True),
-                _positive(probe.max_distance, where, sub, "max_distance"),
+                float(probe.max_distance),
                 [_vector3(v, where, sub, "trace") for v in probe.trace]))
         self.home = [_vector3(v, where, item, "home") for v in cfg.home]
 

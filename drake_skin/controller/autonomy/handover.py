@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from drake_skin.checks import check_config
 from drake_skin.controller.autonomy.config import HandoverConfig
 from drake_skin.controller.modes import BehaviourCommand, BehaviourCommands
 from drake_skin.controller.stage import Input, Output, Stage, Var
@@ -142,6 +143,7 @@ class HandoverMachine:
         self.config = config
         self.period = float(period)
         item = "autonomy.handover"
+        check_config(config, where=item)
         try:
             self.left = layout.index_of_id(int(config.left_pad))
             self.right = layout.index_of_id(int(config.right_pad))
@@ -151,10 +153,6 @@ class HandoverMachine:
             raise ConfigError(f"must be one of {', '.join(ARM_JOINTS)}, got "
                               f"{config.wriggle.joint!r}", item=item, field="wriggle.joint")
         self.joint = ARM_JOINTS.index(config.wriggle.joint)
-        for name in ("frequency", "cycles", "window", "threshold"):
-            value = getattr(config.wriggle if name in ("frequency", "cycles") else config, name)
-            if not value > 0:
-                raise ConfigError(f"must be > 0, got {value}", item=item, field=name)
         if config.alternations < 2:
             raise ConfigError(f"must be >= 2, got {config.alternations}", item=item,
                               field="alternations")

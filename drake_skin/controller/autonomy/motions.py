@@ -15,8 +15,10 @@ One per config class of :mod:`drake_skin.controller.autonomy.config`
 - ``!Wriggle``: an oscillation of one arm joint
   (:func:`~drake_skin.controller.autonomy.handover.wriggle_profile`).
 
-A runner checks its config when built (:class:`~drake_skin.errors.ConfigError`
-on bad values); ``start(tick)`` gives the progress of one run of the motion and
+A runner takes a config whose declared rules were checked
+(:func:`~drake_skin.controller.autonomy.supervisor.compile_motion` does) and
+checks its structure when built (:class:`~drake_skin.errors.ConfigError`: sizes,
+a zero direction, a joint name); ``start(tick)`` gives the progress of one run of the motion and
 ``step(tick, progress)`` the autonomy velocity ``[q̇_arm (8); v; ω]`` of the
 tick and whether the motion is done.
 """
@@ -34,8 +36,8 @@ from drake_skin.signals import ARM_JOINTS, NUM_ARM_JOINTS
 
 def _vector3(values, where: str, item: str, fld: str, *, unit: bool = False) -> np.ndarray:
     v = np.asarray(values, float).reshape(-1)
-    if v.shape != (3,) or not np.isfinite(v).all():
-        raise ConfigError(f"needs 3 finite numbers, got {list(values)}", where=where,
+    if v.shape != (3,):
+        raise ConfigError(f"needs 3 numbers, got {list(values)}", where=where,
                           item=item, field=fld)
     if unit:
         norm = np.linalg.norm(v)
@@ -43,12 +45,6 @@ def _vector3(values, where: str, item: str, fld: str, *, unit: bool = False) -> 
             raise ConfigError("must not be zero", where=where, item=item, field=fld)
         v = v / norm
     return v
-
-
-def _positive(value: float, where: str, item: str, fld: str) -> float:
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"must be > 0, got {value}", where=where, item=item, field=fld)
-    return float(value)
 
 
 def trapezoid_step(s: float, rate: float, length: float, speed: float, acceleration: float,
@@ -67,12 +63,12 @@ class _JointMoveRunner:
     def __init__(self, cfg: JointMove, where: str, item: str):
         self.cfg = cfg
         target = np.asarray(cfg.target, float).reshape(-1)
-        if target.shape != (NUM_ARM_JOINTS,) or not np.isfinite(target).all():
-            raise ConfigError(f"needs {NUM_ARM_JOINTS} finite joint angles, got "
+        if target.shape != (NUM_ARM_JOINTS,):
+            raise ConfigError(f"needs {NUM_ARM_JOINTS} joint angles, got "
                               f"{list(cfg.target)}", where=where, item=item, field="target")
         self.target = target
-        self.speed = _positive(cfg.speed, where, item, "speed")
-        self.acceleration = _positive(cfg.acceleration, where, item, "acceleration")
+        self.speed = float(cfg.speed)
+        self.acceleration = float(cfg.acceleration)
 
     def start(self, tick: Tick) -> dict:
         q0 = tick.q_arm.copy()
@@ -102,9 +98,6 @@ class _JointMoveRunner:
 class _BaseDriveRunner:
     def __init__(self, cfg: BaseDrive, where: str, item: str):
         self.cfg = cfg
-        if not (math.isfinite(cfg.v) and math.isfinite(cfg.omega)):
-            raise ConfigError("v and omega must be finite", where=where, item=item, field="v")
-        _positive(cfg.duration, where, item, "duration")
 
     def start(self, tick: Tick) -> dict:
         return {"tau": 0.0}
@@ -123,9 +116,9 @@ class _CartesianMoveRunner:
         self.cfg = cfg
         self.point = _vector3(cfg.point, where, item, "point")
         self.direction = _vector3(cfg.direction, where, item, "direction", unit=True)
-        self.distance = _positive(cfg.distance, where, item, "distance")
-        self.speed = _positive(cfg.speed, where, item, "speed")
-        self.acceleration = _positive(cfg.acceleration, where, item, "acceleration")
+        self.distance = float(cfg.distance)
+        self.speed = float(cfg.speed)
+        self.acceleration = float(cfg.acceleration)
 
     def start(self, tick: Tick) -> dict:
         return {"p0": tick.kin.point(self.cfg.link, self.point), "q_home": tick.q_arm.copy(),
@@ -155,8 +148,6 @@ class _WriggleRunner:
             raise ConfigError(f"must be one of {', '.join(ARM_JOINTS)}, got {cfg.joint!r}",
                               where=where, item=item, field="joint")
         self.joint = ARM_JOINTS.index(cfg.joint)
-        _positive(cfg.frequency, where, item, "frequency")
-        _positive(cfg.cycles, where, item, "cycles")
 
     def start(self, tick: Tick) -> dict:
         return {"tau": 0.0}

@@ -36,6 +36,7 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
+from drake_skin.checks import check_config
 from drake_skin.controller.autonomy.config import (
     AutonomyConfig,
     BaseDrive,
@@ -50,7 +51,6 @@ from drake_skin.controller.autonomy.motions import (
     _BaseDriveRunner,
     _CartesianMoveRunner,
     _JointMoveRunner,
-    _positive,
     _WriggleRunner,
 )
 from drake_skin.controller.autonomy.state import (
@@ -87,12 +87,16 @@ _RUNNERS = {JointMove: _JointMoveRunner, BaseDrive: _BaseDriveRunner,
 
 
 def compile_motion(name: str, motion, *, where: str = "<autonomy>"):
-    """A runner for one motion config (raises :class:`ConfigError` on bad values)."""
+    """A runner for one motion config: its declared rules
+    (:func:`~drake_skin.checks.check_config`, paths under ``autonomy.motions.<name>``),
+    then its structure; raises :class:`ConfigError` on bad values."""
+    item = f"autonomy.motions.{name}"
     runner = _RUNNERS.get(type(motion))
     if runner is None:
         raise ConfigError(f"unknown motion kind {type(motion).__name__}", where=where,
-                          item=f"autonomy.motions.{name}")
-    return runner(motion, where, f"autonomy.motions.{name}")
+                          item=item)
+    check_config(motion, where=where, prefix=item)
+    return runner(motion, where, item)
 
 
 class AutonomyMachine:
@@ -103,8 +107,9 @@ class AutonomyMachine:
                  model_instance: ModelInstanceIndex | str | None = None,
                  where: str = "<autonomy>"):
         self.config = config = config or AutonomyConfig()
+        check_config(config, where=where, prefix="autonomy")
         self.layout = layout
-        self.period = _positive(config.period, where, "autonomy", "period")
+        self.period = float(config.period)
         self.kinematics = RobotKinematics(plant, model_instance)
         for link in set(layout.links):
             self.kinematics.body(link)
@@ -118,7 +123,6 @@ class AutonomyMachine:
         ob = config.obstacle
         self.pulse_max = float(ob.pulse_max if ob.pulse_max is not None else pulse_max)
         self.cos_cone = math.cos(math.radians(ob.cone_deg))
-        _positive(ob.reverse_distance, where, "autonomy.obstacle", "reverse_distance")
 
     def initial_state(self) -> AutonomyState:
         return AutonomyState()

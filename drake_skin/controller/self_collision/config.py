@@ -7,10 +7,9 @@ importing the systems.
 
 # No ``from __future__ import annotations``: yaml_load_typed needs real field types.
 
-import math
 from dataclasses import dataclass, field
 
-from drake_skin.checks import NON_NEGATIVE, POSITIVE, checked
+from drake_skin.checks import NON_NEGATIVE, POSITIVE, POSITIVE_INT, check_config, checked
 from drake_skin.errors import ConfigError
 
 
@@ -53,7 +52,7 @@ class SelfCollisionConfig:
     # extrapolated this far beyond the tick.
     lookahead: float = checked(POSITIVE, default=0.01)
     # Bisection steps of the guard's scale factor (resolution 2^-steps).
-    bisection_steps: int = 4
+    bisection_steps: int = checked(POSITIVE_INT, default=4)
     # [rad/s] after the guard has held the command back, the issued set-point
     # rejoins the controller's at most this much faster than the command moves.
     recovery_speed: float = checked(POSITIVE, default=0.5)
@@ -72,19 +71,9 @@ def validate_self_collision_config(config: SelfCollisionConfig, *,
         if not ok:
             raise ConfigError(message, where=where, field=fld)
 
-    def positive(name: str) -> None:
-        value = getattr(config, name)
-        need(math.isfinite(value) and value > 0, name, f"must be > 0, got {value!r}")
-
-    for name in ("d_influence", "query_period", "d_min", "recovery_speed"):
-        positive(name)
-    for name in ("gain", "force_max", "lookahead", "compliance_margin"):
-        value = getattr(config, name)
-        need(math.isfinite(value) and value >= 0, name, f"must be >= 0, got {value!r}")
+    check_config(config, where=where)
     need(config.d_min <= config.d_influence, "d_min",
          f"must not exceed d_influence ({config.d_influence}), got {config.d_min}")
-    need(config.bisection_steps >= 1, "bisection_steps",
-         f"must be >= 1, got {config.bisection_steps}")
     for i, pair in enumerate(config.ignored_pairs):
         need(len(pair) == 2, "ignored_pairs", f"entry {i} needs 2 link names, got {pair}")
 
