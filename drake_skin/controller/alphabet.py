@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
+from drake_skin.checks import check_config
 from drake_skin.controller.config import (
     TAP_ANY,
     TAP_SAME,
@@ -265,12 +266,10 @@ def compile_alphabet(config: AlphabetConfig, segment_links: Sequence[str] | None
     selector or target naming neither a group nor a layout link is an error.
     Raises :class:`ConfigError` (``where`` names the file).
     """
+    check_config(config, where=where, prefix="alphabet")  # each field's declared rule
     pulse = _window(config.pulse, where, "pulse")
     short = _window(config.short_break, where, "short_break")
     long_ = _window(config.long_break, where, "long_break")
-    if pulse.lo <= 0.0:
-        raise ConfigError(f"min must be > 0 (got {pulse.lo})", where=where, item="alphabet",
-                          field="pulse")
     if not short.hi < long_.lo:
         raise ConfigError(f"must lie above short_break ({short}), got {long_}", where=where,
                           item="alphabet", field="long_break")
@@ -329,8 +328,6 @@ def _compile_pattern(cfg: PatternConfig, index: int, names: _Names,
                        f"taps[{k}]")
         selectors.append(sel if sel in (TAP_ANY, TAP_SAME) else names.mask(sel))
     max_duration = math.inf if cfg.max_duration is None else float(cfg.max_duration)
-    if not max_duration > 0.0:
-        raise fail(f"must be > 0 (got {cfg.max_duration})", "max_duration")
     return CompiledPattern(cfg.name, tuple(selectors), tuple(cfg.breaks), max_duration,
                            _compile_action(cfg.action, names, fail))
 
