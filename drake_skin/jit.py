@@ -5,9 +5,12 @@ control tick over all segments (or all links) are compiled with :func:`kernel`
 so that a tick costs microseconds instead of numpy's per-call overhead on
 45-element arrays.  Kernels are cached on disk after their first compilation,
 so only the first process pays the compile time (about 30 s for a run here).
-A process that compiles says so once on stderr (``compiling kernels, one time,
-about N s``), and :func:`compile_seconds` tells how long it spent compiling, so
-that a run can keep that out of its wall time (``drake_skin.run.simulation``).
+A process that compiles says so once on stderr (``drake_skin: compiling the
+control kernels once (about N s); later runs start at once``; nothing when
+every kernel comes from the cache; :func:`announce_compiles` turns it off, as
+``--quiet`` does), and :func:`compile_seconds` tells how long it spent
+compiling, so that a run can keep that out of its wall time
+(``drake_skin.run.simulation``).
 
 The cache lives in ``$XDG_CACHE_HOME/drake_skin/numba/<key>`` (default
 ``~/.cache``), where the key hashes every source file of the package: numba
@@ -23,6 +26,7 @@ arrays of those dtypes (another dtype compiles another specialisation).
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import sys
 import tempfile
@@ -33,7 +37,9 @@ import numba
 from numba import njit
 from numba.core import event
 
-__all__ = ["cache_dir", "compile_seconds", "kernel"]
+__all__ = ["announce_compiles", "cache_dir", "compile_seconds", "kernel"]
+
+_logger = logging.getLogger(__name__)
 
 #: What compiling the kernels of a run takes on this project's machine (2-core VM:
 #: 31 s for the default scenario, benchmarks/bench_startup.py), the announcement's
@@ -95,6 +101,7 @@ class _CompileClock(event.Listener):
     def __init__(self):
         self.seconds = 0.0
         self.announced = False
+        self.enabled = True  # announce_compiles()
         self._depth = 0
         self._start: float | None = None  # None: the outermost compile is not ours
 
@@ -102,7 +109,8 @@ class _CompileClock(event.Listener):
         if self._depth == 0 and getattr(ev.data["dispatcher"], "py_func", None) in _kernels:
             if not self.announced:
                 self.announced = True
-                self._announce()
+                if self.enabled:
+                    self._announce()
             self._start = time.perf_counter()
         self._depth += 1
 
@@ -116,9 +124,9 @@ class _CompileClock(event.Listener):
     def _announce() -> None:
         where = cache_dir()
         estimate = max(1.0, FULL_COMPILE_SECONDS * _uncached_share(where))
-        place = where if where is not None else "numba's default place"
-        sys.stderr.write(f"drake_skin: compiling kernels, one time, about {estimate:.0f} s "
-                         f"(cached in {place})\n")
+        _logger.info("kernel cache: %s", where if where is not None else "numba's default place")
+        sys.stderr.write(f"drake_skin: compiling the control kernels once (about "
+                         f"{estimate:.0f} s); later runs start at once\n")
         sys.stderr.flush()
 
 
@@ -135,6 +143,11 @@ def _uncached_share(where: str | None) -> float:
 _kernels: set = set()  # the Python functions of every kernel made by kernel()
 _clock = _CompileClock()
 event.register("numba:compile", _clock)
+
+
+def announce_compiles(enabled: bool = True) -> None:
+    """Whether this process's first compile is announced on stderr (default: it is)."""
+    _clock.enabled = bool(enabled)
 
 
 def compile_seconds() -> float:

@@ -12,9 +12,11 @@ PACKAGE = Path(__file__).resolve().parents[1] / "drake_skin"
 #: Layer of each top-level part of the package, bottom (0) to top.  scenario.py
 #: sits above the controller's stages and below the station, which reads it.
 LAYERS = {
-    "errors": 0, "signals": 0, "jit": 0, "resources": 0, "checks": 0,
-    "model": 1, "skin": 2, "bus": 3, "controller": 4, "scenario": 5, "station": 6,
-    "visualization": 7, "calibration": 8, "run": 8, "cli": 9, "__init__": 10, "__main__": 10,
+    "errors": 0, "signals": 0, "jit": 0, "resources": 0, "checks": 0, "iso15066": 0,
+    "expectations": 0,
+    "model": 1, "skin": 2, "bus": 3, "controller": 4, "scenario": 5, "scenario_reference": 5,
+    "station": 6, "visualization": 7, "calibration": 8, "run": 8, "cli": 9, "__init__": 10,
+    "__main__": 10,
 }
 
 

@@ -440,9 +440,10 @@ def _touched_segment(name: str) -> int:
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_scenario_runs_through_the_cli_and_its_summary_has_the_metrics(name, tmp_path,
                                                                        capsys):
-    """The first 0.7 s of each scenario (the first touch comes at 0.485 s)."""
+    """The first 0.7 s of each scenario (the first touch comes at 0.485 s): the
+    checks that judge the whole run fail, so they are only reported."""
     assert main(["simulate", name, "--duration", "0.7", "--out", str(tmp_path),
-                 "--no-progress"]) == 0
+                 "--no-progress", "--no-checks"]) == 0
     capsys.readouterr()
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["scenario"] == name

@@ -53,7 +53,7 @@ def check_pull(stdout: str, out: Path) -> None:
 
 
 def check_alphabet(stdout: str, out: Path) -> None:
-    # 2.0 s: " 1.736 s  mode     [24] OFF -> PUSH (alphabet:double_tap_short)".
+    # 2.0 s: " 1.760 s  mode     [24] OFF -> PUSH (alphabet:double_tap_short)".
     m = re.search(r"^\s*([\d.]+) s\s+mode\s+\[24\] OFF -> PUSH", stdout, re.MULTILINE)
     assert m, stdout
     assert 0.5 < float(m.group(1)) <= 2.0

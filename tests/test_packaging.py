@@ -69,7 +69,7 @@ def test_the_installed_package_runs_from_an_empty_folder(installed, tmp_path):
         line.split()[0] for line in listed.stdout.splitlines()}
 
     ran = _run(installed, tmp_path, str(script), "simulate", "push", "--duration", "0.6",
-               "--out", "A", "--no-progress")
+               "--out", "A", "--no-progress", "--no-checks")
     assert ran.returncode == 0, ran.stderr
     summary = json.loads((tmp_path / "A" / "summary.json").read_text())
     assert summary["scenario"] == "push" and summary["sim_duration_s"] == pytest.approx(0.6)

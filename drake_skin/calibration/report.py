@@ -1,7 +1,8 @@
 """How the calibration went, per segment: :class:`SegmentReport`.
 
-:func:`segment_reports` of a session, as a text table (:func:`format_report`)
-or as JSON (:func:`write_report`, ``OUT.report.json``).
+:func:`segment_reports` of a session, as a text table (:func:`format_report`),
+as a few lines over all segments (:func:`format_summary`) or as JSON
+(:func:`write_report`, ``OUT.report.json``).
 """
 
 import json
@@ -19,7 +20,8 @@ from drake_skin.skin.segments import contact_points
 if TYPE_CHECKING:
     from drake_skin.calibration.session import CalibrationSession
 
-__all__ = ["SegmentReport", "format_report", "segment_reports", "write_report"]
+__all__ = ["SegmentReport", "format_report", "format_summary", "segment_reports",
+           "write_report"]
 
 
 @dataclass
@@ -114,6 +116,51 @@ def format_report(reports: Sequence[SegmentReport]) -> str:
             f"{mm(r.check_error_before_mm):>13s} / {mm(r.check_error_after_mm):<10s}  "
             f"{random}{mistakes}")
     return "\n".join(lines)
+
+
+def format_summary(reports: Sequence[SegmentReport], *, seconds: float | None = None) -> str:
+    """The reports in a few lines: counts, mistakes, and the errors before and after.
+
+    A mean is over the segments that have the figure; "worst" names the segment
+    with the largest error after calibrating.  ``seconds``: how long it took.
+    """
+    if not reports:
+        return "no segment calibrated"
+    points = sum(r.points for r in reports)
+    attempts = sum(r.attempts for r in reports)
+    mistakes: dict[str, int] = {}
+    for r in reports:
+        for kind, count in r.mistakes.items():
+            mistakes[kind] = mistakes.get(kind, 0) + count
+    took = "" if seconds is None else f" in {_duration(seconds)}"
+    told = ", ".join(f"{kind.replace('_', ' ')} {n}" for kind, n in sorted(mistakes.items()))
+    lines = [f"calibrated {len(reports)} segment{'s' if len(reports) != 1 else ''}{took}: "
+             f"{points} points, {attempts} presses asked for"
+             + (f"; mistakes: {told}" if told else "; no mistakes")]
+
+    def before_after(title: str, pairs: list[tuple[int, float, float]]) -> None:
+        if pairs:
+            worst = max(pairs, key=lambda p: p[2])
+            lines.append(f"{title}: {np.mean([p[1] for p in pairs]):.2f} mm before, "
+                         f"{np.mean([p[2] for p in pairs]):.2f} mm after (mean; worst after: "
+                         f"segment {worst[0]}, {worst[2]:.2f} mm)")
+
+    before_after("check points, localisation error", [
+        (r.segment_id, r.check_error_before_mm, r.check_error_after_mm) for r in reports
+        if r.check_error_before_mm is not None and r.check_error_after_mm is not None])
+    before_after("random presses against the simulated truth", [
+        (r.segment_id, r.extra["random_presses"]["before_mean_mm"],
+         r.extra["random_presses"]["after_mean_mm"]) for r in reports
+        if r.extra.get("random_presses")])
+    worst = max(reports, key=lambda r: r.residual_rms_mm)
+    lines.append(f"fit residual: median {np.median([r.residual_rms_mm for r in reports]):.2f} "
+                 f"mm, worst {worst.residual_rms_mm:.2f} mm (segment {worst.segment_id})")
+    return "\n".join(lines)
+
+
+def _duration(seconds: float) -> str:
+    minutes, rest = divmod(round(seconds), 60)
+    return f"{minutes} min {rest} s" if minutes else f"{seconds:.1f} s"
 
 
 def write_report(path: str | Path, reports: Sequence[SegmentReport], **extra) -> None:

@@ -269,7 +269,7 @@ class CalibrationSession:
     def _flush(self) -> list[SessionEvent]:
         events, self._events = self._events, []
         for event in events:
-            _logger.info("calibration: %s", event.message)
+            _logger.debug("calibration: %s", event.message)
             if self.on_event is not None:
                 self.on_event(event)
         return events

@@ -7,7 +7,15 @@ the live CAN bus (or, with ``--sim``, a virtual user presses them with the
 simulated hand).  The result is written to ``--out`` in the skin-layout schema
 once every requested segment is done; progress is kept in
 ``OUT.progress.json``, so the same command resumes an interrupted calibration.
-The report goes to the terminal and to ``OUT.report.json``.
+The report goes to ``OUT.report.json``.
+
+While it runs: a progress line with the ETA on stderr (a terminal only: the
+point, the segment k of N); with ``--sim`` nothing else but what was found on
+disk and the files written; on a live bus also the prompts and mistakes the
+person must see.  At the end a short summary on stdout.  Every event and the
+full per-segment table go to ``OUT.log`` (appended, one block per run); with
+``--verbose`` also to the terminal.  ``--quiet`` leaves the summary, the
+prompts of a live calibration and what was found on disk.
 
 Running it again checks the disk, not only the progress file: a progress file
 is validated in full and refused in one line if corrupt (``--restart``, or
@@ -19,8 +27,10 @@ and the message says so.  ``wrote X`` is printed once X is there.
 from __future__ import annotations
 
 import math
-import sys
+import time
 from pathlib import Path
+
+from drake_skin.cli.progress import Console, add_output_options
 
 
 def add_subparser(subparsers) -> None:
@@ -61,7 +71,46 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--press-force", type=float, default=None, metavar="N",
                    help="live bus: the known force [N] of every press (a force probe or "
                         "weight) for fitting k_press; without it k_press is kept")
+    add_output_options(p)
     p.set_defaults(handler=run)
+
+
+def log_path(out: Path) -> Path:
+    """Where the events and the full report of a calibration go: ``OUT.log``."""
+    return out.with_name(out.name + ".log")
+
+
+#: Events a person at a live bus must see (the rest go to the log and to --verbose).
+LIVE_EVENTS = frozenset({"tare", "tare_restarted", "prompt", "mistake"})
+
+
+class _Output:
+    """Where a calibration's events go: the log file, the progress line, the terminal."""
+
+    def __init__(self, console: Console, session, log, *, live: bool):
+        self.console, self.session, self.log, self.live = console, session, log, live
+        calibrate = sum(len(points) for points in session.plan.values())
+        self.calibrate_total = calibrate
+        self.total = calibrate + len(session.checks) * len(session.segment_ids)
+        self.bar = console.progress("calibrate", total=self.total, unit="points")
+
+    def __call__(self, event) -> None:
+        self.log.write(event.message + "\n")
+        self.log.flush()
+        told = event.kind == "found" or (self.live and event.kind in LIVE_EVENTS)
+        if told or self.console.verbose:
+            self.console.say(event.message)
+        elif event.kind == "written":
+            self.console.info(event.message)
+        prompt = event.prompt
+        if event.kind == "prompt":
+            done = prompt.number - 1 + (self.calibrate_total if prompt.kind == "check" else 0)
+            k = self.session.segment_ids.index(prompt.segment_id) + 1
+            what = "check, " if prompt.kind == "check" else ""
+            self.bar.update(done, note=f"{what}segment {prompt.segment_id} "
+                                       f"({k} of {len(self.session.segment_ids)})")
+        elif event.kind == "done":
+            self.bar.update(self.total)
 
 
 def _yaml(schema, text: str | None, where: str, defaults=None):
@@ -83,15 +132,16 @@ def run(args) -> int:
     from drake_skin.calibration.display import CalibrationDisplay, calibration_pose
     from drake_skin.calibration.points import parse_segment_ids
     from drake_skin.calibration.progress import report_path
-    from drake_skin.calibration.report import format_report, write_report
+    from drake_skin.calibration.report import format_report, format_summary, write_report
     from drake_skin.calibration.session import CalibrationSession
     from drake_skin.errors import ConfigError
-    from drake_skin.scenario import load_layout, load_scenario
+    from drake_skin.scenario import load_layout, load_scenario, set_option_names
 
     force = args.press_force
     if force is not None and not (math.isfinite(force) and force > 0.0):
         raise ConfigError(f"must be a finite force > 0 N, got {force:g}", where="--press-force")
-    scenario = load_scenario(args.scenario, overrides=args.overrides)
+    scenario = load_scenario(args.scenario, overrides=args.overrides,
+                             override_names=set_option_names(args.overrides))
     if args.seed is not None:
         scenario.random_seed = args.seed
     if not args.keep_pose:
@@ -107,61 +157,74 @@ def run(args) -> int:
     else:
         config = _yaml(CalibrationConfig, args.config, "--config")
     config.validate("--config")
+    console = Console.of(args)
+    console.tell_compiles()
     meshcat = None
     if args.meshcat:
         from drake_skin.visualization.meshcat_server import start_meshcat
 
         meshcat = start_meshcat()
-        print(f"meshcat: {meshcat.web_url()}", file=sys.stderr)
+        console.info(f"meshcat: {meshcat.web_url()}")
     if args.sim:
         from drake_skin.calibration.sim import build_calibration_sim
 
         sim = build_calibration_sim(scenario, meshcat=meshcat)
-    listeners = [lambda event: print(event.message, file=sys.stderr)]
-
-    def on_event(event) -> None:
-        for listener in listeners:
-            listener(event)
-
     opening = []  # what the session found on disk and did, told once it is usable
     session = CalibrationSession(base, segments, args.out, config=config, restart=args.restart,
                                  on_event=opening.append)
     if unreadable is not None and not session.resumed:  # nothing saved to start from
         raise unreadable
-    session.on_event = on_event
-    for event in opening:
-        on_event(event)
-    if unreadable is not None and not session.progress.written:
-        print(f"{args.out}: unreadable ({unreadable}); the calibration goes on from the "
-              f"starting calibration saved in {session.progress_file}", file=sys.stderr)
-    already = session.done
-    extra = {"scenario": scenario.name, "segments": segments, "sim": bool(args.sim)}
-    if already:
-        print(f"{args.out}: the calibration of segments {segments} is already complete "
-              f"(see {session.progress_file}; --restart calibrates again)", file=sys.stderr)
-    elif args.sim:
-        extra.update(_run_sim(args, sim, session, meshcat, listeners))
-    else:
-        _run_live(args, scenario, session, base, meshcat, listeners, CalibrationDisplay)
-    reports = session.reports()
-    if args.sim:  # the simulation knows the truth: 100 random presses per segment
-        from drake_skin.calibration.sim import truth_errors
+    log_file = log_path(args.out)
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    with log_file.open("a", encoding="utf-8") as log:
+        log.write(f"# drake-skin calibrate {'--sim ' if args.sim else ''}of segments "
+                  f"{segments}, {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        output = _Output(console, session, log, live=not args.sim)
+        listeners = [output]
 
-        truth = truth_errors(session, sim)
-        for r in reports:
-            r.extra["random_presses"] = truth.get(r.segment_id, {})
-    print(format_report(reports))
-    report = report_path(args.out)
-    state = None if not already else _report_state(report, segments)
-    if not already or state is not None:
-        write_report(report, reports, **extra)
-    _check_written(args.out)
-    _check_written(report)
-    if not already:
-        print(f"wrote {args.out} and {report}", file=sys.stderr)
-    elif state is not None:
-        print(f"{report}: {state}; rewrote it from {session.progress_file.name}",
-              file=sys.stderr)
+        def on_event(event) -> None:
+            for listener in listeners:
+                listener(event)
+
+        session.on_event = on_event
+        for event in opening:
+            on_event(event)
+        if unreadable is not None and not session.progress.written:
+            console.say(f"{args.out}: unreadable ({unreadable}); the calibration goes on from "
+                        f"the starting calibration saved in {session.progress_file}")
+        already = session.done
+        extra = {"scenario": scenario.name, "segments": segments, "sim": bool(args.sim)}
+        start = time.perf_counter()
+        with output.bar:
+            if already:
+                console.info(f"{args.out}: the calibration of segments {segments} is already "
+                             f"complete (see {session.progress_file}; --restart calibrates "
+                             "again)")
+            elif args.sim:
+                extra.update(_run_sim(args, sim, session, meshcat, listeners, log))
+            else:
+                _run_live(args, scenario, session, base, meshcat, listeners, CalibrationDisplay)
+        reports = session.reports()
+        if args.sim:  # the simulation knows the truth: 100 random presses per segment
+            from drake_skin.calibration.sim import truth_errors
+
+            truth = truth_errors(session, sim)
+            for r in reports:
+                r.extra["random_presses"] = truth.get(r.segment_id, {})
+        table = format_report(reports)
+        log.write(table + "\n")
+        print(table if console.verbose else
+              format_summary(reports, seconds=None if already else time.perf_counter() - start))
+        report = report_path(args.out)
+        state = None if not already else _report_state(report, segments)
+        if not already or state is not None:
+            write_report(report, reports, **extra)
+        _check_written(args.out)
+        _check_written(report)
+        if not already:
+            console.info(f"wrote {args.out} and {report} (every event: {log_file})")
+        elif state is not None:
+            console.say(f"{report}: {state}; rewrote it from {session.progress_file.name}")
     return 0
 
 
@@ -219,19 +282,20 @@ def _check_written(path: Path) -> None:
         raise CalibrationError("was not written (it is not there)", where=str(path))
 
 
-def _run_sim(args, sim, session, meshcat, listeners) -> dict:
+def _run_sim(args, sim, session, meshcat, listeners, log) -> dict:
     from drake_skin.calibration.display import CalibrationDisplay
     from drake_skin.calibration.sim import VirtualUserConfig, run_simulated_calibration
 
     user = _yaml(VirtualUserConfig, args.user, "--user")
     if args.seed is not None:
         user.seed = args.seed
+    user.validate("--user" if args.seed is None else "--user/--seed")
     if meshcat is not None:
         listeners.append(CalibrationDisplay(meshcat, session.layout, sim.spot_of))
     stats = run_simulated_calibration(session, sim, user)
     stats.pop("gauge_vs_truth", None)
-    print(f"simulated {stats['episodes']} presses: {stats['sim_time_s']:.1f} s simulated in "
-          f"{stats['wall_time_s']:.1f} s", file=sys.stderr)
+    log.write(f"simulated {stats['episodes']} episodes: {stats['sim_time_s']:.1f} s simulated "
+              f"in {stats['wall_time_s']:.1f} s\n")
     return {"simulation": stats}
 
 

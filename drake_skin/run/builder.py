@@ -33,6 +33,7 @@ from drake_skin.signals import (
     PORT_LINK_WRENCHES,
     PORT_MODES_COMMAND,
     PORT_MODES_EVENTS,
+    PORT_MOTION_CONTACTS,
     PORT_ROBOT_STATE,
     PORT_SKIN_CONTACTS,
     PORT_SKIN_FRAMES,
@@ -270,15 +271,18 @@ def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
                           layout=layout, scenario=scenario) if monitors else {})
     logs = None
     if time_series:
+        # Sampled every control tick, like the monitors (peaks and taps kept).
         logs = add_time_series(
-            builder, layout=layout, period=max(scenario.controller.period, 0.01),
+            builder, layout=layout, period=scenario.controller.period,
+            duration=scenario.duration,
             contacts=controller.GetOutputPort(PORT_SKIN_CONTACTS),
+            motion_contacts=controller.GetOutputPort(PORT_MOTION_CONTACTS),
             modes=controller.GetOutputPort(PORT_SKIN_MODES),
             link_wrenches=controller.GetOutputPort(PORT_LINK_WRENCHES),
             joint_torques=controller.GetOutputPort(PORT_JOINT_TORQUES),
             robot_state=station.GetOutputPort(PORT_ROBOT_STATE),
-            commands={p: controller.GetOutputPort(p) for p in (PORT_ARM_DESIRED_STATE,
-                                                               PORT_BASE_TWIST)})
+            commands=[controller.GetOutputPort(p) for p in (
+                PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND)])
     # 5. The skin on Meshcat (the station already draws the robot).
     visualizer = None
     if meshcat is not None:

@@ -11,56 +11,61 @@ stage (see :mod:`drake_skin.jit`).  ``wall_time_s`` and ``real_time_factor``
 time the rest of the run, without any compile that still happens in it (a
 kernel first called later); ``startup_s`` is the wall time from the call to the
 end of the warm-up (building, initializing, compiling) and ``compile_time_s``
-the time spent compiling in the whole call.  With ``DRAKE_SKIN_FIRST_STEP_STAMP=1`` in
+the time spent compiling in the whole call.  ``on_progress(t, duration)`` is
+called after the warm-up and then about a hundred times in the run (the CLI
+draws its progress line with it).  With ``DRAKE_SKIN_FIRST_STEP_STAMP=1`` in
 the environment, the end of the first step is printed on stderr as
 ``drake_skin: first step done at unix time T`` (the start-up benchmark).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from drake_skin.controller.autonomy.summary import autonomy_summary, export_environment_model
 from drake_skin.jit import compile_seconds
 from drake_skin.run.builder import build_diagram
-from drake_skin.run.recording import collect_time_series, plot_time_series, write_time_series
+from drake_skin.run.outputs import judge, write_run_outputs
+from drake_skin.run.recording import collect_time_series
+from drake_skin.run.scenario_yaml import write_scenario_yaml
 from drake_skin.scenario import Scenario
 from drake_skin.signals import PORT_ROBOT_STATE, ROBOT_JOINTS
 
 
-def _progress(stream, t: float, duration: float, wall: float) -> None:
-    rtf = t / wall if wall > 0 else float("nan")
-    width = 30
-    done = int(width * min(t / duration, 1.0)) if duration > 0 else width
-    stream.write(f"\r[{'#' * done}{'.' * (width - done)}] t = {t:6.2f} / {duration:.2f} s"
-                 f"  real-time factor {rtf:5.2f}")
-    stream.flush()
-
-
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
-                 meshcat=None, realtime_rate: float | None = None,
-                 progress: bool = False, outputs: bool = True,
+                 meshcat=None, recording: bool = True, realtime_rate: float | None = None,
+                 on_progress: Callable[[float, float], None] | None = None,
+                 outputs: bool = True,
                  skin_log: str | Path | None = None, record_can: str | Path | None = None,
                  mode_buttons: bool = False, mode_commands=None) -> dict:
     """Simulate ``scenario``; return the summary (and write the outputs when ``out_dir``).
 
-    With ``out_dir`` and ``outputs`` (default) it writes ``summary.json``, the time
-    series (``timeseries.csv`` / ``.npz``), PNG plots, the environment model
-    (``environment.ply``, when one was built) and, when ``meshcat`` is given, a
-    self-contained ``meshcat.html`` recording.  ``skin_log`` replays a recorded
-    CAN log instead of the simulated skin; ``record_can`` records the frames.
+    With ``out_dir`` it writes ``scenario.yaml`` (the scenario as run, every layer
+    applied; first, so a failed run keeps it too) and ``summary.json``; with
+    ``outputs`` (default) also the time series (``timeseries.csv`` / ``.npz``),
+    PNG plots, the environment model (``environment.ply``, when one was built)
+    and, when ``meshcat`` is given and ``recording``, a self-contained
+    ``meshcat.html`` recording.  ``skin_log`` replays a recorded CAN log instead
+    of the simulated skin; ``record_can`` records the frames.
+    ``on_progress(t, duration)`` hears of the simulated time (module docstring).
+    The summary holds the verdicts of the scenario's checks (``checks``,
+    ``checks_failed``: :func:`drake_skin.run.outputs.judge`); with ``outputs``
+    ``report.html`` shows them with the plots and the events.
     """
     start, compiled_before = time.perf_counter(), compile_seconds()
     out = Path(out_dir) if out_dir is not None else None
     write_outputs = out is not None and outputs
+    html_recording = meshcat is not None and recording and write_outputs
+    files = []
+    if out is not None:
+        files.append(write_scenario_yaml(scenario, out / "scenario.yaml"))
     if record_can is not None:
         Path(record_can).parent.mkdir(parents=True, exist_ok=True)
     built = build_diagram(scenario, meshcat=meshcat, time_series=write_outputs,
@@ -72,7 +77,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     built.diagram.SetRandomContext(context, _generator(scenario.random_seed))
-    if meshcat is not None and write_outputs:
+    if html_recording:
         from drake_skin.visualization.meshcat_server import start_recording
 
         start_recording(meshcat)  # before Initialize: records the t = 0 frame
@@ -96,16 +101,16 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
             return time.perf_counter() - wall0 - (compile_seconds() - compiled0)
 
         step = max(duration / 100.0, 0.05)
+        if on_progress is not None:
+            on_progress(t, duration)
         while t < duration - 1e-12:
             t = min(t + step, duration)
             simulator.AdvanceTo(t)
-            if progress:
-                _progress(sys.stderr, t, duration, elapsed())
+            if on_progress is not None:
+                on_progress(t, duration)
     finally:
         built.shutdown()
     wall = elapsed()
-    if progress:
-        sys.stderr.write("\n")
     if duration > t0:
         real_time_factor = (duration - t0) / wall if wall > 0 else math.inf
     else:
@@ -133,25 +138,23 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
     # The mode manager's event log (symbols, mode changes, phases) and the autonomy's.
     summary["mode_events"] = built.mode_events(context)
     summary.update(autonomy_summary(built.diagram, context))
+    # The verdicts of the scenario's declared checks (drake_skin.expectations).
+    verdicts = judge(scenario, summary)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        files = []
+        series = None
         if write_outputs:
             series = collect_time_series(built.time_series, context)
-            files += write_time_series(series, out)
-            files += plot_time_series(series, out, layout=built.layout)
             ply = export_environment_model(built.diagram, context, out / "environment.ply")
             if ply is not None:
                 files.append(Path(ply))
-            if meshcat is not None:
+            if html_recording:
                 from drake_skin.visualization.meshcat_server import record_html
 
                 files.append(record_html(meshcat, out / "meshcat.html"))
         if record_can is not None:
             files.append(Path(record_can))
-        summary["files"] = [str(Path(f)) for f in files]
-        text = json.dumps(_jsonable(summary), indent=2, allow_nan=False)  # strict JSON
-        (out / "summary.json").write_text(text + "\n")
+        write_run_outputs(out, scenario, summary, verdicts=verdicts, series=series,
+                          layout=built.layout, files=files, report=write_outputs)
     return summary
 
 
@@ -159,17 +162,3 @@ def _generator(seed: int):
     from pydrake.common import RandomGenerator
 
     return RandomGenerator(int(seed))
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    return value

@@ -1,7 +1,12 @@
 """Meshcat on localhost, and its recordings written as self-contained HTML.
 
-:func:`start_meshcat` binds the server to 127.0.0.1 (Meshcat's default host is
-all interfaces); :func:`start_recording`, :func:`record_html` and the
+:func:`start_meshcat` starts a live server bound to 127.0.0.1 (Meshcat's
+default host is all interfaces) for a person to open; :func:`recording_meshcat`
+starts one only to record a run: Drake's Meshcat always serves (it has no
+server-less mode), so that one listens on 127.0.0.1 on an ephemeral port that
+nobody is told of and that leaves 7000 free.  Neither lets Drake log its
+"Meshcat listening for connections at ..." line: the caller prints the URL when
+a person should open it.  :func:`start_recording`, :func:`record_html` and the
 :func:`recording` context manager record transforms and properties into
 Meshcat's animation and write it (``StaticHtml``) to a file that opens from
 disk without a server.
@@ -10,21 +15,44 @@ disk without a server.
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 
 from pydrake.geometry import Meshcat, MeshcatParams
 
-__all__ = ["record_html", "recording", "start_meshcat", "start_recording"]
+__all__ = ["record_html", "recording", "recording_meshcat", "start_meshcat", "start_recording"]
+
+#: The start of the line Drake logs (INFO, logger "drake") when a Meshcat starts.
+LISTENING = "Meshcat listening for connections at"
+
+
+class _NotListening(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith(LISTENING)
 
 
 def start_meshcat(port: int | None = None) -> Meshcat:
-    """A Meshcat server bound to 127.0.0.1 (its default host is all interfaces)."""
+    """A live Meshcat server on 127.0.0.1 (``port``, else the first free one from 7000).
+
+    Its URL is ``meshcat.web_url()``; Drake's own "listening" log line is left out.
+    """
     params = MeshcatParams()
     params.host = "localhost"
     if port is not None:
         params.port = port
-    return Meshcat(params)
+    drake_log = logging.getLogger("drake")
+    quiet = _NotListening()
+    drake_log.addFilter(quiet)  # Drake logs it from the constructor, on this thread
+    try:
+        return Meshcat(params)
+    finally:
+        drake_log.removeFilter(quiet)
+
+
+def recording_meshcat() -> Meshcat:
+    """A Meshcat to record a run into HTML, not to be watched: 127.0.0.1, an ephemeral port."""
+    return start_meshcat(port=0)
 
 
 def start_recording(meshcat: Meshcat, frames_per_second: float = 64.0) -> None:

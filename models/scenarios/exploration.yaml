@@ -54,3 +54,23 @@ autonomy:
           direction: [0.0, 1.0, 0.0]
           max_distance: 0.07
           trace: [[-0.025, 0.0, 0.0], [0.0, 0.0, -0.02]]
+
+# What the run must show (drake_skin.expectations, docs/report.md): the outcomes
+# tests/controller/test_autonomy.py asserts; the comments give the values
+# measured with `drake-skin simulate exploration` (drake 1.51.1).
+checks:
+  - {name: "three probes touch the box, then the exploration ends", events: autonomy_events,
+     in_order: [motion_start, "explore_contact probe 0", "explore_contact probe 1",
+                "explore_contact probe 2", explore_done, motion_done]}  # 0.2, 3.1, 7.4, 9.0 s
+  - {name: "the contacts build a surface model", metric: summary.environment_model.vertices,
+     at_least: 20}  # 33
+  - {name: "... with a patch per face (top, left, right)",
+     metric: summary.environment_model.patches, at_least: 3}  # 3
+  - {name: "... triangulated", metric: summary.environment_model.triangles,
+     at_least: 3}  # 26
+  - {name: "the probing force stays bounded", metric: contact.peak_contact_force.value,
+     at_most: 20.0}  # 16.1 N
+  - {name: "the contact within the ISO/TS 15066 limit (hands and fingers)",
+     metric: contact.peak_contact_force.value, iso15066_region: hands_and_fingers}
+  - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
+  - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}

@@ -44,11 +44,16 @@ hand:
   damping: 60.0
   park: [0.90, 0.032, 0.448]
   script:
-    # 1. The grasp pattern: left-right-left-right on the pads' upper part.
-    - {action: tap, segment: 44, lam: 0.5, alpha: 0.15, standoff: 0.005, force: 4.0, duration: 0.3, taps: [0.08]}
-    - {action: tap, segment: 45, lam: 0.5, alpha: 0.15, standoff: 0.005, force: 4.0, duration: 0.12, taps: [0.08]}
-    - {action: tap, segment: 44, lam: 0.5, alpha: 0.15, standoff: 0.005, force: 4.0, duration: 0.12, taps: [0.08]}
-    - {action: tap, segment: 45, lam: 0.5, alpha: 0.15, standoff: 0.005, force: 4.0, duration: 0.12, taps: [0.08]}
+    # 1. The grasp pattern: left-right-left-right on the pads' upper part, 80 ms of
+    #    contact each; a jump of 0.09 s makes a break of 0.09 + 2 x 0.015 (TAP_RAMP)
+    #    = 0.12 s, so first press to last release takes 0.68 s.  A depth, not a
+    #    force: a pad yields on its finger drive, and 4 N asked gives under 1 N
+    #    and a tap that bounces.  1 mm: the pushed fingers stay under their
+    #    0.1 m/s velocity limit (0.092 m/s; 2 mm pushes them to 0.153 m/s).
+    - {action: tap, segment: 44, lam: 0.5, alpha: 0.15, standoff: 0.005, depth: 0.001, duration: 0.27, taps: [0.08]}
+    - {action: tap, segment: 45, lam: 0.5, alpha: 0.15, standoff: 0.005, depth: 0.001, duration: 0.09, taps: [0.08]}
+    - {action: tap, segment: 44, lam: 0.5, alpha: 0.15, standoff: 0.005, depth: 0.001, duration: 0.09, taps: [0.08]}
+    - {action: tap, segment: 45, lam: 0.5, alpha: 0.15, standoff: 0.005, depth: 0.001, duration: 0.09, taps: [0.08]}
     # Out through the front, then wait beside the bar's free end.
     - {action: move, position: [0.90, -0.032, 0.448], duration: 0.3}
     - {action: move, position: [0.81, -0.035, 0.415], duration: 0.3}
@@ -85,3 +90,29 @@ autonomy:
     ready_delay: 0.1
     quiet: 0.2
     wriggle: {joint: arm_joint7, amplitude: 0.08, frequency: 2.0, cycles: 2.0}
+
+# What the run must show (drake_skin.expectations, docs/report.md): the outcomes
+# tests/controller/test_grasp_handover.py and tests/test_examples.py assert; the
+# comments give the values measured with `drake-skin simulate grasp_handover`
+# (drake 1.51.1).
+checks:
+  - {name: "the taps on the pads close the gripper", events: mode_events,
+     in_order: ["symbol [44, 45] grasp", "behaviour [44, 45] gripper_close"]}  # 1.879 s
+  - {name: "grasp, wriggle, listen, the user's wriggle, open, release",
+     events: handover_events, in_order: [grasped, ready_wriggle, listening, user_wriggle,
+                                         gripper_open, released]}  # 3.05 ... 5.70 s
+  - {name: "the robot wriggles the wrist to +0.08 rad",
+     metric: joint_limits.joints.arm_joint7.q_max_seen, at_least: 0.07,
+     at_most: 0.09}  # 0.0801 rad
+  - {name: "... and to -0.08 rad", metric: joint_limits.joints.arm_joint7.q_min_seen,
+     at_least: -0.09, at_most: -0.07}  # -0.0801 rad
+  - {name: "the gripper opens again (left finger)",
+     metric: summary.final_configuration.finger_left_joint, at_least: 0.025}  # 30 mm
+  - {name: "the gripper opens again (right finger)",
+     metric: summary.final_configuration.finger_right_joint, at_least: 0.025}  # 30 mm
+  - {name: "the pad forces stay bounded", metric: contact.peak_contact_force.value,
+     at_most: 50.0}  # 28.1 N
+  - {name: "the touch within the hand's ISO/TS 15066 limit",
+     metric: contact.peak_contact_force.value, iso15066_region: hands_and_fingers}
+  - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
+  - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}

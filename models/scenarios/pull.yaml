@@ -24,3 +24,21 @@ hand:
     - {action: hold, duration: 0.4}
     - {action: retract, distance: 0.015, duration: 1.5}
     - {action: retract, distance: 0.10, duration: 0.3}
+
+# What the run must show (drake_skin.expectations, docs/report.md): the outcomes
+# tests/test_closed_loop.py and tests/test_examples.py assert; the comments give
+# the values measured with `drake-skin simulate pull` (drake 1.51.1).
+checks:
+  - {name: "the contact holds through the slow retraction (to 2.4 s)",
+     metric: contact.segments.24.last_contact_s, at_least: 2.3}  # 2.401 s
+  - {name: "the touched spot follows the finger out by most of its 1.5 cm",
+     metric: segment_motion.24.normal_travel_in_contact_m, at_least: 0.012}  # 1.5 cm
+  - {name: "the base turns to follow", metric: base.final_yaw_change_rad,
+     at_least: 0.02}  # 0.040 rad
+  - {name: "the pressure stays gentle", metric: contact.peak_pressure.value,
+     at_least: 0.5, at_most: 10.0}  # 3.0 N
+  - {name: "the touch within the hand's ISO/TS 15066 limit",
+     metric: contact.peak_contact_force.value, iso15066_region: hands_and_fingers}  # 4.9 N
+  - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
+  - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}
+  - {name: "no skin fault", metric: counters.skin_faults.total, equals: 0}

@@ -33,3 +33,23 @@ hand:
     - {action: move, position: [0.485, 0.0, 0.545], duration: 0.4}  # arm_joint2 = 1.7
     - {action: move, position: [0.485, 0.0, 0.512], duration: 0.4}  # arm_joint2 = 1.8
     - {action: move, position: [0.3, 0.0, 1.1], duration: 0.5}      # let go
+
+# What the run must show (drake_skin.expectations, docs/report.md): the outcomes
+# tests/controller/test_self_collision.py asserts; the comments give the values
+# measured with `drake-skin simulate self_collision` (drake 1.51.1).  Without
+# self-collision avoidance ({self_collision: {enabled: false}}) arm_joint2 folds
+# to 1.810 rad and stays there: the first two checks fail.
+checks:
+  - {name: "avoidance stops the fold short of the platform",
+     metric: joint_limits.joints.arm_joint2.q_max_seen, at_most: 1.77}  # 1.744 rad
+  - {name: "the hand lets go: the arm rests clear of the platform",
+     metric: summary.final_configuration.arm_joint2, at_least: 1.5, at_most: 1.76}  # 1.680 rad
+  - {name: "the hand pushes the arm down (Push mode evades)",
+     metric: segment_motion.25.normal_travel_in_contact_m, at_most: -0.05}  # -8.7 cm
+  - {name: "the push saturates the skin, the force stays bounded",
+     metric: contact.peak_contact_force.value, at_most: 60.0}  # 52.9 N
+  - {name: "the touch within the hand's ISO/TS 15066 limit",
+     metric: contact.peak_contact_force.value, iso15066_region: hands_and_fingers}
+  - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
+  - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}
+  - {name: "no controller fault", metric: counters.controller.fault_ticks, equals: 0}

@@ -30,3 +30,23 @@ modes:
   # on the same link is being followed, and would otherwise wait 250 ms while
   # the base keeps backing into the post.
   immediate_modes: [PUSH, OBSTACLE, EXPLORE]
+
+# What the run must show (drake_skin.expectations, docs/report.md): the outcomes
+# tests/test_closed_loop.py asserts; the comments give the values measured with
+# `drake-skin simulate two_contacts` (drake 1.51.1).
+checks:
+  - {name: "the platform meets the post with its rear face (segment 7)",
+     metric: contact.segments.7.contact_time_s, at_least: 0.3}  # 0.64 s
+  - {name: "the couple turns the base counter-clockwise",
+     metric: base.final_yaw_change_rad, at_least: 0.15}  # 0.26 rad
+  - {name: "a differential drive: no sideways slip", metric: base.peak_lateral_slip_mps,
+     at_most: 0.001}  # 0.4 mm/s
+  - {name: "the finger's contact stays gentle (segment 2)",
+     metric: contact.segments.2.peak_contact_force, at_most: 20.0}  # 11.2 N
+  - {name: "the post's contact stays gentle (segment 7)",
+     metric: contact.segments.7.peak_contact_force, at_most: 20.0}  # 10.3 N
+  - {name: "the finger's touch within the hand's ISO/TS 15066 limit",
+     metric: contact.segments.2.peak_contact_force, iso15066_region: hands_and_fingers}
+  - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
+  - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}
+  - {name: "no skin fault", metric: counters.skin_faults.total, equals: 0}

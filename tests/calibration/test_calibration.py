@@ -6,6 +6,7 @@ simulated hand (plant contact -> simulated skin -> CAN frames -> session).
 """
 
 import json
+import math
 from pathlib import Path
 
 import can
@@ -459,7 +460,20 @@ def test_cli_calibrate_sim_then_reports_and_errors(tmp_path, capsys):
     assert seg["segment_id"] == 3 and seg["check_error_after_mm"] < seg["check_error_before_mm"]
     assert seg["extra"]["random_presses"]["after_mean_mm"] < 2.0
     load_skin_layout(out)
-    capsys.readouterr()
+    # A short summary on stdout, the files written on stderr; every event in the log.
+    printed = capsys.readouterr()
+    summary = printed.out.splitlines()
+    assert summary[0].startswith("calibrated 1 segment in ") and len(summary) <= 4, printed.out
+    assert any(line.startswith("random presses against the simulated truth: ")
+               for line in summary)
+    assert "press segment 3" not in printed.err and "http" not in printed.err
+    log = (tmp_path / "calib.yaml.log").read_text()
+    assert f"wrote {out} and {tmp_path / 'calib.yaml.report.json'} (every event: " \
+           f"{tmp_path / 'calib.yaml.log'})" in printed.err
+    assert "[1/4] press segment 3 at its corner 1" in log and "segment 3 calibrated" in log
+    assert main([*argv, "--verbose"]) == 0  # again: the whole table on stdout
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].startswith("segment  link") and table[1].split()[0] == "3"
     assert main(argv) == 0  # again: already complete, only the report
     assert "already complete" in capsys.readouterr().err
     assert main(["calibrate", "--sim", "--segments", "99", "--out", str(out)]) == 1
@@ -482,3 +496,49 @@ def test_resume_after_the_file_is_written_reports_against_the_old_calibration(tm
     (report,) = resumed.reports()
     assert report.k_press_before == LAYOUT.k_press[2] and report.corner_shift_v > 0.05
     assert report.check_error_before_mm > 3.0 > 0.3 > report.check_error_after_mm
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{stable_window: -0.1}", "--config: stable_window: must be a finite number > 0, got -0.1"),
+    ("{min_pressure: .nan}", "--config: min_pressure: must be a number, got nan"),
+    ("{corner_inset: -0.01}", "--config: corner_inset: must be a finite number >= 0"),
+    ("{max_attempts: 0}", "--config: max_attempts: must be a whole number >= 1, got 0"),
+    ("{max_inset: 0.5}", "--config: max_inset: must be in [0, 0.5), got 0.5"),
+    ("{tare_timeout: 1.0}", "--config: tare_timeout: must be >= tare_duration (2.0), got 1.0"),
+])
+def test_a_loaded_calibration_config_runs_the_declared_rules(text, message):
+    from pydrake.common.yaml import yaml_load_typed
+
+    config = yaml_load_typed(schema=CalibrationConfig, data=text, defaults=CalibrationConfig())
+    with pytest.raises(ConfigError) as error:
+        config.validate("--config")
+    assert str(error.value) == message or message in str(error.value)
+
+
+def test_the_calibrate_command_refuses_a_bad_config_in_one_line(tmp_path, capsys):
+    argv = ["calibrate", "--sim", "--segments", "3", "--out", str(tmp_path / "layout.yaml"),
+            "--config", "{press_timeout: -1}"]
+    assert main(argv) != 0
+    err = capsys.readouterr().err.strip()
+    assert err == "error: --config: press_timeout: must be a finite number > 0, got -1.0"
+    assert not (tmp_path / "layout.yaml").exists()
+
+
+def test_the_virtual_user_runs_the_declared_rules():
+    from drake_skin.calibration.sim import ForcedMistake, VirtualUserConfig
+
+    VirtualUserConfig().validate()
+    for config, message in [
+        (VirtualUserConfig(force=-4.0), "virtual user: force: must be a finite number > 0"),
+        (VirtualUserConfig(wrong_segment_probability=math.nan),
+         "virtual user: wrong_segment_probability: must be a number, got nan"),
+        (VirtualUserConfig(reaction_time=[-0.1, 0.1]),
+         "virtual user: reaction_time[0]: must be a finite number >= 0, got -0.1"),
+        (VirtualUserConfig(forced_mistakes=[ForcedMistake(attempt=-1)]),
+         "virtual user: forced_mistakes[0].attempt: must be a whole number >= 0, got -1"),
+        (VirtualUserConfig(forced_mistakes=[ForcedMistake(kind="sneeze")]),
+         "virtual user: forced_mistakes[0].kind: must be one of"),
+    ]:
+        with pytest.raises(ConfigError) as error:
+            config.validate()
+        assert message in str(error.value)

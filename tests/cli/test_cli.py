@@ -1,6 +1,7 @@
 """The command line: subcommands run, write their outputs, and fail in one line."""
 
 import json
+import re
 import shutil
 import xml.etree.ElementTree as ET
 
@@ -84,12 +85,14 @@ def test_bad_scenarios_fail_in_one_line(tmp_path, capsys, content, field):
 
 
 @pytest.mark.parametrize("options, message", [
-    (["--duration", "-1"], "--duration: duration: must be a positive number of seconds"),
+    (["--duration", "-1"], "--duration: duration: must be a finite number > 0, got -1.0"),
     (["--duration", "nan"], "--duration: duration: must be a number, got nan"),
     (["--seed", "-2"], "--seed: random_seed: must be a whole number >= 0"),
-    (["--set", "{duration: "], "<overrides>: YAML syntax: line 1"),
+    (["--set", "{duration: "], "error: --set: YAML syntax: line 1"),
     (["--set", "{duration: 0.1}", "--set", "{controller: {period: -1}}"],
-     "+ <overrides>: controller.period: must be a finite number > 0"),
+     "error: --set 2: controller.period: must be a finite number > 0"),
+    (["--set", "{controller: {arm_gain: [-5]}}", "--set", "{duration: 0.1}"],
+     "error: --set 1: controller.arm_gain[0]: must be a finite number > 0, got -5.0"),
 ])
 def test_bad_options_fail_in_one_line(tmp_path, capsys, options, message):
     code = main(["simulate", "--out", str(tmp_path / "out"), "--no-progress", *options])
@@ -131,17 +134,20 @@ def test_simulate_writes_every_output_and_replay_reproduces_the_mapper(tmp_path)
 
     live, replayed = tmp_path / "live", tmp_path / "replay"
     log = live / "skin.log"
+    # 0.7 s of the 3 s push: its checks fail, --no-checks only reports them.
     assert main(["simulate", "push", "--duration", "0.7", "--out", str(live), "--no-progress",
-                 "--record-can", str(log)]) == 0
+                 "--no-checks", "--record-can", str(log)]) == 0
     for name in ("summary.json", "timeseries.csv", "timeseries.npz", "pressures.png",
-                 "joint_positions.png", "meshcat.html", "skin.log"):
+                 "joint_positions.png", "meshcat.html", "skin.log", "report.html",
+                 "scenario.yaml"):
         assert (live / name).stat().st_size > 0, name
     summary = json.loads((live / "summary.json").read_text())
+    assert summary["checks_failed"] > 0 and len(summary["checks"]) == 16
     assert summary["metrics"]["joint_limits"]["position_violations"] == 0
     assert summary["metrics"]["contact"]["peak_pressure"]["segment"] == 24
     assert "<html" in (live / "meshcat.html").read_text()[:2000].lower()
     assert main(["replay", str(log), "push", "--out", str(replayed), "--no-progress",
-                 "--no-recording"]) == 0
+                 "--no-recording", "--no-checks"]) == 0
     a, b = np.load(live / "timeseries.npz"), np.load(replayed / "timeseries.npz")
     n = min(len(a["time"]), len(b["time"]))
     assert n > 50
@@ -168,7 +174,7 @@ def _bundled():
 def test_every_bundled_scenario_runs_through_simulate(tmp_path, name):
     # Smoke: a short run of each bundled scenario writes its outputs and its metrics.
     assert main(["simulate", name, "--duration", "0.15", "--out", str(tmp_path),
-                 "--no-progress", "--no-recording"]) == 0
+                 "--no-progress", "--no-recording", "--no-checks"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["scenario"] == name
     metrics = summary["metrics"]
@@ -188,3 +194,204 @@ def test_bench_runs_the_checkouts_suite_or_says_where_it_lives(tmp_path, capsys,
     assert main(["bench"]) == 1
     message = capsys.readouterr().err.strip()
     assert message.startswith("error: ") and "benchmarks/" in message and "\n" not in message
+
+
+# --------------------------------------------------------------------------- what a run prints
+
+
+def _drake_skin(*argv: str, stderr_terminal: bool = False, timeout: float = 600):
+    """Run ``python -m drake_skin ARGV``; (exit code, stdout, stderr).
+
+    Stdout is a pipe; stderr a pipe too, or a pseudo-terminal (80 x 24).
+    """
+    import fcntl
+    import os
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    command = [sys.executable, "-m", "drake_skin", *argv]
+    if not stderr_terminal:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout,
+                              stdin=subprocess.DEVNULL, check=False)
+        return done.returncode, done.stdout, done.stderr
+    leader, follower = os.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=follower,
+                          stdin=subprocess.DEVNULL) as child:
+        os.close(follower)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(leader, 65536)
+            except OSError:  # the child closed its end
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        os.close(leader)
+        out = child.stdout.read().decode()
+        code = child.wait(timeout=timeout)
+    return code, out, b"".join(chunks).decode(errors="replace")
+
+
+def test_simulate_off_a_terminal_is_brief_and_offers_no_meshcat(tmp_path):
+    code, out, err = _drake_skin("simulate", "--duration", "0.3", "--out", str(tmp_path))
+    assert code == 0, err
+    assert "Meshcat listening" not in err and "http" not in err and "\r" not in err
+    lines = err.splitlines()
+    # At most: the one-time compile (when the kernel cache is cold) and what was written.
+    assert re.fullmatch(rf"wrote {re.escape(str(tmp_path))}/summary.json and \d+ more files",
+                        lines[-1]), err
+    assert len(lines) <= 2 and all(line.startswith("drake_skin: compiling the control "
+                                                   "kernels once") for line in lines[:-1]), err
+    assert json.loads(out)["sim_duration_s"] == pytest.approx(0.3)
+    assert (tmp_path / "meshcat.html").stat().st_size > 100_000  # recorded all the same
+
+
+def test_simulate_quiet_prints_only_the_json_line(tmp_path):
+    code, out, err = _drake_skin("simulate", "--duration", "0.2", "--out", str(tmp_path),
+                                 "--quiet", "--no-recording")
+    assert code == 0 and err == ""
+    (line,) = out.splitlines()
+    assert json.loads(line)["scenario"] == "default"
+    code, out, err = _drake_skin("simulate", "--duration", "-1", "--quiet")
+    assert code == 1 and out == ""
+    assert err.startswith("error: --duration: duration: ") and \
+        err.count("\n") == 1  # errors still print
+
+
+def test_simulate_on_a_terminal_draws_one_progress_line_with_an_eta(tmp_path):
+    code, out, err = _drake_skin("simulate", "--duration", "1.5", "--out", str(tmp_path),
+                                 "--no-recording", stderr_terminal=True)
+    assert code == 0, err
+    assert json.loads(out)["sim_duration_s"] == pytest.approx(1.5)
+    frames = [f for f in err.split("\r") if f.startswith("simulate default:")]
+    assert len(frames) >= 3, err  # redrawn in place: carriage returns, no new lines
+    assert all("\n" not in f for f in frames)
+    with_eta = re.compile(r"\| t = [01]\.\d\d / 1\.50 s \[\d\d:\d\d<\d\d:\d\d\]")
+    assert any(with_eta.search(f) for f in frames), err  # [elapsed<remaining]
+    assert "Meshcat listening" not in err and "http" not in err
+    # Cleared at the end: what was written is the last line.
+    assert re.search(r"wrote \S+summary.json and \d+ more files\s*$", err), err
+
+
+def test_progress_off_a_terminal_is_silent_then_a_few_plain_lines(monkeypatch):
+    import io
+
+    from drake_skin.cli import progress
+
+    stream = io.StringIO()
+    now = [0.0]
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: now[0])
+    with progress.Progress("sweep", total=8, unit="runs", stream=stream) as bar:
+        for k in range(9):
+            now[0] = 10.0 * k  # one run every 10 s
+            bar.update(k, note=f"run {k}")
+    # Nothing before 30 s; then a line at each quarter passed (at most three), never the end.
+    assert stream.getvalue().splitlines() == [
+        "sweep: 38% (3/8 runs), about 00:50 left; run 3",
+        "sweep: 50% (4/8 runs), about 00:40 left; run 4",
+        "sweep: 75% (6/8 runs), about 00:20 left; run 6"]
+    quiet = io.StringIO()
+    with progress.Progress("sweep", total=2, stream=quiet, enabled=False) as bar:
+        bar.update(1)
+        bar.update(2)
+    assert quiet.getvalue() == ""
+
+
+def _same_scenario(a, b) -> bool:
+    return repr(a) == repr(b)  # Drake's config structs compare by identity; their repr is full
+
+
+def test_scenarios_show_prints_the_merged_scenario_that_loads_back(tmp_path, capsys,
+                                                                   monkeypatch):
+    from drake_skin.run.scenario_yaml import with_absolute_paths
+    from drake_skin.scenario import load_scenario
+
+    argv = ["scenarios", "show", "push", "--set", "{duration: 0.5, hand: {radius: 0.01}}",
+            "--set", "{controller: {arm_gain: [0.3]}}", "--seed", "3"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    expected = with_absolute_paths(load_scenario(
+        "push", overrides=["{duration: 0.5, hand: {radius: 0.01}}",
+                           "{controller: {arm_gain: [0.3]}}"]))
+    expected.random_seed = 3
+    monkeypatch.chdir(tmp_path)  # loads back from any folder: the file names are absolute
+    assert _same_scenario(load_scenario(overrides=text), expected)
+    file = tmp_path / "shown.yaml"
+    file.write_text(text)
+    assert _same_scenario(load_scenario(file), expected)
+    shown = load_scenario(file)
+    assert (shown.duration, shown.hand.radius, shown.random_seed) == (0.5, 0.01, 3)
+    assert shown.controller.arm_gain == [0.3]
+
+
+def test_scenarios_show_picks_a_named_scenario_and_refuses_a_bad_one(tmp_path, capsys):
+    from drake_skin.scenario import load_scenario
+
+    many = tmp_path / "many.yaml"
+    many.write_text("first: {name: first, duration: 1.0}\nsecond: {name: second, "
+                    "duration: 2.5}\n")
+    assert main(["scenarios", "show", str(many), "--scenario-name", "second"]) == 0
+    shown = load_scenario(overrides=capsys.readouterr().out)
+    assert (shown.name, shown.duration) == ("second", 2.5)
+    assert main(["scenarios", "show", "push", "--set", "{duration: -1}"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.startswith("error: --set: duration")
+
+
+def test_every_run_keeps_its_merged_scenario(tmp_path, capsys):
+    from drake_skin.scenario import load_scenario
+
+    out = tmp_path / "run"
+    options = ["--duration", "0.05", "--seed", "7", "--set", "{hand: {radius: 0.009}}"]
+    # 0.05 s of the 3 s push: its checks fail (exit 3), and the outputs are written.
+    assert main(["simulate", "push", *options, "--out", str(out), "--quiet",
+                 "--no-recording"]) == 3
+    capsys.readouterr()
+    assert main(["scenarios", "show", "push", *options]) == 0
+    shown = capsys.readouterr().out
+    kept = (out / "scenario.yaml").read_text()
+    assert kept.startswith("# ") and kept.endswith(shown)  # a comment, then the same text
+    scenario = load_scenario(out / "scenario.yaml")
+    assert (scenario.name, scenario.duration, scenario.random_seed, scenario.hand.radius) == \
+        ("push", 0.05, 7, 0.009)
+    assert str(out / "scenario.yaml") in json.loads((out / "summary.json").read_text())["files"]
+
+
+def test_calibrate_on_a_live_bus_tells_the_person_what_to_do(tmp_path, capsys):
+    out = tmp_path / "live.yaml"
+    argv = ["calibrate", "--out", str(out), "--interface", "virtual", "--channel",
+            "test_cli_calibrate_live", "--segments", "3",
+            "--config", "{tare_duration: 0.2, tare_timeout: 0.5}"]
+    assert main(argv) == 1  # nothing on the bus
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "tare: do not touch the skin for 0.2 s"  # the person's instruction
+    assert len(err) == 2 and err[1].startswith(f"error: {out}: segment 3: tare: sent fewer")
+    assert (tmp_path / "live.yaml.log").read_text().splitlines()[1:] == [err[0]]
+
+
+CHECKS = ("{checks: [{name: 'the base stays put', metric: base.peak_displacement_m, at_most: 0.01},"
+          " {name: 'a touch <b>', metric: contact.peak_pressure.value, at_least: 1.0}]}")
+
+
+def test_a_failed_check_fails_the_run_unless_only_reported(tmp_path, capsys):
+    # The default scenario, 0.2 s: nothing touches the skin, the base stays put.
+    common = ["simulate", "--duration", "0.2", "--no-progress", "--no-recording", "--set", CHECKS]
+    assert main([*common, "--out", str(tmp_path / "strict")]) == 3
+    err = capsys.readouterr().err
+    assert "checks: 1 of 2 failed (report.html)" in err
+    assert "failed: a touch <b>: contact.peak_pressure.value = 0, not ≥ 1" in err
+    assert "the base stays put" not in err
+    summary = json.loads((tmp_path / "strict" / "summary.json").read_text())
+    assert [v["passed"] for v in summary["checks"]] == [True, False]
+    assert summary["checks_failed"] == 1
+    report = (tmp_path / "strict" / "report.html").read_text()
+    assert "FAIL: 1 of 2 checks failed" in report and "a touch &lt;b&gt;" in report
+    assert main([*common, "--no-checks", "--out", str(tmp_path / "lenient")]) == 0
+    assert "checks: 1 of 2 failed" in capsys.readouterr().err
+    passing = ["--set", "{checks: [{metric: base.peak_displacement_m, at_most: 0.01}]}"]
+    assert main([*common, *passing, "--out", str(tmp_path / "pass")]) == 0
+    assert "checks: all 1 passed" in capsys.readouterr().err

@@ -8,22 +8,13 @@ more than 1 % of the pixels, and the pressed segment's heat colour must show.
 Chromium renders WebGL in software (SwiftShader) here: no GPU needed.
 """
 
-import base64
-import contextlib
-import json
-import os
-import select
-import shutil
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from support.chromium import requires_chromium, screenshot_once
 
 from drake_skin.controller.modes import EVENT_SYMBOL, ModeEvent
 from drake_skin.run.builder import build_controller, make_controller_plant
@@ -44,18 +35,8 @@ from drake_skin.visualization.params import SkinVisualizerParams
 from drake_skin.visualization.skin_visualizer import SkinVisualizer
 from drake_skin.visualization.wiring import add_visualization
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="chromium is not installed (Debian: apt-get install chromium)")
+pytestmark = requires_chromium
 
-#: Flags that render Meshcat's WebGL in headless Chromium on a machine without a
-#: GPU (software SwiftShader via ANGLE) and keep it off the network.
-CHROMIUM_FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--disable-dev-shm-usage", "--remote-debugging-pipe", "--window-size=800,600",
-)
 #: The screenshot's size, CSS pixels at scale 1.
 WIDTH, HEIGHT = 800, 600
 #: Real time the page gets before the screenshot; then the recorded animation
@@ -64,120 +45,36 @@ SETTLE_MS = 2500
 #: A camera on the side the hand comes from (position, target), world frame.
 CAMERA = ((0.75, 1.2, 1.05), (0.1, 0.0, 0.6))
 
-
-class Chromium:
-    """Headless Chromium driven over the DevTools protocol on a pipe.
-
-    ``--remote-debugging-pipe`` reads NUL-terminated JSON commands on fd 3 and
-    answers on fd 4.  Every call waits at most its ``timeout`` and says which
-    step did not finish.  (``--screenshot`` with ``--virtual-time-budget`` hangs
-    now and then in headless Chromium, with nothing to tell where.)
-    """
-
-    def __init__(self, profile: Path, log: Path):
-        commands_r, commands_w = os.pipe()
-        answers_r, answers_w = os.pipe()
-        self.log = log
-        with open(log, "wb") as stderr:
-            self.process = subprocess.Popen(
-                ["bash", "-c", f'exec "$0" "$@" 3<&{commands_r} 4>&{answers_w}',
-                 CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}"],
-                pass_fds=(commands_r, answers_w), stdin=subprocess.DEVNULL,
-                stdout=stderr, stderr=stderr, start_new_session=True)
-        os.close(commands_r)
-        os.close(answers_w)
-        self.commands, self.answers = commands_w, answers_r
-        self.pending = b""
-        self.last_id = 0
-
-    def call(self, method: str, timeout: float, session: str | None = None, **params):
-        self.last_id += 1
-        message = {"id": self.last_id, "method": method, "params": params}
-        if session is not None:
-            message["sessionId"] = session
-        os.write(self.commands, json.dumps(message).encode() + b"\0")
-        deadline = time.monotonic() + timeout
-        while True:
-            while b"\0" in self.pending:
-                raw, self.pending = self.pending.split(b"\0", 1)
-                answer = json.loads(raw)
-                if answer.get("id") == self.last_id:
-                    if "error" in answer:
-                        raise RuntimeError(f"Chromium refused {method}: {answer['error']}")
-                    return answer["result"]
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise TimeoutError(f"Chromium did not finish {method} within {timeout} s"
-                                   f"; its log: {self.log}")
-            if select.select([self.answers], [], [], left)[0]:
-                chunk = os.read(self.answers, 1 << 20)
-                if not chunk:
-                    raise RuntimeError(f"Chromium exited during {method}; its log ends: "
-                                       f"{self.log.read_text(errors='replace')[-2000:]}")
-                self.pending += chunk
-
-    def close(self) -> None:
-        try:
-            self.call("Browser.close", timeout=10)
-        except (OSError, RuntimeError, TimeoutError):
-            pass
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.process.pid, signal.SIGKILL)
-            self.process.wait(timeout=30)
-            os.close(self.commands)
-            os.close(self.answers)
-
-
-def screenshot_once(html: Path, profile: Path, timeout: float) -> bytes:
-    """Open ``html`` from disk, let it render ``SETTLE_MS``, return the PNG's bytes."""
-    browser = Chromium(profile, profile.with_suffix(".log"))
-    try:
-        target = browser.call("Target.createTarget", timeout, url="about:blank")["targetId"]
-        session = browser.call("Target.attachToTarget", timeout, targetId=target,
-                               flatten=True)["sessionId"]
-        browser.call("Emulation.setDeviceMetricsOverride", timeout, session, width=WIDTH,
-                     height=HEIGHT, deviceScaleFactor=1, mobile=False)
-        url = html.resolve().as_uri()
-        browser.call("Page.navigate", timeout, session, url=url)
-        # Wait until the page has loaded, every texture in the scene has its image
-        # (a label's text arrives asynchronously) and SETTLE_MS have passed; then a
-        # resize, as a user's window gives: Meshcat draws only when something
-        # changed, and a texture's arrival is not such a change.  Two frames later
-        # the picture is final.  A page error shows up as an exception here.
-        settled = browser.call("Runtime.evaluate", timeout, session, awaitPromise=True,
-                               returnByValue=True, expression=f"""
-            new Promise((done) => {{
-              const start = performance.now();
-              const texturesReady = () => {{
-                let ready = true;
-                viewer.scene.traverse((o) => {{
-                  for (const m of [].concat(o.material || []))
-                    if (m.map && !(m.map.image && m.map.image.width > 0)) ready = false;
-                }});
-                return ready;
-              }};
-              const frames = (n) => n ? requestAnimationFrame(() => frames(n - 1))
-                                      : done(location.href);
-              const poll = () => {{
-                if (document.readyState === "complete" && location.href === {json.dumps(url)}
-                    && typeof viewer !== "undefined" && texturesReady()
-                    && performance.now() - start > {SETTLE_MS}) {{
-                  // The picture is the recording's last frame, however far the
-                  // animation got on a slow machine (seek clamps to each clip).
-                  viewer.animator.pause();
-                  viewer.animator.seek(Infinity);
-                  window.dispatchEvent(new Event("resize"));
-                  frames(2);
-                }} else setTimeout(poll, 100);
-              }};
-              poll();
-            }})""")
-        assert settled["result"].get("value") == url, settled
-        shot = browser.call("Page.captureScreenshot", timeout, session, format="png")
-        return base64.b64decode(shot["data"])
-    finally:
-        browser.close()
+#: Resolves to true when a loaded Meshcat recording shows its final picture: every
+#: texture in the scene has its image (a label's text arrives asynchronously) and
+#: SETTLE_MS have passed; then the animation is paused on its last frame (seek
+#: clamps to each clip, however far it got on a slow machine) and a resize, as a
+#: user's window gives: Meshcat draws only when something changed, and a
+#: texture's arrival is not such a change.  Two frames later the picture is final.
+#: A page error shows up as an exception.
+MESHCAT_SETTLED = f"""
+    new Promise((done) => {{
+      const start = performance.now();
+      const texturesReady = () => {{
+        let ready = true;
+        viewer.scene.traverse((o) => {{
+          for (const m of [].concat(o.material || []))
+            if (m.map && !(m.map.image && m.map.image.width > 0)) ready = false;
+        }});
+        return ready;
+      }};
+      const frames = (n) => n ? requestAnimationFrame(() => frames(n - 1)) : done(true);
+      const poll = () => {{
+        if (typeof viewer !== "undefined" && texturesReady()
+            && performance.now() - start > {SETTLE_MS}) {{
+          viewer.animator.pause();
+          viewer.animator.seek(Infinity);
+          window.dispatchEvent(new Event("resize"));
+          frames(2);
+        }} else setTimeout(poll, 100);
+      }};
+      poll();
+    }})"""
 
 
 def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
@@ -188,7 +85,8 @@ def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
     # with a fresh profile and more time, before the test fails.
     for attempt, timeout in enumerate((90, 240)):
         try:
-            png.write_bytes(screenshot_once(html, Path(f"{profile}-{attempt}"), timeout))
+            png.write_bytes(screenshot_once(html, Path(f"{profile}-{attempt}"), timeout,
+                                            settle=MESHCAT_SETTLED, width=WIDTH, height=HEIGHT))
             break
         except (TimeoutError, RuntimeError):  # a step that never finished, or a crash
             if attempt:
