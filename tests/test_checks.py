@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support.refusal import assert_refused
 
 from drake_skin.checks import (
     FINITE,
@@ -254,9 +255,7 @@ def test_the_walk_refuses_exactly_what_a_rule_refuses(index, value):
      "hardware.skin_bus.kwargs.port: must be a number, got nan"),
 ])
 def test_list_items_dict_entries_and_tagged_motions_fail_with_their_path(overrides, message):
-    with pytest.raises(ConfigError) as error:
-        load_scenario(None, overrides=overrides)
-    assert message in str(error.value) and "\n" not in str(error.value)
+    assert_refused(overrides, message)
 
 
 def test_configs_built_outside_load_scenario_run_the_same_walk():

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+from support.refusal import assert_refused
 
 from drake_skin.errors import ConfigError
 from drake_skin.scenario import Scenario, bundled_scenarios, load_scenario
@@ -122,9 +123,7 @@ def test_bundled_data_comes_from_the_package():
      "hardware.interface.period: must be a whole multiple of controller.period"),
 ])
 def test_periods_are_whole_multiples_of_their_tick(override, message):
-    with pytest.raises(ConfigError) as info:
-        load_scenario("push", overrides=override)
-    assert str(info.value).startswith(f"<overrides>: {message}")
+    assert assert_refused(override, message, "push").startswith(f"<overrides>: {message}")
 
 
 def test_whole_multiples_pass():

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from support.refusal import assert_refused
 
 from drake_skin.controller.autonomy.config import (
     AutonomyConfig,
@@ -639,9 +640,7 @@ def test_exploration_records_three_faces_of_the_box_and_exports_a_mesh(tmp_path)
      "autonomy.motions.x.force_gain: must be a finite number > 0, got 0.0"),
 ])
 def test_bad_autonomy_settings_fail_at_load_naming_the_field(overrides, message):
-    with pytest.raises(ConfigError) as error:
-        load_scenario(None, overrides=overrides)
-    assert message in str(error.value) and "\n" not in str(error.value)
+    assert_refused(overrides, message)
 
 
 def test_autonomy_configs_built_in_code_are_checked_by_the_same_rules(robot):

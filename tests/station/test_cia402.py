@@ -20,6 +20,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
+from support.refusal import assert_refused
 
 from drake_skin.bus.config import CanBusConfig, socketcand_config
 from drake_skin.bus.transport import SocketcandHub, spawn_on_bus
@@ -198,11 +199,7 @@ def test_robot_config_loads_from_yaml_and_is_checked():
      "hardware.max_frames_per_tick: must be a whole number >= 1, got 0"),
 ])
 def test_bad_hardware_settings_fail_at_load_naming_the_field(overrides, message):
-    from drake_skin.scenario import load_scenario
-
-    with pytest.raises(ConfigError) as error:
-        load_scenario(None, overrides=overrides)
-    assert message in str(error.value) and "\n" not in str(error.value)
+    assert_refused(overrides, message)
 
 
 def test_a_driver_built_from_hardware_runs_the_same_rules():

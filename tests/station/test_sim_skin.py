@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from support.refusal import assert_refused
 
 from drake_skin.controller.segment_mapper import SegmentMapper
 from drake_skin.controller.stage import StageSystem
@@ -434,8 +435,4 @@ def _codec():
      "sim_skin.dead_segments[1]: must be a whole number >= 1, got 0"),
 ])
 def test_bad_sim_skin_settings_fail_at_load_naming_the_field(overrides, message):
-    from drake_skin.errors import ConfigError
-
-    with pytest.raises(ConfigError) as error:
-        load_scenario(None, overrides=overrides)
-    assert message in str(error.value) and "\n" not in str(error.value)
+    assert_refused(overrides, message)

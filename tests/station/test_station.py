@@ -5,6 +5,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+from support.refusal import assert_refused
 
 from drake_skin.errors import ConfigError
 from drake_skin.scenario import load_scenario
@@ -127,9 +128,7 @@ def test_command_mux_packs_set_points_in_actuator_order():
      "hand.script[0].distance: must be a number, got nan"),
 ])
 def test_bad_hand_settings_fail_at_load_naming_the_field(overrides, message):
-    with pytest.raises(ConfigError) as error:
-        load_scenario(None, overrides=overrides)
-    assert message in str(error.value) and "\n" not in str(error.value)
+    assert_refused(overrides, message)
 
 
 def test_a_hand_built_in_code_is_checked_by_the_same_rules():
