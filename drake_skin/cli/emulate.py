@@ -13,12 +13,20 @@ outright: the hub watches its parent, see
 :func:`~drake_skin.bus.transport.supervise_child`).
 
 ``hardware`` runs the controller against the robot through the hardware station
-(:func:`drake_skin.run.hardware.run_hardware`), in real time, and prints its summary
-(mode, trip reasons, overruns, skin and bus health); SIGTERM disables the drives,
-closes the buses and exits with 143 (Ctrl-C: 130).  Try the hardware path::
+(:func:`drake_skin.run.hardware.run_hardware`), in real time, with the outcome
+monitors of a simulation on the measured data.  With ``--out DIR`` it writes the
+files of ``drake-skin simulate`` (``scenario.yaml``, ``summary.json`` with the
+station's health under ``hardware``, the time series, the PNG plots,
+``report.html``).  On stdout one JSON line: the run's figures and the
+interface's verdict (mode, trip reasons, ticks, overruns, failed checks); on
+stderr the scenario's checks as ``simulate`` tells them.  Exit code 2 when the
+interface tripped, else 3 when a check failed (unless ``--no-checks``), else 0;
+SIGTERM disables the drives, closes the buses and exits with 143 (Ctrl-C: 130).
+Try the hardware path, and compare it with a simulation::
 
-    drake-skin emulate hardware_push                   # terminal 1
-    drake-skin hardware hardware_push --enable         # terminal 2
+    drake-skin emulate hardware_push                              # terminal 1
+    drake-skin hardware hardware_push --enable --out out/hw      # terminal 2
+    drake-skin simulate hardware_push --out out/sim
 """
 
 from __future__ import annotations
@@ -31,7 +39,16 @@ import sys
 import time
 from pathlib import Path
 
+from drake_skin.cli.progress import add_output_options
+
 log = logging.getLogger(__name__)
+
+#: The keys of a hardware run's summary on ``drake-skin hardware``'s JSON line.
+HARDWARE_LINE = ("scenario", "sim_duration_s", "wall_time_s", "real_time_factor", "mode",
+                 "reasons", "ticks", "overruns", "checks_failed")
+
+#: The exit code of a hardware run whose interface tripped (it wins over failed checks).
+TRIPPED = 2
 
 
 def add_subparser(subparsers) -> None:
@@ -52,15 +69,23 @@ def add_subparser(subparsers) -> None:
     h = subparsers.add_parser(
         "hardware", help="run the controller against the robot (or the emulator)",
         description="Run a scenario's controller through the hardware station in real "
-                    "time and print the hardware summary.  The robot is only enabled "
-                    "with --enable (or hardware.interface.enable_on_start).")
+                    "time, with the outcome monitors of a simulation on the measured data; "
+                    "with --out, write the files of `drake-skin simulate` (scenario.yaml, "
+                    "summary.json, time series, plots, report.html).  The robot is only "
+                    "enabled with --enable (or hardware.interface.enable_on_start).  Exit "
+                    "code 2 when the interface tripped, else 3 when a check failed (unless "
+                    "--no-checks).")
     _scenario_arguments(h)
     h.add_argument("--duration", type=float, default=None, help="sim seconds (default: "
                    "the scenario's duration)")
     h.add_argument("--enable", action="store_true",
                    help="enable the robot as soon as every watchdog is clear")
     h.add_argument("--out", type=Path, default=None,
-                   help="also write the summary to OUT/summary.json")
+                   help="write scenario.yaml, summary.json, the time series, the plots and "
+                        "report.html to this folder (default: nothing written)")
+    h.add_argument("--no-checks", action="store_true",
+                   help="report the scenario's checks but do not exit 3 when one fails")
+    add_output_options(h)
     h.set_defaults(handler=run_hardware_command)
 
 
@@ -87,10 +112,11 @@ def parse_hub(text: str) -> tuple[str, int]:
 def _load(args):
     from drake_skin.bus.config import socketcand_config
     from drake_skin.errors import ConfigError
-    from drake_skin.scenario import load_scenario
+    from drake_skin.scenario import load_scenario, set_option_names
 
     scenario = load_scenario(args.scenario, scenario_name=args.scenario_name,
-                             overrides=args.overrides)
+                             overrides=args.overrides,
+                             override_names=set_option_names(args.overrides))
     if args.hub is not None:
         try:
             host, port = parse_hub(args.hub)
@@ -210,14 +236,25 @@ def run_hardware_command(args) -> int:
 
 
 def _hardware(args) -> int:
+    from drake_skin.cli.progress import Console
+    from drake_skin.cli.simulate import report_checks
     from drake_skin.run.hardware import run_hardware
+    from drake_skin.run.outputs import jsonable
 
+    console = Console.of(args)
+    console.tell_compiles()
     scenario = _load(args)
-    summary = run_hardware(scenario, args.duration, enable=args.enable)
-    text = json.dumps(summary, indent=1, default=str)
-    print(text)
+    duration = scenario.duration if args.duration is None else args.duration
+    with console.progress(f"hardware {scenario.name}", total=duration,
+                          counts="t = {n:.2f} / {total:.2f} s") as bar:
+        summary = run_hardware(scenario, args.duration, out_dir=args.out, enable=args.enable,
+                               on_step=lambda t, health: bar.update(t, note=health["mode"]))
+    print(json.dumps(jsonable({k: summary[k] for k in HARDWARE_LINE})))
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "summary.json").write_text(text + "\n")
-        print(f"wrote {args.out / 'summary.json'}", file=sys.stderr)
-    return 0 if summary["mode"] != "tripped" else 2
+        console.info(f"wrote {args.out / 'summary.json'} and "
+                     f"{len(summary.get('files', []))} more files")
+    code = report_checks(summary, console, strict=not args.no_checks)
+    if summary["mode"] == "tripped":
+        console.say("hardware: the interface tripped: " + "; ".join(summary["reasons"]))
+        return TRIPPED
+    return code

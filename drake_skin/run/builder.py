@@ -215,6 +215,35 @@ class BuiltDiagram:
             resource.shutdown()
 
 
+def add_run_time_series(builder: DiagramBuilder, *, station, controller, layout: SkinLayout,
+                        scenario: Scenario, duration: float) -> TimeSeriesLogs:
+    """The time series of a run (:func:`drake_skin.run.recording.add_time_series`) of
+    the ports a simulation logs: the controller's contacts, motion contacts, modes,
+    wrenches, torques and commands and the station's ``robot.state_measured``, every
+    control tick, sized for ``duration`` s."""
+    out = controller.GetOutputPort
+    return add_time_series(
+        builder, layout=layout, period=scenario.controller.period, duration=duration,
+        contacts=out(PORT_SKIN_CONTACTS), motion_contacts=out(PORT_MOTION_CONTACTS),
+        modes=out(PORT_SKIN_MODES), link_wrenches=out(PORT_LINK_WRENCHES),
+        joint_torques=out(PORT_JOINT_TORQUES),
+        robot_state=station.GetOutputPort(PORT_ROBOT_STATE),
+        commands=[out(p) for p in (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST,
+                                   PORT_GRIPPER_COMMAND)])
+
+
+def add_outcome_systems(builder: DiagramBuilder, *, station, controller, plant: MultibodyPlant,
+                         layout: SkinLayout, scenario: Scenario, monitors: bool,
+                         time_series: bool, duration: float) -> tuple[dict, TimeSeriesLogs | None]:
+    """The outcome monitors (:func:`add_monitors`, when ``monitors``) and the time
+    series (:func:`add_run_time_series`, when ``time_series``) of a run."""
+    added = (add_monitors(builder, station=station, controller=controller, plant=plant,
+                          layout=layout, scenario=scenario) if monitors else {})
+    logs = (add_run_time_series(builder, station=station, controller=controller, layout=layout,
+                                scenario=scenario, duration=duration) if time_series else None)
+    return added, logs
+
+
 def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
                   time_series: bool = False, skin_log: str | Path | None = None,
                   record_can: str | Path | None = None, mode_buttons: bool = False,
@@ -265,24 +294,12 @@ def build_diagram(scenario: Scenario, *, meshcat=None, monitors: bool = True,
         builder.ExportInput(command_input, PORT_MODES_COMMAND)
     # 3. Exported outputs: the station's (incl. sim.*) and the controller's.
     export_outputs(builder, station, controller)
-    # 4. Outcome monitors (summary.json metrics) and time series.
+    # 4. Outcome monitors (summary.json metrics) and time series, every control tick.
     plant = station_plant(station)
-    added = (add_monitors(builder, station=station, controller=controller, plant=plant,
-                          layout=layout, scenario=scenario) if monitors else {})
-    logs = None
-    if time_series:
-        # Sampled every control tick, like the monitors (peaks and taps kept).
-        logs = add_time_series(
-            builder, layout=layout, period=scenario.controller.period,
-            duration=scenario.duration,
-            contacts=controller.GetOutputPort(PORT_SKIN_CONTACTS),
-            motion_contacts=controller.GetOutputPort(PORT_MOTION_CONTACTS),
-            modes=controller.GetOutputPort(PORT_SKIN_MODES),
-            link_wrenches=controller.GetOutputPort(PORT_LINK_WRENCHES),
-            joint_torques=controller.GetOutputPort(PORT_JOINT_TORQUES),
-            robot_state=station.GetOutputPort(PORT_ROBOT_STATE),
-            commands=[controller.GetOutputPort(p) for p in (
-                PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND)])
+    added, logs = add_outcome_systems(builder, station=station, controller=controller,
+                                      plant=plant, layout=layout, scenario=scenario,
+                                      monitors=monitors, time_series=time_series,
+                                      duration=scenario.duration)
     # 5. The skin on Meshcat (the station already draws the robot).
     visualizer = None
     if meshcat is not None:

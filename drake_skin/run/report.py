@@ -106,7 +106,12 @@ def _share(force, limit: float) -> str:
 def _iso_section(scenario: Scenario, summary: Mapping) -> str:
     contact = summary.get("metrics", {}).get("contact", {})
     segments = contact.get("segments", {})
-    peak = contact.get("peak_contact_force", {})
+    # A simulation knows the true contact force; a hardware run only the skin's
+    # own estimate, the mapped pressure (drake_skin.run.monitors.contact).
+    measure = "peak_contact_force" if "peak_contact_force" in contact else "peak_pressure"
+    heading = ("Peak contact force" if measure == "peak_contact_force"
+               else "Peak mapped pressure (the skin's force estimate)")
+    peak = contact.get(measure, {})
     parts = []
     for key in contact_regions(scenario.checks):
         region = REGIONS[key]
@@ -115,8 +120,8 @@ def _iso_section(scenario: Scenario, summary: Mapping) -> str:
                      + (f"{format_number(region.transient_n)} N" if region.transient_n
                         else "not allowed"))
         rows = [f'<tr><td>{_e(seg)}</td><td>{_e(info.get("link", ""))}</td>'
-                f'<td class="num">{_e(_number(info.get("peak_contact_force"), "N"))}</td>'
-                f'{_share(info.get("peak_contact_force"), limit)}</tr>'
+                f'<td class="num">{_e(_number(info.get(measure), "N"))}</td>'
+                f'{_share(info.get(measure), limit)}</tr>'
                 for seg, info in segments.items()]
         rows.append(f'<tr><th colspan="2">Run peak (segment {_e(_number(peak.get("segment")))}, '
                     f't = {_e(_number(peak.get("time_s"), "s"))})</th>'
@@ -126,7 +131,7 @@ def _iso_section(scenario: Scenario, summary: Mapping) -> str:
             f'<p>The touch represents a person\'s <strong>{_e(region.title.lower())}</strong>: '
             f'quasi-static limit {format_number(limit)} N{transient}.</p>'
             f'<table class="iso" data-region="{_e(key)}"><thead><tr><th>Segment</th>'
-            f'<th>Link</th><th>Peak contact force</th><th>Share of the quasi-static limit</th>'
+            f'<th>Link</th><th>{_e(heading)}</th><th>Share of the quasi-static limit</th>'
             f'<th>Within</th></tr></thead><tbody>{"".join(rows)}</tbody></table>')
     reference = "".join(
         f'<tr><td>{_e(r.title)}</td><td><code>{_e(r.key)}</code></td>'
@@ -135,8 +140,11 @@ def _iso_section(scenario: Scenario, summary: Mapping) -> str:
         for r in BODY_REGIONS)
     return (
         "".join(parts)
-        + '<p class="note">The peak is the simulated true contact force per skin segment. '
-          "The standard's limits bound the force on a person; whether a real robot keeps to "
+        + ('<p class="note">The peak is the simulated true contact force per skin segment. '
+           if measure == "peak_contact_force" else
+           '<p class="note">The peak is the mapped pressure per skin segment, the force the '
+           "skin measured (a hardware run has no true contact force). ")
+        + "The standard's limits bound the force on a person; whether a real robot keeps to "
           "them depends on the whole robot (mass, speed, padding, drives and brakes) and its "
           "task, and is validated by measurement: this comparison is a plausibility check, "
           "not a certification (docs/safety.md, docs/report.md).</p>"

@@ -294,6 +294,7 @@ class RobotEmulator:
         self.started = not cfg.start_on_enable
         self.start_wall = self._born if self.started else math.nan
         self.sim_time = 0.0
+        self._sim_ticks = 0
         self.steps = 0
         self.frames_sent = 0
         self.send_errors = 0
@@ -364,7 +365,10 @@ class RobotEmulator:
         cfg = self.config
         if self.started:
             self._apply_targets()
-            self.sim_time += cfg.period
+            # k * period, as Drake times the skin's periodic tick: a sum of periods
+            # drifts below it and would send a tick's frames twice.
+            self._sim_ticks += 1
+            self.sim_time = self._sim_ticks * cfg.period
             self.simulator.AdvanceTo(self.sim_time)
             self._sync_axes()
             frames = self._frames_port.Eval(self.context)
@@ -379,6 +383,10 @@ class RobotEmulator:
                 self.drives[i].state is State.OPERATION_ENABLED for i in self.node_ids):
             self.started = True
             self.start_wall = now
+            # The skin's frames go on counting from the keep-alives' counters.
+            skin = self.station.GetSubsystemByName("sim_skin")
+            skin.continue_counters(self.station.GetMutableSubsystemContext(skin, self.context),
+                                   self._idle.counter)
             self._event("all drives in operation: the scenario starts")
         if self.started:
             behind = (now - self.start_wall) * self.config.realtime_rate - self.sim_time

@@ -658,6 +658,18 @@ class SimulatedSkin(LeafSystem):
         x[:] = self._x0
         x[_SOURCE] = self._pose_source(context)
 
+    def continue_counters(self, context, counter: np.ndarray) -> None:
+        """Go on from each segment's last sent frame counter ``counter`` (N values in
+        0..15): the next frame of a segment carries ``counter + 1`` (mod 16).  For
+        a skin whose bus carried someone else's frames first (the emulator's
+        keep-alives before the start), so that the mapper sees no counter gap."""
+        n = self._layout.num_segments
+        counter = np.asarray(counter, dtype=float)
+        if counter.shape != (n,) or not np.all((counter >= 0) & (counter <= 15)):
+            raise ValueError(f"continue_counters: needs {n} counters in 0..15, got {counter}")
+        x = context.get_mutable_discrete_state(self._xd).get_mutable_value()
+        x[_HEADER + _COUNTER * n:_HEADER + (_COUNTER + 1) * n] = counter
+
     # ------------------------------------------------------------- the sensor
 
     def _hits(self, contact_results: ContactResults) -> list:

@@ -148,6 +148,36 @@ def test_contact_monitor_reports_no_segment_before_any_touch(layout):
     assert m["peak_contact_force"] == {"segment": None, "time_s": None, "value": 0.0}
 
 
+def test_contact_monitor_without_truth_is_in_contact_while_the_mapper_is_active(layout):
+    """truth=False (a hardware run): no sim.skin_truth input, contact from ``active``,
+    the peaks of the mapped pressure, no true force in the metrics."""
+    n = layout.num_segments
+    monitor = ContactMonitor(layout, period=0.001, truth=False)
+    assert monitor.truth_input is None
+    assert [monitor.get_input_port(k).get_name() for k in range(monitor.num_input_ports())] \
+        == ["skin.contacts"]
+    sim = Simulator(monitor)
+    ctx = sim.get_mutable_context()
+    i, j = layout.index_of_id(24), layout.index_of_id(3)
+    for t_end, pressures in ((0.0095, {}),  # samples at 0..9 ms: nothing touches
+                             (0.0195, {i: 11.5, j: 2.5}),  # 10..19 ms: both active
+                             (0.0295, {i: 4.5, j: 0.3})):  # 20..29 ms: 3 below active
+        monitor.contacts_input.FixValue(ctx, AbstractValue.Make(_contacts(n, pressures)))
+        sim.AdvanceTo(t_end)
+    m = monitor.metrics(ctx)
+    json.dumps(m)
+    assert list(m) == ["segments", "peak_pressure"]
+    s24, s3 = m["segments"]["24"], m["segments"]["3"]
+    assert "peak_contact_force" not in s24 and "peak_contact_force" not in s3
+    assert (s24["peak_pressure"], s3["peak_pressure"]) == (11.5, 2.5)
+    assert s24["contact_time_s"] == pytest.approx(0.020)
+    assert s3["contact_time_s"] == pytest.approx(0.010)  # 0.3 N: a pressure, not active
+    assert (s24["first_contact_s"], s24["last_contact_s"]) == (pytest.approx(0.010),
+                                                              pytest.approx(0.029))
+    assert s3["last_contact_s"] == pytest.approx(0.019)
+    assert m["peak_pressure"] == {"segment": 24, "time_s": pytest.approx(0.010), "value": 11.5}
+
+
 def _run_state_monitor(monitor, states: list[np.ndarray], dt: float = 0.001):
     sim = Simulator(monitor)
     ctx = sim.get_mutable_context()
@@ -284,6 +314,51 @@ def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, 
     np.testing.assert_allclose(nrm[0], [0.0, 1.0, 0.0], atol=1e-9)
 
 
+def _mapped(n: int, i: int, lam: float, alpha: float, layout, pressure: float) -> SkinContacts:
+    """The mapper's contacts: segment ``i`` at (λ, α) with ``pressure`` (active > 0.5 N)."""
+    c = _contacts(n, {i: pressure})
+    c.point[i] = contact_points(layout.corners[i], layout.normals[i], lam, alpha,
+                                layout.bulge[i])[0]
+    c.lam_alpha[i] = lam, alpha
+    return c
+
+
+def test_segment_motion_monitor_without_truth_follows_the_mapped_contact(plant, layout):
+    """truth=False: in contact while the mapper is active, at the mapped point and (λ, α);
+    the base slides 1 mm per sample along -y as in the test with the truth: the same
+    travel and displacement."""
+    monitor = SegmentMotionMonitor(plant, layout, [TrackedSpot(24)], period=0.001, truth=False)
+    assert monitor.truth_input is None
+    assert [monitor.get_input_port(k).get_name() for k in range(monitor.num_input_ports())] \
+        == ["sim.body_poses", "skin.contacts"]
+    n = layout.num_segments
+    i = layout.index_of_id(24)
+    pctx = plant.CreateDefaultContext()
+    robot = plant.GetModelInstanceByName("robot")
+    q0 = initial_robot_positions(Scenario())
+    sim = Simulator(monitor)
+    ctx = sim.get_mutable_context()
+    for k in range(6):
+        q = q0.copy()
+        q[1] = -0.001 * k
+        plant.SetPositions(pctx, robot, q)
+        poses = plant.get_body_poses_output_port().Allocate()
+        poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
+        monitor.poses_input.FixValue(ctx, poses)
+        # Active from the third sample on; a pressure below the threshold before.
+        contacts = _mapped(n, i, 0.75, 0.75, layout, 6.0 if k >= 2 else 0.3)
+        monitor.contacts_input.FixValue(ctx, AbstractValue.Make(contacts))
+        sim.AdvanceTo((k + 0.5) * 0.001)
+    m = monitor.metrics(ctx)["24"]
+    link = plant.GetBodyByName(layout.links[i], robot)
+    n_y = (plant.EvalBodyPoseInWorld(pctx, link).rotation().matrix()
+           @ patch_normal(layout.normals[i], 0.75, 0.75))[1]
+    assert m["contact_time_s"] == pytest.approx(0.004)
+    assert m["normal_travel_in_contact_m"] == pytest.approx(-0.004 * n_y, abs=1e-9)
+    assert m["max_normal_velocity_in_contact_mps"] == pytest.approx(-n_y, abs=1e-6)
+    assert m["normal_displacement_m"] == pytest.approx(-0.005, abs=1e-9)
+
+
 # --------------------------------------------------------------------------- one sampler
 
 
@@ -396,6 +471,51 @@ def test_monitor_sampler_segment_motion_from_the_robot_state_matches_the_body_po
                 assert got[segment][name] == pytest.approx(value, rel=0, abs=1e-12), name
 
 
+def test_monitor_sampler_without_truth_gives_the_separate_monitors_metrics(plant, layout):
+    """truth=False members in one sampler: inputs robot.state_measured and skin.contacts
+    only; the metrics of each monitor on its own (contact bit for bit, segment motion to
+    1e-12: its link poses from q, the separate one's Drake's)."""
+    n = layout.num_segments
+    i = layout.index_of_id(24)
+    robot = plant.GetModelInstanceByName("robot")
+    pctx = plant.CreateDefaultContext()
+    q0 = initial_robot_positions(Scenario())
+    rng = np.random.default_rng(11)
+
+    def make():
+        return [ContactMonitor(layout, truth=False),
+                SegmentMotionMonitor(plant, layout, [TrackedSpot(24, 0.3, 0.6)], truth=False)]
+
+    alone, members = make(), make()
+    sampler = MonitorSampler(members)
+    assert not sampler.truth
+    assert [sampler.get_input_port(k).get_name() for k in range(sampler.num_input_ports())] \
+        == ["robot.state_measured", "skin.contacts"]
+    sims = [Simulator(m) for m in alone] + [Simulator(sampler)]
+    for k in range(10):
+        q = q0 + rng.normal(scale=0.05, size=NQ)
+        plant.SetPositions(pctx, robot, q)
+        poses = plant.get_body_poses_output_port().Allocate()
+        poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
+        contacts = AbstractValue.Make(_mapped(n, i, 0.3, 0.6, layout,
+                                              float(rng.uniform(1, 20)) if 2 <= k < 8 else 0.0))
+        contact_ctx, motion_ctx, sampler_ctx = (sim.get_mutable_context() for sim in sims)
+        alone[0].contacts_input.FixValue(contact_ctx, contacts)
+        alone[1].poses_input.FixValue(motion_ctx, poses)
+        alone[1].contacts_input.FixValue(motion_ctx, contacts)
+        sampler.state_input.FixValue(sampler_ctx, _state(q))
+        sampler.contacts_input.FixValue(sampler_ctx, contacts)
+        for sim in sims:
+            sim.AdvanceTo((k + 0.5) * 0.001)
+    got = [m.metrics(sims[2].get_context()) for m in members]
+    want = [m.metrics(sim.get_context()) for m, sim in zip(alone, sims, strict=False)]
+    assert got[0] == want[0]
+    assert got[0]["segments"]["24"]["contact_time_s"] == pytest.approx(0.006)
+    assert want[1]["24"]["contact_time_s"] == pytest.approx(0.006)
+    for name, value in want[1]["24"].items():
+        assert got[1]["24"][name] == pytest.approx(value, rel=0, abs=1e-12), name
+
+
 def test_monitor_sampler_refuses_what_it_cannot_sample(plant, layout):
     with pytest.raises(TypeError, match="CounterMonitor"):
         MonitorSampler([CounterMonitor(layout.num_segments)])
@@ -407,6 +527,9 @@ def test_monitor_sampler_refuses_what_it_cannot_sample(plant, layout):
     MonitorSampler([base])
     with pytest.raises(ValueError, match="sampled already"):
         MonitorSampler([base])
+    with pytest.raises(ValueError, match="both read the skin truth or both not"):
+        MonitorSampler([ContactMonitor(layout), SegmentMotionMonitor(
+            plant, layout, [TrackedSpot(24)], truth=False)])
 
 
 def test_monitor_sampler_equals_the_separate_monitors_on_a_closed_loop_run(monkeypatch):
@@ -461,9 +584,10 @@ def test_monitor_sampler_equals_the_separate_monitors_on_a_closed_loop_run(monke
 # --------------------------------------------------------------------------- wiring
 
 
-def test_add_monitors_leaves_out_what_a_station_without_sim_ports_cannot_feed(plant, layout):
-    """A hardware-like station (robot state only): joint limits and base in the sampler,
-    the counters on their own, no contact or segment motion."""
+def test_add_monitors_on_a_station_without_sim_ports_reads_the_mapped_contacts(plant, layout):
+    """A hardware-like station (robot state only): the contact and segment-motion
+    monitors without the truth, all but the counters in one sampler fed the robot state
+    and skin.contacts, the counters on their own."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
@@ -478,25 +602,40 @@ def test_add_monitors_leaves_out_what_a_station_without_sim_ports_cannot_feed(pl
         return b.Build()
 
     n = layout.num_segments
+    i = layout.index_of_id(24)
+    scenario = load_scenario("push")
+    period = scenario.controller.period
     builder = DiagramBuilder()
     station = builder.AddSystem(exporting({"robot.state_measured": _state(
         initial_robot_positions(Scenario()))}))
     controller = builder.AddSystem(exporting({
-        "skin.contacts": SkinContacts.zeros(n), "skin.diagnostics": SkinDiagnostics.zeros(n),
+        "skin.contacts": _mapped(n, i, 0.5, 0.5, layout, 7.0),
+        "skin.diagnostics": SkinDiagnostics.zeros(n),
         "controller.status": np.zeros(NUM_STATUS)}))
     added = add_monitors(builder, station=station, controller=controller, plant=plant,
-                         layout=layout, scenario=load_scenario("push"))
-    assert list(added) == ["joint_limits", "base", "counters"]
+                         layout=layout, scenario=scenario)
+    assert list(added) == ["contact", "joint_limits", "base", "counters", "segment_motion"]
+    assert not added["contact"].truth and not added["segment_motion"].truth
     diagram = builder.Build()
     sampler = added["base"]._sampler
-    assert sampler.get_name() == "monitor_sampler" and sampler.num_input_ports() == 1
+    assert sampler.get_name() == "monitor_sampler"
+    assert [sampler.get_input_port(k).get_name() for k in range(sampler.num_input_ports())] \
+        == ["robot.state_measured", "skin.contacts"]
+    assert added["segment_motion"]._sampler is sampler
     sim = Simulator(diagram)
-    sim.AdvanceTo(0.0095)
+    sim.AdvanceTo(9.5 * period)  # samples at 0, 1, ..., 9 periods
     metrics = {name: m.metrics(m.GetMyContextFromRoot(sim.get_context()))
                for name, m in added.items()}
     assert metrics["joint_limits"]["samples"] == 10
     assert metrics["base"]["path_length_m"] == 0.0
     assert metrics["counters"]["skin_faults"]["total"] == 0
+    contact = metrics["contact"]
+    assert "peak_contact_force" not in contact
+    assert contact["peak_pressure"] == {"segment": 24, "time_s": 0.0, "value": 7.0}
+    assert contact["segments"]["24"]["contact_time_s"] == pytest.approx(10 * period)
+    motion = metrics["segment_motion"]["24"]
+    assert motion["contact_time_s"] == pytest.approx(9 * period)  # the first has no step
+    assert motion["normal_travel_in_contact_m"] == 0.0 and motion["displacement_m"] == 0.0
 
 
 def test_build_diagram_wires_the_monitors_and_run_scenario_writes_them(tmp_path):

@@ -136,3 +136,18 @@ def test_a_report_without_checks_says_so(run, tmp_path):
     out, scenario, summary = run
     page = write_report(tmp_path, scenario, summary, []).read_text()
     assert "No checks declared" in page and 'id="verdicts"' not in page
+
+
+def test_a_hardware_summary_compares_the_mapped_pressure_with_the_limit(run, tmp_path):
+    # A hardware run's contact metrics have no true force (drake_skin.run.monitors.contact).
+    out, scenario, summary = run
+    hardware = json.loads((out / "summary.json").read_text())
+    contact = hardware["metrics"]["contact"]
+    del contact["peak_contact_force"]
+    for segment in contact["segments"].values():
+        del segment["peak_contact_force"]
+    page = write_report(tmp_path, scenario, hardware, []).read_text()
+    assert "Peak mapped pressure (the skin&#x27;s force estimate)" in page
+    assert "a hardware run has no true contact force" in page
+    pressure = contact["segments"]["24"]["peak_pressure"]
+    assert f"{pressure:.4g} N" in page and f"{round(100 * pressure / 140)}%" in page

@@ -11,6 +11,7 @@ numbers seen are in the docstrings.
 import math
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from drake_skin.bus.transport import start_hub_process
 from drake_skin.run.builder import build_diagram
 from drake_skin.run.hardware import build_hardware_diagram
 from drake_skin.scenario import load_scenario
-from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS
+from drake_skin.signals import ARM_SLICE, NUM_ROBOT_DOFS, ROBOT_JOINTS
 from drake_skin.station.emulator import EmulatorConfig, start_emulator_process
 from drake_skin.station.hardware import build_hardware_station
 
@@ -65,7 +66,8 @@ def _hardware_push(scenario):
     of the emulated plant (soft lock-step: it advances to at most the emulator's sim
     time plus the offset at the start, plus one 10 ms chunk), so that a machine too
     busy for the plant to keep real time slows both sides alike.
-    Returns (emulator result, controller-side peak pressure, hardware summary).
+    Returns (emulator result, controller-side peak pressure, hardware summary with the
+    monitors' ``metrics``).
     """
     scenario.hardware.interface.enable_on_start = True  # enable once everything is clear
     with start_hub_process(max_seconds=300) as hub:
@@ -94,6 +96,7 @@ def _hardware_push(scenario):
                 simulator.AdvanceTo(target)
                 peak = max(peak, float(contacts.Eval(context).pressure[index]))
             summary = built.summary(context)
+            summary["metrics"] = built.collect_metrics(context)
             summary["actual_realtime_rate"] = simulator.get_actual_realtime_rate()
             summary["held_s"] = held
             result = emulator.stop()
@@ -149,6 +152,13 @@ def test_push_through_the_emulator_matches_the_simulation():
     assert abs(q_hw[-1, 0] - q_sim[-1, 0]) < 0.03  # base x [m]
     assert rms_arm < 3.0
     assert 0.5 < peak_hw / peak_sim < 2.0
+    # The monitors of the hardware diagram on the measured data: they sample every 5 ms
+    # tick, the loop above every 10 ms; the pushed link retreats along its normal.
+    metrics = summary["metrics"]
+    assert metrics["contact"]["peak_pressure"]["value"] >= peak_hw
+    assert metrics["contact"]["peak_pressure"]["segment"] == PUSHED_SEGMENT
+    assert "peak_contact_force" not in metrics["contact"]
+    assert metrics["segment_motion"][str(PUSHED_SEGMENT)]["normal_displacement_m"] < -0.03
 
 
 # -- watchdogs against the emulator ---------------------------------------------------------
@@ -264,8 +274,16 @@ def _reset_drive_faults(driver) -> None:
 
 # -- the command line ---------------------------------------------------------------------------
 
-def test_cli_emulate_and_hardware(tmp_path):
-    """``drake-skin emulate`` in its own process, ``drake-skin hardware --enable`` here."""
+#: What ``drake-skin hardware --out`` writes: the files of ``drake-skin simulate`` (no
+#: Meshcat recording).
+RUN_FILES = {"scenario.yaml", "summary.json", "timeseries.csv", "timeseries.npz",
+             "pressures.png", "joint_positions.png", "joint_torques.png", "commands.png",
+             "report.html"}
+
+
+def test_cli_emulate_and_hardware(tmp_path, capsys):
+    """``drake-skin emulate`` in its own process, ``drake-skin hardware --enable --out``
+    here: the files of a simulation, the monitors on the measured data, the checks."""
     import json
     import select
     import signal
@@ -291,15 +309,51 @@ def test_cli_emulate_and_hardware(tmp_path):
             assert "emulating 'hardware_push'" in seen, seen
             generous = ("{hardware: {skin_watchdog: {segment_timeout: 2.0}, interface: "
                         "{feedback_timeout: 2.0}, cia402: {heartbeat_timeout: 2.0}}}")
+            capsys.readouterr()
+            # The emulated hand stays away, so the Push checks fail: --no-checks, exit 0.
             code = main(["hardware", "hardware_push", "--hub", address, "--set", generous,
-                         "--enable", "--duration", "1.0", "--out", str(tmp_path)])
+                         "--enable", "--duration", "1.0", "--out", str(tmp_path),
+                         "--no-checks"])
+            out, err = capsys.readouterr()
             summary = json.loads((tmp_path / "summary.json").read_text())
             assert code == 0 and summary["mode"] == "enabled", summary["reasons"]
             assert summary["skin"]["ok"] and summary["skin_bus"]["frames"] > 45
             assert summary["ticks"] >= 90 and summary["overruns"] <= summary["ticks"]
         finally:
             emulate.send_signal(signal.SIGINT)  # Ctrl-C: the emulator reports and exits
-            out, err = emulate.communicate(timeout=90)  # a loaded machine may still be compiling
-    assert emulate.returncode == 130, err[-2000:]  # 128 + SIGINT, after its report
-    report = json.loads(out.strip().splitlines()[-1])
+            emulate_out, emulate_err = emulate.communicate(timeout=90)  # may still compile
+    assert emulate.returncode == 130, emulate_err[-2000:]
+    report = json.loads(emulate_out.strip().splitlines()[-1])
     assert report["scenario"] == "hardware_push" and report["frames_sent"] > 45
+    # The files of a simulated run, listed in the summary.
+    assert {f.name for f in tmp_path.iterdir()} == RUN_FILES
+    assert {Path(f).name for f in summary["files"]} == RUN_FILES - {"summary.json"}
+    # The station's health under "hardware", its verdict at the top level too.
+    assert summary["hardware"]["mode"] == "enabled" and summary["hardware"]["ticks"] >= 90
+    assert summary["sim_duration_s"] == 1.0 and summary["wall_time_s"] > 0
+    assert set(summary["final_configuration"]) == set(summary["final_velocities"]) \
+        == set(ROBOT_JOINTS)
+    # The monitors on the measured data: every 5 ms control tick of t in [0, 1) s, the
+    # touch from the mapper (no true force), the segment the hand script pushes.
+    metrics = summary["metrics"]
+    assert metrics["joint_limits"]["samples"] == 200
+    assert metrics["joint_limits"]["position_violations"] == 0
+    assert {"segment", "time_s", "value"} == set(metrics["contact"]["peak_pressure"])
+    assert "peak_contact_force" not in metrics["contact"]
+    assert set(metrics["segment_motion"]) == {"24"}
+    assert metrics["segment_motion"]["24"]["contact_time_s"] == 0.0  # the hand stays away
+    assert metrics["counters"]["controller"]["fault_ticks"] == 0
+    # The scenario's checks judged: the Push outcomes fail without the hand.
+    checks = {c["name"]: c for c in summary["checks"]}
+    assert len(checks) == len(load_scenario("hardware_push").checks)
+    assert checks["no joint past a position limit"]["passed"]
+    assert not checks["the touched point moves away from the finger while touched"]["passed"]
+    assert summary["checks_failed"] == sum(not c["passed"] for c in summary["checks"]) > 0
+    # One JSON line on stdout (the run's figures and the verdict); the checks on stderr.
+    line = json.loads(out.strip().splitlines()[-1])
+    assert line["scenario"] == "hardware_push" and line["mode"] == "enabled"
+    assert line["checks_failed"] == summary["checks_failed"]
+    assert f"checks: {summary['checks_failed']} of {len(checks)} failed" in err
+    page = (tmp_path / "report.html").read_text()
+    assert '<h1 id="name">hardware_push</h1>' in page
+    assert f"FAIL: {summary['checks_failed']} of {len(checks)} checks failed" in page

@@ -24,11 +24,20 @@ which has the inputs); the counters monitor is a system of its own
 (``monitor_counters``).  A :class:`SegmentMotionMonitor` on its own reads the
 link poses from ``sim.body_poses`` instead of the robot's state.
 
+On the hardware station (no ``sim.*`` ports) the same monitors run on the
+measured data: the contact and segment-motion monitors are built with
+``truth=False`` and read ``skin.contacts`` instead of ``sim.skin_truth`` (a
+segment is in contact while the mapper reports it active, at the mapped point);
+the contact metrics then have no ``peak_contact_force``, which only a
+simulation knows (the mapped ``peak_pressure`` is the skin's estimate of the
+force, in N).
+
 What they measure:
 
 - **contact**: per segment the peak mapped pressure (``skin.contacts``) and the
-  peak true normal force (``sim.skin_truth``), the time in contact, the first
-  and last contact times; the overall peaks (time, segment, value).
+  peak true normal force (``sim.skin_truth``; simulation only), the time in
+  contact, the first and last contact times; the overall peaks (time, segment,
+  value).
 - **joint_limits**: per robot joint the range of q seen, the smallest distance
   to a limit, the peak |v|; the number of samples with any q outside its limits
   by more than ``position_tolerance`` (must be 0) and with any |v| above
@@ -41,7 +50,8 @@ What they measure:
   has no state and no event: it reads them at the end.
 - **segment_motion**: for the segments the hand script touches, the motion of
   the link's material point under the touch along the outward normal while
-  the segment is in contact (true force and spot), from the world poses: a
+  the segment is in contact (true force and spot; on hardware the mapper's
+  active flag and point), from the world poses: a
   Push evades when this travel is negative; and the net displacement of the
   script's spot on the segment.
 

@@ -1,7 +1,10 @@
 """The contact monitor: per-segment peak mapped pressure and peak true contact force.
 
 :class:`ContactMonitor` and its compiled sample :func:`contact_sample` on the
-monitor's state (per-segment blocks, then the overall peaks).
+monitor's state (per-segment blocks, then the overall peaks).  With the
+simulated skin's truth (``sim.skin_truth``) "in contact" is the true press and
+the peak force the true one; without it (``truth=False``: a hardware run)
+"in contact" is the mapper's ``active`` and there is no true force.
 """
 
 from __future__ import annotations
@@ -41,9 +44,12 @@ def contact_sample(x: np.ndarray, n: int, t: float, force: np.ndarray, pressed: 
                    pressure: np.ndarray, active: np.ndarray) -> bool:
     """One :class:`ContactMonitor` sample on its state ``x``, in place.
 
-    Nothing happens (returns False) when no segment is pressed (true force) and
-    none is active (mapped); otherwise the per-segment peaks, the samples in
-    contact, first and last contact times and the overall peaks are updated.
+    ``pressed`` says which segments are in contact (the true press, or the
+    mapper's ``active`` without the truth), ``force`` the true forces (zeros
+    without the truth).  Nothing happens (returns False) when no segment is
+    pressed and none is active (mapped); otherwise the per-segment peaks, the
+    samples in contact, first and last contact times and the overall peaks are
+    updated.
     """
     any_pressed = False
     for i in range(n):
@@ -78,47 +84,64 @@ class ContactMonitor(Monitor):
     .. code-block:: text
 
                         ┌────────────────┐
-      sim.skin_truth ──►│ ContactMonitor │
+      sim.skin_truth ──►│ ContactMonitor │   (sim.skin_truth only with truth=True)
       skin.contacts ───►│  (state only)  │
                         └────────────────┘
 
     State (discrete, updated every ``period``): per segment the peak mapped
-    pressure, the peak true force, the samples in contact (true force above the
-    sim skin's press threshold), the first and last contact times; then the
-    time, value and segment index of the overall peak force and pressure.
+    pressure, the peak true force, the samples in contact, the first and last
+    contact times; then the time, value and segment index of the overall peak
+    force and pressure.
+
+    ``truth`` (default): a segment is in contact while its true force is above
+    the sim skin's press threshold (``sim.skin_truth``), and the true force's
+    peaks are kept.  ``truth=False`` (a run without the simulated skin, e.g. on
+    the hardware station): a segment is in contact while the mapper reports it
+    ``active`` (``skin.contacts``), and the metrics have no
+    ``peak_contact_force``: the force on the skin is not measured there (the
+    mapped pressure, ``peak_pressure``, is the skin's estimate of it, in N).
     """
 
-    def __init__(self, layout: SkinLayout, *, period: float = 1e-3):
+    def __init__(self, layout: SkinLayout, *, period: float = 1e-3, truth: bool = True):
         super().__init__()
         self.layout = layout
         self.period = float(period)
+        #: Whether "in contact" and the peak force come from the simulated skin's truth.
+        self.truth = bool(truth)
         self._n = n = layout.num_segments
         initial = np.zeros(_NUM_BLOCKS * n + 6)
         initial[_FIRST * n:(_FIRST + 1) * n] = np.inf
         initial[_LAST * n:(_LAST + 1) * n] = -np.inf
         initial[_NUM_BLOCKS * n + _SEG_PF] = -1
         initial[_NUM_BLOCKS * n + _SEG_PP] = -1
-        self.truth_input = self.DeclareAbstractInputPort(
-            PORT_SKIN_TRUTH, AbstractValue.Make(SkinTruth(
-                np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)))))
+        self.truth_input = None
+        if self.truth:
+            self.truth_input = self.DeclareAbstractInputPort(
+                PORT_SKIN_TRUTH, AbstractValue.Make(SkinTruth(
+                    np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 2)))))
         self.contacts_input = self.DeclareAbstractInputPort(
             PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(n)))
+        self._no_force = np.zeros(n)  # the force without the truth: none measured
         self._initial = initial
         self._state_index = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._on_sample)
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
-        truth: SkinTruth = self.truth_input.Eval(context)
         contacts: SkinContacts = self.contacts_input.Eval(context)
+        if self.truth_input is not None:
+            truth: SkinTruth = self.truth_input.Eval(context)
+            force, pressed = truth.force, truth.pressed
+        else:
+            force, pressed = self._no_force, contacts.active
         # The state starts as the current one: unchanged when nothing touches.
         contact_sample(discrete_state.get_mutable_value(self._state_index), self._n,
-                       context.get_time(), truth.force, truth.pressed, contacts.pressure,
-                       contacts.active)
+                       context.get_time(), force, pressed, contacts.pressure, contacts.active)
 
     def metrics(self, context: Context) -> dict:
         """``{segments: {id: {...}}, peak_contact_force: {...}, peak_pressure: {...}}``.
 
         Only segments that were ever touched or read a pressure are listed.
+        Without the truth there is no ``peak_contact_force`` (class docstring).
         """
         n = self._n
         x = self._state(context)
@@ -127,14 +150,16 @@ class ContactMonitor(Monitor):
         ids = self.layout.ids
         segments = {}
         for i in np.flatnonzero((blocks[_PEAK_P] > 0) | (blocks[_PEAK_F] > 0)):
-            segments[str(int(ids[i]))] = {
-                "link": self.layout.links[i],
-                "peak_pressure": float(blocks[_PEAK_P, i]),
-                "peak_contact_force": float(blocks[_PEAK_F, i]),
+            segment = {"link": self.layout.links[i],
+                       "peak_pressure": float(blocks[_PEAK_P, i])}
+            if self.truth:
+                segment["peak_contact_force"] = float(blocks[_PEAK_F, i])
+            segment.update({
                 "contact_time_s": float(blocks[_SAMPLES, i] * self.period),
                 "first_contact_s": _float(blocks[_FIRST, i]),
                 "last_contact_s": _float(blocks[_LAST, i]),
-            }
+            })
+            segments[str(int(ids[i]))] = segment
 
         def peak(t_index: int, v_index: int, s_index: int) -> dict:
             s = int(peaks[s_index])
@@ -142,6 +167,8 @@ class ContactMonitor(Monitor):
                     "time_s": float(peaks[t_index]) if s >= 0 else None,
                     "value": float(peaks[v_index])}
 
-        return {"segments": segments,
-                "peak_contact_force": peak(_T_PF, _PF, _SEG_PF),
-                "peak_pressure": peak(_T_PP, _PP, _SEG_PP)}
+        out = {"segments": segments}
+        if self.truth:
+            out["peak_contact_force"] = peak(_T_PF, _PF, _SEG_PF)
+        out["peak_pressure"] = peak(_T_PP, _PP, _SEG_PP)
+        return out

@@ -3,7 +3,9 @@
 The sampler takes the contact, joint-limit, base-motion and segment-motion
 monitors' states as spans of its own and advances them all with one periodic event
 and one call of :func:`monitors_sample` (or :func:`monitors_sample_skin_state`, with
-the skin truth read from the simulated skin's state vector).
+the skin truth read from the simulated skin's state vector).  Members built with
+``truth=False`` (a run without the simulated skin) get the touch from the
+mapper's contacts instead of the truth.
 
 Cost: each monitor's sample is one compiled kernel (``contact_sample``,
 ``joint_limit_sample``, ``base_motion_sample``, ``segment_motion_sample``) on
@@ -74,8 +76,9 @@ def monitors_sample(x: np.ndarray, t: float, state: np.ndarray, force: np.ndarra
     """One :class:`MonitorSampler` sample of all its members on its state ``x``, in place.
 
     ``state`` the robot's [q; v], ``force`` … ``lam_alpha`` the skin truth's
-    arrays, ``pressure``/``active`` the mapped contacts'; ``ints``/``floats`` the
-    packed configuration (see :class:`MonitorSampler`).  Each member is
+    arrays (without the truth: zero forces and the mapped contacts' ``active``,
+    ``point`` and ``lam_alpha``), ``pressure``/``active`` the mapped contacts';
+    ``ints``/``floats`` the packed configuration (see :class:`MonitorSampler`).  Each member is
     :func:`contact_sample`, :func:`joint_limit_sample`, :func:`base_motion_sample`
     or :func:`segment_motion_sample` on its span of ``x``, the last with the
     tracked links' poses from :func:`~drake_skin.controller.jacobian_torque.forward_kinematics`.
@@ -140,7 +143,9 @@ class MonitorSampler(LeafSystem):
 
     The input ports are those the members need: ``robot.state_measured`` (joint
     limits, base, segment motion), ``sim.skin_truth`` (contact, segment motion),
-    ``skin.contacts`` (contact).
+    ``skin.contacts`` (contact; and segment motion built with ``truth=False``).
+    The contact and segment-motion members either both read the truth or both
+    not (``truth=False``: no ``sim.skin_truth`` input, the touch is the mapper's).
     """
 
     def __init__(self, members: Sequence[Monitor], *, period: float = 1e-3,
@@ -169,13 +174,22 @@ class MonitorSampler(LeafSystem):
         spans: list[slice] = []
         start = 0
         needs = set()
+        truths = {m.truth for m in self.members
+                  if isinstance(m, ContactMonitor | SegmentMotionMonitor)}
+        if len(truths) > 1:
+            raise ValueError("MonitorSampler: the contact and segment-motion monitors must "
+                             "both read the skin truth or both not (truth=False)")
+        #: Whether the touch is the simulated skin's truth (False: the mapper's contacts).
+        self.truth = truths != {False}
+        num_segments = 0
         for monitor in self.members:
             if monitor._sampler is not None:
                 raise ValueError(f"MonitorSampler: {monitor} is sampled already")
             if isinstance(monitor, ContactMonitor):
                 slot = _I_CONTACT
-                ints[_I_SEGMENTS] = monitor._n
-                needs |= {PORT_SKIN_TRUTH, PORT_SKIN_CONTACTS}
+                ints[_I_SEGMENTS] = num_segments = monitor._n
+                needs |= {PORT_SKIN_TRUTH, PORT_SKIN_CONTACTS} if monitor.truth \
+                    else {PORT_SKIN_CONTACTS}
             elif isinstance(monitor, JointLimitMonitor):
                 slot = _I_JOINTS
                 if monitor._nq != NUM_ROBOT_DOFS:
@@ -203,7 +217,9 @@ class MonitorSampler(LeafSystem):
                 put_floats(_I_N_B, monitor._n_B)
                 put_floats(_I_CORNER_NORMALS, monitor._corner_normals)
                 put_floats(_I_TREE_FLOATS, tree.floats)
-                needs |= {PORT_ROBOT_STATE, PORT_SKIN_TRUTH}
+                num_segments = monitor._num_segments
+                needs |= {PORT_ROBOT_STATE, PORT_SKIN_TRUTH if monitor.truth
+                          else PORT_SKIN_CONTACTS}
             else:
                 raise TypeError(f"MonitorSampler: cannot sample {type(monitor).__name__}")
             if ints[slot] >= 0:
@@ -225,6 +241,7 @@ class MonitorSampler(LeafSystem):
         self._no_truth = SkinTruth(np.zeros(n, bool), np.zeros(n), np.zeros((n, 3)),
                                    np.zeros((n, 2)))
         self._no_contacts = SkinContacts.zeros(n)
+        self._no_force = np.zeros(num_segments)  # the true force without the truth
         self.state_input = self.truth_input = self.contacts_input = None
         if PORT_ROBOT_STATE in needs:
             self.state_input = self.DeclareVectorInputPort(PORT_ROBOT_STATE,
@@ -258,8 +275,14 @@ class MonitorSampler(LeafSystem):
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         # Each input read once; the state starts as the current one.
         eval_state, eval_truth, eval_contacts, ints, floats = self._sampling
-        truth = eval_truth(context)
         contacts: SkinContacts = eval_contacts(context)
+        if not self.truth:  # the touch is the mapper's: in contact while active
+            monitors_sample(discrete_state.get_mutable_value(), context.get_time(),
+                            eval_state(context), self._no_force, contacts.active,
+                            contacts.point, contacts.lam_alpha, contacts.pressure,
+                            contacts.active, ints, floats)
+            return
+        truth = eval_truth(context)
         if self._skin_offsets is not None and self.truth_input is not None:
             monitors_sample_skin_state(discrete_state.get_mutable_value(), context.get_time(),
                                        eval_state(context), truth, self._skin_offsets,

@@ -3,6 +3,9 @@
 :class:`SegmentMotionMonitor` and its compiled sample :func:`segment_motion_sample`
 (one state row per tracked spot), the spots it tracks (:class:`TrackedSpot`,
 :func:`hand_spots`: those a hand script touches) and :func:`patch_normal`.
+The touch comes from the simulated skin's truth (``sim.skin_truth``) or, without
+it (``truth=False``: a hardware run), from the mapper's contacts
+(``skin.contacts``).
 """
 
 from __future__ import annotations
@@ -18,7 +21,12 @@ from pydrake.systems.framework import Context, DiscreteValues
 from drake_skin.controller.jacobian_torque import kinematic_tree
 from drake_skin.jit import kernel
 from drake_skin.run.monitors.monitor import Monitor, _float
-from drake_skin.signals import PORT_SIM_BODY_POSES, PORT_SKIN_TRUTH
+from drake_skin.signals import (
+    PORT_SIM_BODY_POSES,
+    PORT_SKIN_CONTACTS,
+    PORT_SKIN_TRUTH,
+    SkinContacts,
+)
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.skin.segments import contact_points
 from drake_skin.station.sim_skin import SkinTruth
@@ -78,7 +86,9 @@ def segment_motion_sample(rows: np.ndarray, X_WB: np.ndarray, c_B: np.ndarray,
 
     ``X_WB`` (K, 3, 4): the tracked links' poses now; ``c_B``/``n_B`` (K, 3) the
     tracked spots and normals, ``corner_normals`` (K, 4, 3), ``segment`` (K,) the
-    segments' indices into the truth ``pressed``/``point_link``/``lam_alpha``.
+    segments' indices into ``pressed``/``point_link``/``lam_alpha`` (the truth's
+    press, spot and patch parameters, or the mapper's ``active``, ``point`` and
+    ``lam_alpha``).
     """
     for j in range(rows.shape[0]):
         row = rows[j]
@@ -127,7 +137,7 @@ class SegmentMotionMonitor(Monitor):
 
                           ┌──────────────────────┐
       sim.body_poses ────►│ SegmentMotionMonitor │
-      sim.skin_truth ────►│                      │
+      sim.skin_truth ────►│                      │   (skin.contacts with truth=False)
                           └──────────────────────┘
 
     For each tracked segment, while its true force is above the press
@@ -140,6 +150,12 @@ class SegmentMotionMonitor(Monitor):
     finger sliding over the patch.  The tracked spot (λ, α) (the script's, by
     default the centre) gives the link's net displacement along the start normal.
 
+    ``truth=False`` (no simulated skin, e.g. on the hardware station): the
+    segment is in contact while the mapper reports it ``active``, at the mapped
+    contact point and (λ, α) (``skin.contacts``), the link poses still from
+    ``sim.body_poses`` or, in a
+    :class:`~drake_skin.run.monitors.sampler.MonitorSampler`, from the measured q.
+
     State (discrete, one row per segment): has-previous, the link pose of the
     previous sample, the spot's start position and normal, contact travel,
     contact samples, max and min normal velocity in contact.
@@ -147,10 +163,12 @@ class SegmentMotionMonitor(Monitor):
 
     def __init__(self, plant: MultibodyPlant, layout: SkinLayout,
                  spots: Sequence[TrackedSpot], *, period: float = 1e-3,
-                 instance_name: str = "robot"):
+                 instance_name: str = "robot", truth: bool = True):
         super().__init__()
         self.spots = tuple(spots)
         self.period = float(period)
+        #: Whether the touch comes from the simulated skin's truth or the mapper's contacts.
+        self.truth = bool(truth)
         self._k = k = len(self.spots)
         robot = plant.GetModelInstanceByName(instance_name)
         index = np.array([layout.index_of_id(s.segment) for s in self.spots], int)
@@ -170,11 +188,16 @@ class SegmentMotionMonitor(Monitor):
         initial[:, _M_VMAX], initial[:, _M_VMIN] = -np.inf, np.inf
         self.poses_input = self.DeclareAbstractInputPort(
             PORT_SIM_BODY_POSES, plant.get_body_poses_output_port().Allocate())
-        nseg = layout.num_segments
-        self.truth_input = self.DeclareAbstractInputPort(
-            PORT_SKIN_TRUTH, AbstractValue.Make(SkinTruth(
-                np.zeros(nseg, bool), np.zeros(nseg), np.zeros((nseg, 3)),
-                np.zeros((nseg, 2)))))
+        self._num_segments = nseg = layout.num_segments
+        self.truth_input = self.contacts_input = None
+        if self.truth:
+            self.truth_input = self.DeclareAbstractInputPort(
+                PORT_SKIN_TRUTH, AbstractValue.Make(SkinTruth(
+                    np.zeros(nseg, bool), np.zeros(nseg), np.zeros((nseg, 3)),
+                    np.zeros((nseg, 2)))))
+        else:
+            self.contacts_input = self.DeclareAbstractInputPort(
+                PORT_SKIN_CONTACTS, AbstractValue.Make(SkinContacts.zeros(nseg)))
         self._initial = initial.reshape(-1)
         self._state_index = self.DeclareDiscreteState(self._initial)
         if k:
@@ -192,14 +215,19 @@ class SegmentMotionMonitor(Monitor):
 
     def _on_sample(self, context: Context, discrete_state: DiscreteValues) -> None:
         poses = self.poses_input.Eval(context)
-        truth: SkinTruth = self.truth_input.Eval(context)
+        if self.truth_input is not None:
+            truth: SkinTruth = self.truth_input.Eval(context)
+            pressed, point, lam_alpha = truth.pressed, truth.point_link, truth.lam_alpha
+        else:
+            contacts: SkinContacts = self.contacts_input.Eval(context)
+            pressed, point, lam_alpha = contacts.active, contacts.point, contacts.lam_alpha
         X_WB = self._X_WB
         for j, b in enumerate(self._body_index):
             X_WB[j] = poses[b].GetAsMatrix34()
         segment_motion_sample(
             discrete_state.get_mutable_value(self._state_index).reshape(self._k, _M_WIDTH),
             X_WB, self._c_B, self._n_B, self._corner_normals, self._segment_index,
-            truth.pressed, truth.point_link, truth.lam_alpha, self.period)
+            pressed, point, lam_alpha, self.period)
 
     def metrics(self, context: Context) -> dict:
         """Per tracked segment id: contact time, contact travel along n, net displacement."""

@@ -1,9 +1,12 @@
-"""The standard monitors of a simulated run, wired into a diagram: :func:`add_monitors`.
+"""The standard monitors of a run, wired into a diagram: :func:`add_monitors`.
 
 Which monitors a run gets, which station or controller output feeds each input,
 and which of them one :class:`~drake_skin.run.monitors.sampler.MonitorSampler`
 samples (the others are systems of their own);
 ``BuiltDiagram.collect_metrics`` gathers their metrics for ``summary.json``.
+The same monitors run on the simulated and on the hardware station; on the
+latter, which has no simulated skin, the contact and segment-motion monitors
+take the touch from the mapper (``truth=False``).
 """
 
 from __future__ import annotations
@@ -35,11 +38,15 @@ __all__ = ["add_monitors"]
 
 def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagram,
                  plant: MultibodyPlant, layout: SkinLayout, scenario) -> dict[str, Monitor]:
-    """Add the standard monitors of a simulated run to ``builder``; return them by name.
+    """Add the standard monitors of a run to ``builder``; return them by name.
 
     ``station`` and ``controller`` are subsystems already in ``builder``;
-    ``plant`` is the station's plant.  A monitor whose inputs the station does
-    not export (a hardware station has no ``sim.*`` ports) is left out.
+    ``plant`` is a plant of the robot (the station's, or the controller's on
+    hardware): the joint limits and the segment links' kinematics.  A station
+    without ``sim.skin_truth`` (the hardware station) gets the contact and
+    segment-motion monitors with ``truth=False``: the touch is the mapper's
+    ``skin.contacts``, and the contact metrics have no true force.  A monitor
+    whose inputs the station does not export is left out.
     The monitors sample every control period, all in one :class:`MonitorSampler`
     (system ``monitor_sampler``); the counters monitor is a system of its own
     (``monitor_counters``, no event).  The segment-motion monitor tracks the
@@ -48,15 +55,17 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     ``sim.body_poses`` (system ``monitor_segment_motion``).
     """
     period = float(scenario.controller.period)
+    truth = station.HasOutputPort(PORT_SKIN_TRUTH)
     monitors: dict[str, Monitor] = {
-        "contact": ContactMonitor(layout, period=period),
+        "contact": ContactMonitor(layout, period=period, truth=truth),
         "joint_limits": JointLimitMonitor.from_plant(plant, period=period),
         "base": BaseMotionMonitor(period=period),
         "counters": CounterMonitor(layout.num_segments),
     }
     spots = hand_spots(scenario.hand)
     if spots:
-        monitors["segment_motion"] = SegmentMotionMonitor(plant, layout, spots, period=period)
+        monitors["segment_motion"] = SegmentMotionMonitor(plant, layout, spots, period=period,
+                                                          truth=truth)
     sources = {PORT_SKIN_TRUTH: station, PORT_SIM_BODY_POSES: station, PORT_ROBOT_STATE: station,
                PORT_SKIN_CONTACTS: controller, PORT_SKIN_DIAGNOSTICS: controller,
                PORT_CONTROLLER_STATUS: controller}
@@ -73,12 +82,16 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     sampled: list[Monitor] = []
     for name, monitor in monitors.items():
         inputs = [monitor.get_input_port(i).get_name() for i in range(monitor.num_input_ports())]
+        alone = isinstance(monitor, CounterMonitor) or (
+            isinstance(monitor, SegmentMotionMonitor)
+            and (monitor.tree is None or not available([PORT_ROBOT_STATE])))
+        if isinstance(monitor, SegmentMotionMonitor) and not alone:
+            # Sampled, it computes the link poses from the robot's q: no sim.body_poses.
+            inputs = [PORT_ROBOT_STATE if n == PORT_SIM_BODY_POSES else n for n in inputs]
         if not available(inputs):
             continue  # e.g. a station without the sim.* ports: skip what it cannot feed
         added[name] = monitor
-        if isinstance(monitor, CounterMonitor) or (
-                isinstance(monitor, SegmentMotionMonitor)
-                and (monitor.tree is None or not available([PORT_ROBOT_STATE]))):
+        if alone:
             builder.AddNamedSystem(f"monitor_{name}", monitor)
             connect(monitor)
         else:
