@@ -15,8 +15,8 @@ LAYERS = {
     "errors": 0, "signals": 0, "jit": 0, "resources": 0, "checks": 0, "iso15066": 0,
     "expectations": 0,
     "model": 1, "skin": 2, "bus": 3, "controller": 4, "scenario": 5, "scenario_reference": 5,
-    "station": 6, "visualization": 7, "calibration": 8, "run": 8, "cli": 9, "__init__": 10,
-    "__main__": 10,
+    "station": 6, "visualization": 7, "calibration": 8, "run": 8, "sweep": 9, "cli": 10,
+    "__init__": 11, "__main__": 11,
 }
 
 

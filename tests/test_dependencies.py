@@ -64,8 +64,13 @@ def _undeclared(folder: str, declared: set[str], own: set[str]) -> list[str]:
     return problems
 
 
+#: Optional extras the package imports behind a one-line error when they are
+#: missing (`drake-skin sweep --ray`).
+OPTIONAL_EXTRAS = ("ray",)
+
+
 def test_the_package_imports_only_declared_dependencies():
-    assert _undeclared("drake_skin", _declared(), {"drake_skin"}) == []
+    assert _undeclared("drake_skin", _declared(*OPTIONAL_EXTRAS), {"drake_skin"}) == []
 
 
 @pytest.mark.parametrize("folder", ["tests", "benchmarks", "diagrams"])
@@ -73,12 +78,13 @@ def test_tests_benchmarks_and_examples_import_only_declared_dependencies(folder)
     own = {"drake_skin", "benchmarks", "tests", "conftest"}
     own |= {p.stem for p in (ROOT / folder).rglob("*.py")}  # siblings imported by name
     own |= {p.name for p in (ROOT / folder).iterdir() if (p / "__init__.py").exists()}
-    assert _undeclared(folder, _declared("test"), own) == []
+    assert _undeclared(folder, _declared("test", *OPTIONAL_EXTRAS), own) == []
 
 
 def test_the_check_sees_an_undeclared_import(tmp_path, monkeypatch):
     module = ROOT / "drake_skin"
     found = _imported_modules(module)
     assert {"pydrake", "numpy", "can", "scipy"} <= set(found)
-    assert _undeclared("drake_skin", _declared() - {"scipy"}, {"drake_skin"}) == [
+    assert _undeclared("drake_skin", _declared(*OPTIONAL_EXTRAS) - {"scipy"},
+                       {"drake_skin"}) == [
         f"{found['scipy']}: imports 'scipy', installed by ['scipy'], not declared"]

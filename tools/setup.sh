@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Everything drake_skin needs on a fresh Debian machine with Python >= 3.11:
 # system packages (apt-get, as root), then a virtual environment `.venv` in the
-# checkout holding the package (editable) with its test extra.  The environment
-# does not see the machine's own site-packages, so a dependency that
+# checkout holding the package (editable) with its test and ray extras.  The
+# environment does not see the machine's own site-packages, so a dependency that
 # pyproject.toml does not declare is missing there too.  Idempotent; safe to
 # run again.  Enter the environment with `. .venv/bin/activate`, or call
 # `.venv/bin/drake-skin` and `.venv/bin/python` directly.
@@ -35,5 +35,5 @@ if [ "$have" != "$want" ]; then
   rm -rf "$VENV"
   "$PYTHON" -m venv "$VENV"
 fi
-"$VENV/bin/python" -m pip install -q --disable-pip-version-check -e '.[test]'
+"$VENV/bin/python" -m pip install -q --disable-pip-version-check -e '.[test,ray]'
 echo "drake_skin is installed in $VENV (Python $want); enter it with: . $VENV/bin/activate" >&2

@@ -15,10 +15,19 @@ import logging
 import os
 import sys
 
-from drake_skin.cli import bench, calibrate, diagram, emulate, replay, scenarios, simulate
+from drake_skin.cli import (
+    bench,
+    calibrate,
+    diagram,
+    emulate,
+    replay,
+    scenarios,
+    simulate,
+    sweep,
+)
 from drake_skin.errors import DrakeSkinError, config_error_from, first_line
 
-SUBCOMMANDS = (simulate, replay, scenarios, diagram, bench, calibrate, emulate)
+SUBCOMMANDS = (simulate, replay, scenarios, diagram, bench, calibrate, emulate, sweep)
 
 
 def make_parser() -> argparse.ArgumentParser:
