@@ -167,7 +167,8 @@ class EmulatorResult:
     # True normal force on every skin segment [N], (K, segments) (sim.skin_truth).
     skin_force: np.ndarray
     # time.monotonic() of every step, and the largest |target velocity| the master
-    # commanded any axis then [counts/s] (0: every drive commanded to stand still).
+    # commanded an axis that hears it then [counts/s] (0: every drive commanded to
+    # stand still; a muted drive hears no RPDO and is left out).
     trace_wall: np.ndarray
     trace_command: np.ndarray
     # time.monotonic() at which the scenario started (nan: it never did).
@@ -378,7 +379,10 @@ class RobotEmulator:
         self.drives.step()
         now = self._clock()
         self._trace_wall.append(now)
-        self._trace_command.append(max(abs(self._commanded(i)) for i in self.node_ids))
+        # What the master commands the drives that hear it (a muted one keeps its
+        # last target: it hears no RPDO, and its silence is the master's to notice).
+        self._trace_command.append(max((abs(self._commanded(i)) for i in self.node_ids
+                                        if not self.drives[i].muted), default=0))
         if not self.started and all(
                 self.drives[i].state is State.OPERATION_ENABLED for i in self.node_ids):
             self.started = True

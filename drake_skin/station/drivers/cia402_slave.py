@@ -153,6 +153,11 @@ class Cia402SlaveAxis:
         """Removes a persistent fault's cause (a fault reset is still needed)."""
         self._fault_persistent = False
 
+    @property
+    def muted(self) -> bool:
+        """True while the node is silenced (:meth:`mute`): it hears no RPDO."""
+        return self._muted
+
     def mute(self, muted: bool = True) -> None:
         """Silences (or revives) the node: no heartbeat, no TPDO, RPDOs ignored.
 
