@@ -81,8 +81,9 @@ def write_run_outputs(out_dir: str | Path, scenario: Scenario, summary: dict, *,
     if report:
         written.append(out / REPORT_NAME)
     summary["files"] = [str(f) for f in written if f.name != SUMMARY_NAME]
-    text = json.dumps(jsonable(summary), indent=2, allow_nan=False)
-    (out / SUMMARY_NAME).write_text(text + "\n")
+    written_summary = jsonable(summary)
+    (out / SUMMARY_NAME).write_text(json.dumps(written_summary, indent=2, allow_nan=False)
+                                    + "\n")
     if report:  # last: it embeds the plots and links every other file
-        write_report(out, scenario, jsonable(summary), verdicts)
+        write_report(out, scenario, written_summary, verdicts)
     return written

@@ -268,24 +268,36 @@ def test_counter_monitor_reports_fault_totals_and_saturation_counters(layout):
     assert m["controller"]["fault_ticks"] == 0
 
 
-def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, layout):
-    """The base slides 1 mm per sample along -y (segment 24 faces +y)."""
-    spot = TrackedSpot(24)  # the centre, for the net displacement
-    monitor = SegmentMotionMonitor(plant, layout, [spot], period=0.001)
-    n = layout.num_segments
-    i = layout.index_of_id(24)
+def _slide_base(plant, monitor, touch, samples: int = 6):
+    """Sample ``monitor`` ``samples`` times, 1 ms apart, the base 1 mm further along -y
+    each time (its body poses fixed on ``sim.body_poses``); ``touch(k)`` fixes the
+    contact input of sample k first.  Returns the plant context of the last pose and
+    the monitor's context (``touch(k, context)`` fixes its inputs on it)."""
     pctx = plant.CreateDefaultContext()
     robot = plant.GetModelInstanceByName("robot")
     q0 = initial_robot_positions(Scenario())
     sim = Simulator(monitor)
     ctx = sim.get_mutable_context()
-    for k in range(6):
+    for k in range(samples):
         q = q0.copy()
         q[1] = -0.001 * k
         plant.SetPositions(pctx, robot, q)
         poses = plant.get_body_poses_output_port().Allocate()
         poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
         monitor.poses_input.FixValue(ctx, poses)
+        touch(k, ctx)
+        sim.AdvanceTo((k + 0.5) * 0.001)
+    return pctx, ctx
+
+
+def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, layout):
+    """The base slides 1 mm per sample along -y (segment 24 faces +y)."""
+    spot = TrackedSpot(24)  # the centre, for the net displacement
+    monitor = SegmentMotionMonitor(plant, layout, [spot], period=0.001)
+    n = layout.num_segments
+    i = layout.index_of_id(24)
+
+    def touch(k: int, ctx) -> None:
         # In contact from the third sample on (samples 2..5: 4 steps of -1 mm), at
         # the spot itself (λ = α = 0.75, on the segment's +y-facing patch).
         truth = _truth(n, {i: 5.0} if k >= 2 else {})
@@ -293,7 +305,9 @@ def test_segment_motion_monitor_integrates_normal_travel_only_in_contact(plant, 
                                              layout.bulge[i])[0]
         truth.lam_alpha[i] = 0.75
         monitor.truth_input.FixValue(ctx, AbstractValue.Make(truth))
-        sim.AdvanceTo((k + 0.5) * 0.001)
+
+    pctx, ctx = _slide_base(plant, monitor, touch)
+    robot = plant.GetModelInstanceByName("robot")
     m = monitor.metrics(ctx)["24"]
     json.dumps(m)
     # The touched point's normal (curved sector, off centre) is not quite +y.
@@ -333,22 +347,14 @@ def test_segment_motion_monitor_without_truth_follows_the_mapped_contact(plant, 
         == ["sim.body_poses", "skin.contacts"]
     n = layout.num_segments
     i = layout.index_of_id(24)
-    pctx = plant.CreateDefaultContext()
-    robot = plant.GetModelInstanceByName("robot")
-    q0 = initial_robot_positions(Scenario())
-    sim = Simulator(monitor)
-    ctx = sim.get_mutable_context()
-    for k in range(6):
-        q = q0.copy()
-        q[1] = -0.001 * k
-        plant.SetPositions(pctx, robot, q)
-        poses = plant.get_body_poses_output_port().Allocate()
-        poses.set_value(plant.get_body_poses_output_port().Eval(pctx))
-        monitor.poses_input.FixValue(ctx, poses)
+
+    def touch(k: int, ctx) -> None:
         # Active from the third sample on; a pressure below the threshold before.
         contacts = _mapped(n, i, 0.75, 0.75, layout, 6.0 if k >= 2 else 0.3)
         monitor.contacts_input.FixValue(ctx, AbstractValue.Make(contacts))
-        sim.AdvanceTo((k + 0.5) * 0.001)
+
+    pctx, ctx = _slide_base(plant, monitor, touch)
+    robot = plant.GetModelInstanceByName("robot")
     m = monitor.metrics(ctx)["24"]
     link = plant.GetBodyByName(layout.links[i], robot)
     n_y = (plant.EvalBodyPoseInWorld(pctx, link).rotation().matrix()
