@@ -397,7 +397,11 @@ def test_robot_driver_enables_moves_and_reads_in_joint_units(robot):
     assert fb.position[0] > 0.02 and fb.position[3] > 0.05
     assert fb.velocity[3] == pytest.approx(0.2, abs=1e-3)
     assert fb.velocity[0] == pytest.approx(0.1, abs=1e-3)
-    assert abs(fb.position[1]) < 1e-3 and abs(fb.position[2]) < 1e-3
+    # Straight ahead: no sideways motion, and the yaw is r / track = 0.2 times the wheels'
+    # angle difference.  The two wheels report in TPDOs of their own, up to a feedback
+    # period apart and more when the machine stalls a thread, and their targets reach them
+    # in two frames: 25 ms of skew at 1 rad/s is 5 mrad of yaw (CI saw 1.5 mrad).
+    assert abs(fb.position[1]) < 1e-3 and abs(fb.position[2]) < 5e-3
     assert fb.position[11] == fb.position[12] > 0.001
     # The wheels turned at v / r = 1 rad/s each, in counts on the bus.
     wheel = emulator[driver.config.left_wheel_node_id].model.velocity

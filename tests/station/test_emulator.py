@@ -26,11 +26,12 @@ from drake_skin.station.emulator import EmulatorConfig, start_emulator_process
 from drake_skin.station.hardware import build_hardware_station
 
 #: Sim seconds per wall second of the Push comparison, on both sides (controller and
-#: emulator).  The emulated plant in contact needs about 0.5-0.8 of a core per sim second;
-#: on 2 cores shared with other work it falls behind real time, and a plant slower than
-#: the controller's clock pushes the comparison off.  So it runs in consistent slow motion
-#: by default; DRAKE_SKIN_HIL_RATE=1 runs it in real time.
-HIL_RATE = float(os.environ.get("DRAKE_SKIN_HIL_RATE", "1.0"))
+#: emulator).  The emulated plant in contact reaches a real-time factor of about 0.4 on
+#: this 2-core machine with the controller process beside it, and a plant that lags its
+#: clock by seconds delays the skin's frames and pushes the comparison off (2.9 s of lag
+#: gave arm_joint1 -14.8° against -7.8°).  So it runs in consistent slow motion by
+#: default; DRAKE_SKIN_HIL_RATE=1 runs it in real time on a machine fast enough.
+HIL_RATE = float(os.environ.get("DRAKE_SKIN_HIL_RATE", "0.3"))
 PUSHED_SEGMENT = 24
 RUN = 3.0  # sim seconds of the Push run (the hand advances from 0.5 s to 2.5 s)
 ARM_JOINT1, BASE_YAW = 3, 2  # indices into the robot's q: the joints the push moves most
@@ -111,12 +112,12 @@ def _segment_index(scenario) -> int:
 
 @pytest.mark.slow
 def test_push_through_the_emulator_matches_the_simulation():
-    """Measured (2 cores, load 3-7 from other jobs): final arm_joint1 -9.24° in simulation
-    vs -9.0° .. -9.6° through the hardware path, base yaw -6.95° vs -6.0° .. -7.0°, base x
-    -0.045 m vs -0.045 .. -0.051 m, arm joints' RMS difference over the run 0.15-0.2°,
-    peak pressure 33.5 N vs 33.9-34.3 N; the emulator reached a real-time factor of
-    0.44-0.49 there (the controller was held to it, see _hardware_push).  Asserted: 4°,
-    3 cm, 3° RMS, a factor of 2 on the pressure."""
+    """Measured (2 cores, otherwise quiet, HIL_RATE 0.3): final arm_joint1 -7.81° in
+    simulation vs -9.06° .. -9.10° through the hardware path, base yaw -10.42° vs -7.94° ..
+    -8.14°, base x -0.034 m vs -0.041 .. -0.042 m, arm joints' RMS difference over the run
+    0.43-0.45°, peak pressure 36.4 N vs 38.4-39.0 N; the emulator's largest lag behind
+    its clock 0.03-0.43 s (the controller is held to it, see _hardware_push).  Asserted:
+    4°, 3 cm, 3° RMS, a factor of 2 on the pressure."""
     scenario = load_scenario("hardware_push")
     t_sim, q_sim, peak_sim = _simulated_push(scenario)
     # The emulator follows the scenario's rate.  Its simulated skin sends keep-alives every
@@ -148,7 +149,8 @@ def test_push_through_the_emulator_matches_the_simulation():
           f"{np.degrees(q_sim[-1, BASE_YAW]):.2f}° vs {np.degrees(q_hw[-1, BASE_YAW]):.2f}°; "
           f"base x {q_sim[-1, 0]:.3f} vs {q_hw[-1, 0]:.3f} m; arm RMS difference "
           f"{rms_arm:.2f}°; peak pressure {peak_sim:.1f} N vs {peak_hw:.1f} N")
-    assert abs(final[ARM_JOINT1]) < 4.0 and abs(final[BASE_YAW]) < 4.0
+    lag = f"(the emulator lagged its clock by up to {result.max_lag:.2f} s)"
+    assert abs(final[ARM_JOINT1]) < 4.0 and abs(final[BASE_YAW]) < 4.0, lag
     assert abs(q_hw[-1, 0] - q_sim[-1, 0]) < 0.03  # base x [m]
     assert rms_arm < 3.0
     assert 0.5 < peak_hw / peak_sim < 2.0
