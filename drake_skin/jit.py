@@ -37,7 +37,8 @@ import numba
 from numba import njit
 from numba.core import event
 
-__all__ = ["announce_compiles", "cache_dir", "compile_seconds", "kernel"]
+__all__ = ["FULL_COMPILE_SECONDS", "announce_compiles", "cache_dir", "cache_is_cold",
+           "compile_seconds", "kernel"]
 
 _logger = logging.getLogger(__name__)
 
@@ -148,6 +149,13 @@ event.register("numba:compile", _clock)
 def announce_compiles(enabled: bool = True) -> None:
     """Whether this process's first compile is announced on stderr (default: it is)."""
     _clock.enabled = bool(enabled)
+
+
+def cache_is_cold() -> bool:
+    """True when our kernel cache holds no kernel at all (every kernel will compile,
+    about :data:`FULL_COMPILE_SECONDS`); False also when unknown."""
+    where = cache_dir()
+    return where is not None and next(Path(where).rglob("*.nbi"), None) is None
 
 
 def compile_seconds() -> float:

@@ -73,7 +73,11 @@ def run(args) -> int:
 
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else Path(f"sweep-{spec.name}")
-    console.tell_compiles()
+    from drake_skin.jit import FULL_COMPILE_SECONDS, cache_is_cold
+
+    if not args.ray and cache_is_cold():  # a cluster's workers have caches of their own
+        console.info(f"the workers compile the control kernels first (about "
+                     f"{FULL_COMPILE_SECONDS:.0f} s, once on this machine)")
     failed = 0
     where = f"on Ray ({args.ray})" if args.ray else ("on a local Ray" if args.ray == ""
                                                       else "locally")

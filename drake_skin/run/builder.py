@@ -22,6 +22,7 @@ from drake_skin.controller.fused import FusedStages
 from drake_skin.controller.pipeline import controller_table
 from drake_skin.controller.stage import build_stage_diagram
 from drake_skin.model import robot_model
+from drake_skin.resources import built_from_files
 from drake_skin.run.monitors.wiring import add_monitors
 from drake_skin.run.recording import TimeSeriesLogs, add_time_series
 from drake_skin.scenario import Scenario, load_layout, resolve_model_path
@@ -71,11 +72,20 @@ def connect_closed_loop(builder: DiagramBuilder, station, controller, *, frames=
 
 
 def make_controller_plant(scenario: Scenario) -> MultibodyPlant:
-    """The controller's own model of the robot (kinematics, limits): robot only."""
-    plant = MultibodyPlant(time_step=scenario.plant_config.time_step)
-    robot_model.add_robot(plant, model_file=resolve_model_path(scenario.robot.model))
-    plant.Finalize()
-    return plant
+    """The controller's own model of the robot (kinematics, limits): robot only.
+
+    Never part of a diagram (its users make their own contexts), so one plant
+    serves every controller built from the same, unchanged robot file."""
+    model_file = resolve_model_path(scenario.robot.model)
+    time_step = scenario.plant_config.time_step
+
+    def build() -> MultibodyPlant:
+        plant = MultibodyPlant(time_step=time_step)
+        robot_model.add_robot(plant, model_file=model_file)
+        plant.Finalize()
+        return plant
+
+    return built_from_files(build, (model_file,), key=time_step)
 
 
 def build_controller(scenario: Scenario, *, layout: SkinLayout | None = None,

@@ -54,6 +54,7 @@ exist in instance ``robot``, each geometry exists on its link, corners lie on th
 segment geometry's surface within 1 mm and normals point out of it.
 """
 
+import hashlib
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -62,7 +63,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load_file, yaml_load_typed
 
 from drake_skin.errors import CalibrationError, ConfigError, config_error_from, first_line
-from drake_skin.resources import model_path
+from drake_skin.resources import built_from_files, model_path
 from drake_skin.signals import ROBOT_INSTANCE
 
 __all__ = [
@@ -115,6 +116,16 @@ class SkinLayout:
     def link_names(self) -> tuple[str, ...]:
         """Distinct skin-carrying links, in order of first appearance."""
         return tuple(dict.fromkeys(self.links))
+
+    def fingerprint(self) -> str:
+        """A digest of the layout's content (not its source): equal for equal layouts."""
+        digest = hashlib.sha256(repr((self.links, self.geometry_names)).encode())
+        for name in ("ids", "can_ids", "corners", "normals", "bulge", "voltages", "k_press",
+                     "tare"):
+            a = np.ascontiguousarray(getattr(self, name))
+            digest.update(f"{name}{a.dtype}{a.shape}".encode())
+            digest.update(a.tobytes())
+        return digest.hexdigest()
 
     def index_of_id(self, segment_id: int) -> int:
         """Layout index of a segment id (ValueError if unknown)."""
@@ -206,11 +217,16 @@ def load_skin_layout(path: str | Path | None = None) -> SkinLayout:
     where = str(path)
     if not path.is_file():
         raise ConfigError("no such file", where=where)
-    try:
-        cfg = yaml_load_typed(schema=SkinLayoutConfig, filename=where)
-    except Exception as e:  # the parser's and the typed loader's own error types
-        _explain_load_error(where, e)
-    return skin_layout_from_config(cfg, source=where)
+
+    def read() -> SkinLayout:
+        try:
+            cfg = yaml_load_typed(schema=SkinLayoutConfig, filename=where)
+        except Exception as e:  # the parser's and the typed loader's own error types
+            _explain_load_error(where, e)
+        return skin_layout_from_config(cfg, source=where)
+
+    # Read once while the file is unchanged (a layout is immutable: read-only arrays).
+    return built_from_files(read, (path,), key=where)
 
 
 def _explain_load_error(where: str, error: Exception):
@@ -268,6 +284,10 @@ def skin_layout_from_config(cfg: SkinLayoutConfig, *, source: str = "<memory>") 
         tare=np.array([s.tare for s in cfg.segments], dtype=float),
         source=source,
     )
+    for f in fields(layout):
+        value = getattr(layout, f.name)
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
     validate_skin_layout(layout)
     return layout
 

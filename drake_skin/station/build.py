@@ -40,6 +40,7 @@ from pydrake.systems.primitives import (
 
 from drake_skin.errors import ConfigError
 from drake_skin.model import robot_model
+from drake_skin.resources import built_from_files
 from drake_skin.scenario import BoxObstacle, Scenario, load_layout, resolve_model_path
 from drake_skin.signals import (
     ARM_JOINTS,
@@ -180,7 +181,9 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     plant, scene_graph, robot = add_robot_and_scene(builder, scenario)
     plant.set_name("plant")
     layout = layout if layout is not None else load_layout(scenario)
-    validate_against_plant(layout, plant, scene_graph)
+    # The check depends on the layout and the robot's file only: once per pair.
+    built_from_files(lambda: validate_against_plant(layout, plant, scene_graph),
+                     (resolve_model_path(scenario.robot.model),), key=layout.fingerprint())
     # 2. Drivers: the unicycle base reference and the set-point mux.
     base = builder.AddNamedSystem(
         "base_driver", UnicycleBaseDriver(scenario.robot.base_pose, plant.time_step()))

@@ -280,9 +280,16 @@ class RobotEmulator:
         self._fix_commands(np.zeros(8), (0.0, 0.0))
         self.simulator.Initialize()
         self._sync_axes()
-        # Compile the simulated skin's kernels now (a throw-away run of a copy of the
-        # station through the scenario's first touch), not in the real-time loop.
-        Simulator(self.station, self.context.Clone()).AdvanceTo(min(scenario.duration, 1.0))
+        # Compile the simulated skin's kernels now, not in the real-time loop (a stall
+        # there silences the skin for seconds on a fresh machine): a throw-away run
+        # of a copy of the station through the scenario's first touch, reading every
+        # output the loop reads, as the loop does (the truth's kernel takes the
+        # state as a read-only array, compiled apart).
+        warm = Simulator(self.station, self.context.Clone())
+        for k in range(1, round(min(scenario.duration, 1.0) / cfg.period) + 1):
+            warm.AdvanceTo(k * cfg.period)
+            for port in (self._state_port, self._frames_port, self._truth_port):
+                port.Eval(warm.get_context())
         # 4. Keep-alives before the start, by the skin's own transmit rule.
         self._codec = SkinFrameCodec(can_ids=self.layout.can_ids)
         self._idle = SkinTransmitter(self.layout.num_segments, TransmitConfig(

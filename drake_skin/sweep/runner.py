@@ -8,7 +8,10 @@ not yet in ``DIR/results.csv`` and appends a row as each one ends:
   ``spawn`` method (Drake's threads and ``fork`` do not mix).  A worker
   imports drake_skin once and runs variant after variant, so its kernels
   (:mod:`drake_skin.jit`) stay loaded and its module caches warm; each variant
-  builds its own diagram with :func:`drake_skin.run.simulation.run_scenario`.
+  builds its own diagram with :func:`drake_skin.run.simulation.run_scenario`,
+  and what a build makes from files (the skin layout, the controller's plant,
+  the self-collision model, the layout's check against the robot) is made once
+  per worker (:func:`drake_skin.resources.built_from_files`).
 - **Ray** (``ray=True``): the same task function as a Ray remote task, one CPU
   each, on ``ray.init(address=ray_address)`` (a cluster) or a local Ray of
   ``workers`` CPUs.  Ray is the optional extra ``drake-skin[ray]``.
@@ -167,7 +170,10 @@ def run_task(task: Task) -> dict[str, str]:
            "status": "ok", "error": "", **dict.fromkeys((*TIMING_COLUMNS, *METRIC_COLUMNS), "")}
     sim_wall = 0.0
     try:
+        from drake_skin.jit import announce_compiles
         from drake_skin.run.simulation import run_scenario
+
+        announce_compiles(False)  # the sweep's parent says it once (cache_is_cold)
         from drake_skin.scenario import load_scenario
 
         scenario = load_scenario(task.scenario, scenario_name=task.scenario_name,

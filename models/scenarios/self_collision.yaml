@@ -50,6 +50,8 @@ checks:
      metric: contact.peak_contact_force.value, at_most: 60.0}  # 52.9 N
   - {name: "the touch within the hand's ISO/TS 15066 limit",
      metric: contact.peak_contact_force.value, iso15066_region: hands_and_fingers}
+  - {name: "the guard keeps the links d_min (2 cm) apart",
+     metric: self_collision.min_distance_m, at_least: 0.0199}  # 20.7 mm
   - {name: "no joint past a position limit", metric: joint_limits.position_violations, equals: 0}
   - {name: "no joint past a velocity limit", metric: joint_limits.velocity_violations, equals: 0}
   - {name: "no controller fault", metric: counters.controller.fault_ticks, equals: 0}

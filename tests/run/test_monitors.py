@@ -577,7 +577,8 @@ def test_monitor_sampler_equals_the_separate_monitors_on_a_closed_loop_run(monke
     sim.AdvanceTo(0.85)  # the hand pushes segment 24 from about 0.74 s on
     got = built.collect_metrics(sim.get_context())
     want = {name: m.metrics(sim.get_context()) for name, m in separate.items()}
-    assert list(got) == ["contact", "joint_limits", "base", "counters", "segment_motion"]
+    assert list(got) == ["contact", "joint_limits", "base", "counters", "self_collision",
+                         "segment_motion"]
     assert got["contact"]["segments"]["24"]["contact_time_s"] > 0.05
     for name in ("contact", "joint_limits", "base"):
         assert got[name] == want[name], name
@@ -653,7 +654,10 @@ def test_build_diagram_wires_the_monitors_and_run_scenario_writes_them(tmp_path)
     summary = run_scenario(scenario, tmp_path)
     written = json.loads((tmp_path / "summary.json").read_text())
     metrics = written["metrics"]
-    assert set(metrics) == {"contact", "joint_limits", "base", "counters"}
+    assert set(metrics) == {"contact", "joint_limits", "base", "counters", "self_collision"}
+    # The self-collision guard: nothing came near in 50 ms at the start pose.
+    assert metrics["self_collision"] == {"min_distance_m": None, "scaled_ticks": 0,
+                                         "held_ticks": 0, "fault_ticks": 0}
     # t = 0, 1, ..., 49 ms (the update at the final time belongs to the next step)
     assert metrics["joint_limits"]["samples"] == 50
     assert metrics["joint_limits"]["position_violations"] == 0

@@ -147,3 +147,20 @@ def test_the_results_file_is_plain_csv(tmp_path):
     with (out / RESULTS_NAME).open(newline="") as f:
         assert next(csv.reader(f)) == columns(spec)
     assert columns(spec)[:4] == ["variant", "seed", "force_laws.g_push", "controller.arm_gain.0"]
+
+
+def test_the_outcome_columns_read_the_summary_and_leave_what_it_lacks_empty():
+    summary = {"metrics": {
+        "contact": {"peak_contact_force": {"value": 12.5, "segment": 24},
+                    "segments": {"24": {"peak_contact_force": 12.5}}},
+        "segment_motion": {"24": {"normal_displacement_m": -0.041}},
+        "self_collision": {"min_distance_m": 0.0207, "held_ticks": 3}},
+        "checks": [{"name": "a", "passed": True}, {"name": "b", "passed": False}]}
+    row = outcome(summary)
+    assert row["min_self_collision_distance_m"] == "0.0207"
+    assert row["touched_segment"] == "24" and row["touched_normal_displacement_m"] == "-0.041"
+    assert row["segment_peak_forces"] == "24=12.5"
+    assert row["checks_failed"] == "1" and row["failed_checks"] == "b"
+    assert row["peak_pressure"] == "" and row["position_violations"] == ""
+    summary["metrics"]["self_collision"]["min_distance_m"] = None  # nothing came in range
+    assert outcome(summary)["min_self_collision_distance_m"] == ""

@@ -38,6 +38,7 @@ from drake_skin.controller.self_collision.config import (
 )
 from drake_skin.errors import ConfigError
 from drake_skin.model import robot_model
+from drake_skin.resources import built_from_files
 from drake_skin.signals import ARM_JOINTS, NUM_ARM_JOINTS, NUM_ROBOT_DOFS
 
 
@@ -439,10 +440,18 @@ class RobotCollisionModel:
 
 def make_self_collision_model(model_file: str | Path | None,
                               config: SelfCollisionConfig) -> RobotCollisionModel:
-    """The collision model both systems share (the robot SDF, ``config.ignored_pairs``)."""
+    """The collision model both systems share (the robot SDF, ``config.ignored_pairs``).
+
+    Its users make their own contexts, so one model serves every controller
+    built from the same, unchanged robot file and settings."""
     validate_self_collision_config(config)
-    return RobotCollisionModel(model_file, ignored_pairs=config.ignored_pairs,
-                               link_hulls=config.link_hulls)
+    pairs = config.ignored_pairs
+    model_path = Path(model_file) if model_file is not None else robot_model.default_model_path()
+    key = (None if pairs is None else tuple(tuple(p) for p in pairs), config.link_hulls)
+    return built_from_files(
+        lambda: RobotCollisionModel(model_path, ignored_pairs=pairs,
+                                    link_hulls=config.link_hulls),
+        (model_path,), key=key)
 
 
 __all__ = ["LinkPairDistances", "RobotCollisionModel", "closest_per_link_pair",

@@ -21,9 +21,11 @@ from drake_skin.run.monitors.joint_limits import JointLimitMonitor
 from drake_skin.run.monitors.monitor import Monitor
 from drake_skin.run.monitors.sampler import MonitorSampler
 from drake_skin.run.monitors.segment_motion import SegmentMotionMonitor, hand_spots
+from drake_skin.run.monitors.self_collision import SelfCollisionMonitor
 from drake_skin.signals import (
     PORT_CONTROLLER_STATUS,
     PORT_ROBOT_STATE,
+    PORT_SELF_COLLISION_STATUS,
     PORT_SIM_BODY_POSES,
     PORT_SKIN_CONTACTS,
     PORT_SKIN_DIAGNOSTICS,
@@ -48,10 +50,12 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     ``skin.contacts``, and the contact metrics have no true force.  A monitor
     whose inputs the station does not export is left out.
     The monitors sample every control period, all in one :class:`MonitorSampler`
-    (system ``monitor_sampler``); the counters monitor is a system of its own
-    (``monitor_counters``, no event).  The segment-motion monitor tracks the
-    spots the scenario's hand script touches (:func:`hand_spots`); if the
-    compiled kinematics cannot follow its links it samples itself from
+    (system ``monitor_sampler``); the counters and the self-collision monitor
+    (the latter when the controller has the guard) are systems of their own
+    (``monitor_counters``, ``monitor_self_collision``, no event).  The
+    segment-motion monitor tracks the spots the scenario's hand script touches
+    (:func:`hand_spots`); if the compiled kinematics cannot follow its links it
+    samples itself from
     ``sim.body_poses`` (system ``monitor_segment_motion``).
     """
     period = float(scenario.controller.period)
@@ -61,6 +65,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
         "joint_limits": JointLimitMonitor.from_plant(plant, period=period),
         "base": BaseMotionMonitor(period=period),
         "counters": CounterMonitor(layout.num_segments),
+        "self_collision": SelfCollisionMonitor(),
     }
     spots = hand_spots(scenario.hand)
     if spots:
@@ -68,7 +73,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
                                                           truth=truth)
     sources = {PORT_SKIN_TRUTH: station, PORT_SIM_BODY_POSES: station, PORT_ROBOT_STATE: station,
                PORT_SKIN_CONTACTS: controller, PORT_SKIN_DIAGNOSTICS: controller,
-               PORT_CONTROLLER_STATUS: controller}
+               PORT_CONTROLLER_STATUS: controller, PORT_SELF_COLLISION_STATUS: controller}
 
     def connect(system: LeafSystem) -> None:
         for i in range(system.num_input_ports()):
@@ -82,7 +87,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     sampled: list[Monitor] = []
     for name, monitor in monitors.items():
         inputs = [monitor.get_input_port(i).get_name() for i in range(monitor.num_input_ports())]
-        alone = isinstance(monitor, CounterMonitor) or (
+        alone = isinstance(monitor, CounterMonitor | SelfCollisionMonitor) or (
             isinstance(monitor, SegmentMotionMonitor)
             and (monitor.tree is None or not available([PORT_ROBOT_STATE])))
         if isinstance(monitor, SegmentMotionMonitor) and not alone:
