@@ -18,13 +18,14 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from drake_skin.bus.sources import FrameRecorder, LogFrameSource, PressedSkin
+from drake_skin.controller.autonomy.summary import autonomy_summary, export_environment_model
 from drake_skin.controller.fused import FusedStages
 from drake_skin.controller.pipeline import controller_table
 from drake_skin.controller.stage import build_stage_diagram
 from drake_skin.model import robot_model
 from drake_skin.resources import built_from_files
 from drake_skin.run.monitors.wiring import add_monitors
-from drake_skin.run.recording import TimeSeriesLogs, add_time_series
+from drake_skin.run.recording import TimeSeriesLogs, add_time_series, collect_time_series
 from drake_skin.scenario import Scenario, load_layout, resolve_model_path
 from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
@@ -39,6 +40,7 @@ from drake_skin.signals import (
     PORT_SKIN_CONTACTS,
     PORT_SKIN_FRAMES,
     PORT_SKIN_MODES,
+    ROBOT_JOINTS,
 )
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.station.build import build_station, station_plant
@@ -215,6 +217,31 @@ class BuiltDiagram:
 
         return events_to_dicts(self.controller.GetOutputPort(PORT_MODES_EVENTS).Eval(
             self.controller.GetMyContextFromRoot(context)))
+
+    def final_state(self, context: Context) -> tuple[dict, dict]:
+        """The robot's measured q and v at ``context``, by joint name (the summary's
+        ``final_configuration`` and ``final_velocities``)."""
+        state = self.diagram.GetOutputPort(PORT_ROBOT_STATE).Eval(context)
+        nq = len(ROBOT_JOINTS)
+        return (dict(zip(ROBOT_JOINTS, map(float, state[:nq]), strict=True)),
+                dict(zip(ROBOT_JOINTS, map(float, state[nq:]), strict=True)))
+
+    def outcomes(self, context: Context) -> dict:
+        """What a run's summary reports of the run: ``metrics`` (the monitors),
+        ``mode_events`` and the autonomy's events and environment model
+        (:func:`~drake_skin.controller.autonomy.summary.autonomy_summary`)."""
+        outcome = {"metrics": self.collect_metrics(context),
+                   "mode_events": self.mode_events(context)}
+        outcome.update(autonomy_summary(self.diagram, context))
+        return outcome
+
+    def collect_outputs(self, context: Context, out_dir: Path) -> tuple[dict, list[Path]]:
+        """The time series (:func:`~drake_skin.run.recording.collect_time_series`;
+        the diagram must log them) and the files written into ``out_dir``
+        (``environment.ply`` when the autonomy built a model)."""
+        series = collect_time_series(self.time_series, context)
+        ply = export_environment_model(self.diagram, context, out_dir / "environment.ply")
+        return series, [] if ply is None else [Path(ply)]
 
     def subsystem_context(self, system, root: Context) -> Context:
         return system.GetMyContextFromRoot(root)

@@ -35,11 +35,10 @@ import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_skin.bus.sources import PressedSkin
-from drake_skin.controller.autonomy.summary import autonomy_summary, export_environment_model
 from drake_skin.jit import compile_seconds
 from drake_skin.run.builder import (
     BuiltDiagram,
@@ -60,7 +59,6 @@ from drake_skin.signals import (
     PORT_MODES_COMMAND,
     PORT_ROBOT_STATE,
     PORT_SKIN_FRAMES,
-    ROBOT_JOINTS,
 )
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.station.build import initial_robot_positions
@@ -214,13 +212,6 @@ def build_hardware_diagram(scenario: Scenario, *, monitors: bool = True,
                            time_series=logs)
 
 
-def _final_state(port: OutputPort, context) -> tuple[dict, dict]:
-    state = port.Eval(context)
-    nq = len(ROBOT_JOINTS)
-    return (dict(zip(ROBOT_JOINTS, map(float, state[:nq]), strict=True)),
-            dict(zip(ROBOT_JOINTS, map(float, state[nq:]), strict=True)))
-
-
 def run_hardware(scenario: Scenario, duration: float | None = None, *,
                  out_dir: str | Path | None = None, enable: bool = False, step: float = 0.1,
                  on_step: Callable[[float, dict], None] | None = None) -> dict:
@@ -279,7 +270,7 @@ def run_hardware(scenario: Scenario, duration: float | None = None, *,
                 on_step(t, built.summary(context))
         wall = time.monotonic() - wall0
         health = built.summary(context)
-        final_q, final_v = _final_state(built.diagram.GetOutputPort(PORT_ROBOT_STATE), context)
+        final_q, final_v = built.final_state(context)
         summary = {
             "scenario": scenario.name,
             "description": scenario.description,
@@ -293,16 +284,12 @@ def run_hardware(scenario: Scenario, duration: float | None = None, *,
             "final_velocities": final_v,
             **{key: health[key] for key in HEALTH_AT_TOP},
             "hardware": health,
-            "metrics": built.collect_metrics(context),
-            "mode_events": built.mode_events(context),
+            **built.outcomes(context),
         }
-        summary.update(autonomy_summary(built.diagram, context))
         series = None
         if out is not None:
-            series = collect_time_series(built.time_series, context)
-            ply = export_environment_model(built.diagram, context, out / "environment.ply")
-            if ply is not None:
-                files.append(Path(ply))
+            series, written = built.collect_outputs(context, out)
+            files += written
         layout = built.layout
     verdicts = judge(scenario, summary)
     if out is not None:

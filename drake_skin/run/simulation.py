@@ -29,14 +29,11 @@ from pathlib import Path
 
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from drake_skin.controller.autonomy.summary import autonomy_summary, export_environment_model
 from drake_skin.jit import compile_seconds
 from drake_skin.run.builder import build_diagram
 from drake_skin.run.outputs import judge, write_run_outputs
-from drake_skin.run.recording import collect_time_series
 from drake_skin.run.scenario_yaml import write_scenario_yaml
 from drake_skin.scenario import Scenario
-from drake_skin.signals import PORT_ROBOT_STATE, ROBOT_JOINTS
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
@@ -115,8 +112,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         real_time_factor = (duration - t0) / wall if wall > 0 else math.inf
     else:
         real_time_factor = math.nan  # the warm-up was the whole run: nothing timed
-    state = built.diagram.GetOutputPort(PORT_ROBOT_STATE).Eval(context)
-    nq = len(ROBOT_JOINTS)
+    final_q, final_v = built.final_state(context)
     summary = {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -127,26 +123,22 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None, *,
         "startup_s": startup,
         "compile_time_s": compile_seconds() - compiled_before,
         "random_seed": scenario.random_seed,
-        "final_configuration": dict(zip(ROBOT_JOINTS, map(float, state[:nq]), strict=True)),
-        "final_velocities": dict(zip(ROBOT_JOINTS, map(float, state[nq:]), strict=True)),
+        "final_configuration": final_q,
+        "final_velocities": final_v,
     }
     if skin_log is not None:
         summary["replayed_log"] = str(skin_log)
     # Outcome metrics of the monitors (drake_skin.run.monitors): peak pressure and
-    # contact force per segment, limit violations, fault and saturation counters.
-    summary["metrics"] = built.collect_metrics(context)
-    # The mode manager's event log (symbols, mode changes, phases) and the autonomy's.
-    summary["mode_events"] = built.mode_events(context)
-    summary.update(autonomy_summary(built.diagram, context))
+    # contact force per segment, limit violations, fault and saturation counters; the
+    # mode manager's event log (symbols, mode changes, phases) and the autonomy's.
+    summary.update(built.outcomes(context))
     # The verdicts of the scenario's declared checks (drake_skin.expectations).
     verdicts = judge(scenario, summary)
     if out is not None:
         series = None
         if write_outputs:
-            series = collect_time_series(built.time_series, context)
-            ply = export_environment_model(built.diagram, context, out / "environment.ply")
-            if ply is not None:
-                files.append(Path(ply))
+            series, written = built.collect_outputs(context, out)
+            files += written
             if html_recording:
                 from drake_skin.visualization.meshcat_server import record_html
 

@@ -55,8 +55,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     (``monitor_counters``, ``monitor_self_collision``, no event).  The
     segment-motion monitor tracks the spots the scenario's hand script touches
     (:func:`hand_spots`); if the compiled kinematics cannot follow its links it
-    samples itself from
-    ``sim.body_poses`` (system ``monitor_segment_motion``).
+    samples itself from ``sim.body_poses`` (system ``monitor_segment_motion``).
     """
     period = float(scenario.controller.period)
     truth = station.HasOutputPort(PORT_SKIN_TRUTH)
