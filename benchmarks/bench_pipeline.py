@@ -176,6 +176,7 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
 def bench_tick() -> list[Row]:
     controller_us = _fixed_tick_us(load_scenario())
     fused_us = _fixed_tick_us(load_scenario(overrides="{controller: {fused: true}}"))
+    onset_us = _fixed_tick_us(load_scenario("push_onset"))
     with_source_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
         Row("pipeline/tick_45_pressed_fused", fused_us, "us", f"<= {FUSED_GOAL_US:g} us",
@@ -185,6 +186,9 @@ def bench_tick() -> list[Row]:
             controller_us <= TICK_GOAL_US,
             "the controller (one LeafSystem per stage) per 1 ms tick: its diagram alone, "
             "inputs fixed before each tick"),
+        Row("pipeline/tick_45_pressed_onset", onset_us, "us", f"<= {TICK_GOAL_US:g} us",
+            onset_us <= TICK_GOAL_US,
+            "the same with push_onset's force laws (Push at once, the onset ramp)"),
         Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%",
             f"<= {TICK_GOAL_US / 10:g} %", controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
         Row("pipeline/tick_45_pressed_with_source", with_source_us, "us", "", None,
@@ -325,9 +329,9 @@ def bench_closed_loop(rounds: int = 5) -> list[Row]:
     ]
 
 
-def _latency(overrides: str) -> float:
+def _latency(overrides: str, name: str = "push") -> float:
     """Sim time from the mapper's first reported contact to the first arm command."""
-    scenario = load_scenario("push", overrides=overrides)
+    scenario = load_scenario(name, overrides=overrides)
     built = build_diagram(scenario)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
@@ -354,12 +358,16 @@ def bench_latency() -> list[Row]:
     # Push made an immediate mode: the pipeline's own latency, without the hold-back.
     immediate = _latency("{modes: {immediate_modes: [PUSH]}}")
     push = _latency("{}")
+    onset = _latency("{}", "push_onset")
     return [
         Row("latency/touch_to_command_immediate", immediate * 1e3, "ms",
             f"<= {goal * 1e3:g} ms", bool(immediate <= goal + 1e-9),
             "mapper reports contact -> first non-zero arm velocity command (no hold-back)"),
         Row("latency/touch_to_command_push", push * 1e3, "ms", "", None,
             "Push holds a new press back for the alphabet's pulse (250 ms) by design"),
+        Row("latency/touch_to_command_push_onset", onset * 1e3, "ms",
+            f"<= {goal * 1e3:g} ms", bool(onset <= goal + 1e-9),
+            "push_onset: Push at once, its force growing from 0 over the onset"),
     ]
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_skin.checks import (
+    FRACTION,
     NON_NEGATIVE,
     NON_NEGATIVE_INT,
     POSITIVE,
@@ -248,6 +249,9 @@ class ForceLawOverride:
     g_pull: float | None = checked(POSITIVE, default=None)
     p_ref: float | None = checked(NON_NEGATIVE, default=None)
     p_min: float | None = checked(NON_NEGATIVE, default=None)
+    onset_time: float | None = checked(NON_NEGATIVE, default=None)
+    onset_gain: float | None = checked(FRACTION, default=None)
+    onset_power: float | None = checked(POSITIVE, default=None)
 
 
 @dataclass
@@ -267,6 +271,18 @@ class ForceLawConfig:
     p_ref: float = checked(NON_NEGATIVE, default=2.0)
     # [N] Pull: below this pressure the contact counts as lost
     p_min: float = checked(NON_NEGATIVE, default=0.5)
+    # [s] Onset: over a touch's first onset_time seconds in its law (Push: since the
+    # touch began; Pull: since it engaged) the motion force grows from onset_gain
+    # times the law's to all of it, as onset_gain + (1 - onset_gain) (t /
+    # onset_time)^onset_power, so a brief knock moves the robot much less than a
+    # steady lean (0: off, the whole force at once).  Meant for Push with PUSH in
+    # modes.immediate_modes (no hold-back); docs/errata.md, scenario push_onset.
+    onset_time: float = checked(NON_NEGATIVE, default=0.0)
+    # [-] Onset: the share of the law's force at a touch's first instant (0..1)
+    onset_gain: float = checked(FRACTION, default=1.0)
+    # [-] Onset: the ramp's power (1: linear; 2: a knock moves the robot less for
+    # the same answer to a lean)
+    onset_power: float = checked(POSITIVE, default=1.0)
     per_link: dict[str, ForceLawOverride] = field(default_factory=dict)
     per_segment: dict[str, ForceLawOverride] = field(default_factory=dict)  # key: segment id
 

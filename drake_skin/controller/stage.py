@@ -130,6 +130,11 @@ class InputReader:
     def __getitem__(self, name: str):
         return self._readers[name](self._context)
 
+    @property
+    def time(self) -> float:
+        """The context's time [s] (for an output that depends on it)."""
+        return self._context.get_time()
+
 
 class StateReader:
     """A stage's variables as a context holds them, by name (read only: outputs).

@@ -3,11 +3,11 @@
 Each skin segment that is in a motion mode turns its touch into a *motion force*
 by its mode's force law (``docs/errata.md``, "Push and Pull"):
 
-- **Push** (evade the touch): ``F_cmd = -g_push * p * n_out``; it points into the
-  link, so with ``q_dot = K J^T F_cmd`` the touched surface moves away from the
-  finger.
-- **Pull** (follow a retracting touch): ``F_cmd = g_pull * (p_ref - p) * n_out``
-  while the segment is in contact (``p > p_min``).  Below ``p_ref`` the surface
+- **Push** (evade the touch): ``F_cmd = -g_push * w(tau) * p * n_out``; it points
+  into the link, so with ``q_dot = K J^T F_cmd`` the touched surface moves away
+  from the finger.
+- **Pull** (follow a retracting touch): ``F_cmd = g_pull * w(tau) * (p_ref - p) *
+  n_out`` while the segment is in contact (``p > p_min``).  Below ``p_ref`` the surface
   moves toward the finger, above it away, at ``p_ref`` it rests.  Once contact is
   lost the segment is *latched silent* until a new touch starts (the latch:
   only a touch that starts in Pull arms a segment; it engages once ``p > p_min``
@@ -15,6 +15,10 @@ by its mode's force law (``docs/errata.md``, "Push and Pull"):
   that retracts faster than the robot can follow makes the robot stop rather
   than hunt.  The naive sign flip
   ``+g p n_out`` is positive feedback and is deliberately not offered.
+- ``w(tau)`` is the *onset* (:func:`onset_weight`): 1 by default; with
+  ``onset_time`` T > 0 it grows linearly from ``onset_gain`` to 1 over the first
+  T seconds of the law's touch (``tau``: Push since the touch began, Pull since
+  it engaged), so a brief knock moves the robot much less than a steady lean.
 - Every other mode (Off, Obstacle, Explore, Grasp, Calibrate) contributes nothing
   here; stale, faulted, inactive or non-finite segments contribute nothing.
 
@@ -60,16 +64,20 @@ class ForceLawArrays:
     g_pull: np.ndarray
     p_ref: np.ndarray
     p_min: np.ndarray
+    onset_time: np.ndarray
+    onset_gain: np.ndarray
+    onset_power: np.ndarray
 
 
-_LAW_FIELDS = ("g_push", "g_pull", "p_ref", "p_min")
+_LAW_FIELDS = ("g_push", "g_pull", "p_ref", "p_min", "onset_time", "onset_gain",
+               "onset_power")
 
 
 def resolve_force_laws(config: ForceLawConfig, layout: SkinLayout) -> ForceLawArrays:
     """Resolve global, per-link and per-segment gains into per-segment arrays.
 
     Raises :class:`ConfigError` for an unknown link or segment id, a negative or
-    non-finite value, or ``p_ref <= p_min``.
+    non-finite value, ``onset_gain > 1`` or ``p_ref <= p_min``.
     """
     n = layout.num_segments
     values = {name: np.full(n, float(getattr(config, name))) for name in _LAW_FIELDS}
@@ -93,6 +101,11 @@ def resolve_force_laws(config: ForceLawConfig, layout: SkinLayout) -> ForceLawAr
             raise ConfigError(f"must be finite and >= 0 (got {array[bad[0]]})",
                               where=layout.source,
                               item=f"segment {layout.ids[bad[0]]}", field=name)
+    bad = np.flatnonzero(values["onset_gain"] > 1.0)
+    if len(bad):
+        raise ConfigError(f"must be <= 1 (got {values['onset_gain'][bad[0]]})",
+                          where=layout.source, item=f"segment {layout.ids[bad[0]]}",
+                          field="onset_gain")
     bad = np.flatnonzero(values["p_ref"] <= values["p_min"])
     if len(bad):
         i = bad[0]
@@ -164,17 +177,19 @@ def shift_wrench(wrench: np.ndarray, p_from: np.ndarray, p_to: np.ndarray) -> np
 
 @kernel
 def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes, latch, laws,
-                           segment_link, next_latch, forces, mask, link_point, link_wrench,
+                           segment_link, t, next_latch, forces, mask, link_point, link_wrench,
                            link_active):
     """One tick of the whole aggregator, allocation-free, over N segments and L links.
 
     A segment contributes when it is usable (active, not stale or faulted,
     finite point, normal and pressure) and its mode's force law gives a force
     (Push; Pull when its latch is engaged).  ``modes`` (N,) float (rounded;
-    non-finite counts as Off); ``latch`` (2N,) the stored ``[phase;
-    touching_prev]``; ``laws`` (4, N) the rows ``[g_push, g_pull, p_ref,
-    p_min]``; ``segment_link`` (N,) each segment's link row.  Writes
-    ``next_latch`` (2N,), ``forces`` (N, 3), ``mask`` (N,) and the per-link
+    non-finite counts as Off); ``latch`` (3N,) the stored ``[phase;
+    touching_prev; start]`` (start: when the segment's Push touch began or its
+    Pull engaged [s], -1 while neither law acts); ``laws`` (6, N) the rows
+    ``[g_push, g_pull, p_ref, p_min, onset_time, onset_gain]``; ``segment_link``
+    (N,) each segment's link row; ``t`` the tick's time [s].
+    Writes ``next_latch`` (3N,), ``forces`` (N, 3), ``mask`` (N,) and the per-link
     ``link_point`` (L, 3), ``link_wrench`` (L, 6) ``[M; F]`` about the control
     point and ``link_active`` (L,).  Returns the number of contributing segments.
     """
@@ -199,14 +214,20 @@ def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
         next_latch[i] = (_ENGAGED_F if engaged
                          else (_ARMED_F if armed and not in_contact else _SILENT_F))
         next_latch[n + i] = 1.0 if touching else 0.0
-        # The force law of the mode.
+        # The force law of the mode, and since when it has acted (the onset).
+        pushing = touching and mode == _PUSH
+        start = latch[2 * n + i]
+        if (pushing or engaged) and not start >= 0.0:
+            start = t  # the law starts acting now
+        next_latch[2 * n + i] = start if pushing or engaged else -1.0
+        weight = onset_weight(t - start, laws[4, i], laws[5, i], laws[6, i])
         scale = 0.0
         contributes = False
-        if touching and mode == _PUSH:
-            scale = -laws[0, i] * p
+        if pushing:
+            scale = -laws[0, i] * weight * p
             contributes = True
         elif engaged:
-            scale = laws[1, i] * (laws[2, i] - p)
+            scale = laws[1, i] * weight * (laws[2, i] - p)
             contributes = True
         forces[i, 0], forces[i, 1], forces[i, 2] = scale * n0, scale * n1, scale * n2
         mask[i] = contributes
@@ -217,6 +238,16 @@ def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
                         forces[i, 2])
     link_wrenches_from_sums(sums, link_point, link_wrench, link_active)
     return contributing
+
+
+@kernel
+def onset_weight(elapsed: float, onset_time: float, gain: float, power: float) -> float:
+    """The share of its force law a touch gets ``elapsed`` seconds after the law
+    began to act: ``gain + (1 - gain) * (elapsed / onset_time) ** power`` up to 1
+    at ``onset_time``; always 1 when ``onset_time`` is 0 (no onset)."""
+    if not onset_time > 0.0 or elapsed >= onset_time:
+        return 1.0
+    return gain + (1.0 - gain) * (max(elapsed, 0.0) / onset_time) ** power
 
 
 @kernel
@@ -273,9 +304,10 @@ class LinkWrenchAggregator(Stage):
     - ``skin.link_wrenches``: abstract :class:`LinkWrenches` over
       ``layout.link_names`` (link frame, ``[M; F]`` about the control point).
 
-    State: the Pull latch ``latch = [phase (N); touching_prev (N)]``, advanced
-    every ``period`` seconds.  The output applies the same latch step to the
-    current inputs without storing it (the step is idempotent), so it is
+    State: the Pull latch and since when each segment's law has acted, ``latch =
+    [phase (N); touching_prev (N); start (N)]`` (-1: no law acting), advanced every
+    ``period`` seconds.  The output applies the same latch step to the current
+    inputs and time without storing it (the step is idempotent), so it is
     consistent with the inputs it is computed from.  Both are the one compiled
     kernel :func:`aggregator_tick_kernel` (the update keeps its latch, the
     output its wrenches).
@@ -295,17 +327,18 @@ class LinkWrenchAggregator(Stage):
         self._segment_link = np.ascontiguousarray(np.argmax(self._incidence, axis=0),
                                                   dtype=np.int64)
         self._law_rows = np.ascontiguousarray(
-            [self.laws.g_push, self.laws.g_pull, self.laws.p_ref, self.laws.p_min], float)
+            [getattr(self.laws, name) for name in _LAW_FIELDS], float)
 
         # Work arrays for the kernel's results a callback does not keep (reused).
-        self._scratch_latch = np.zeros(2 * n)
+        self._scratch_latch = np.zeros(3 * n)
+        self.initial_latch = np.concatenate([np.zeros(2 * n), np.full(n, -1.0)])
         self._scratch_forces = np.zeros((n, 3))
         self._scratch_mask = np.zeros(n, bool)
         self._scratch_links = LinkWrenches.zeros(self.link_names)
         self.period = period
         self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
                        Input(PORT_SKIN_MODES, size=n))
-        self.state = (Var("latch", np.zeros(2 * n)),)
+        self.state = (Var("latch", self.initial_latch.copy()),)
         self.outputs = (Output(PORT_LINK_WRENCHES,
                                model=lambda: LinkWrenches.zeros(self.link_names),
                                calc=self._calc_link_wrenches,
@@ -314,26 +347,29 @@ class LinkWrenchAggregator(Stage):
     def update(self, t, state, inputs) -> None:
         # The latch starts as a copy of the pre-tick one: the tick's step is written over it.
         self.advance_latch(inputs[PORT_SKIN_CONTACTS], inputs[PORT_SKIN_MODES],
-                           state["latch"])
+                           state["latch"], t)
 
     def _calc_link_wrenches(self, state, inputs, out: LinkWrenches) -> None:
         self.link_wrenches(inputs[PORT_SKIN_CONTACTS], inputs[PORT_SKIN_MODES],
-                           state["latch"], out)
+                           state["latch"], out, t=inputs.time)
 
     def advance_latch(self, contacts: SkinContacts, modes: np.ndarray,
-                      latch: np.ndarray) -> None:
-        """One tick of the Pull latch ``[phase (N); touching_prev (N)]``, in place."""
-        self.link_wrenches(contacts, modes, latch.copy(), self._scratch_links, next_latch=latch)
+                      latch: np.ndarray, t: float = 0.0) -> None:
+        """The tick at time ``t`` of the latch ``[phase (N); touching_prev (N);
+        start (N)]``, in place."""
+        self.link_wrenches(contacts, modes, latch.copy(), self._scratch_links, next_latch=latch,
+                           t=t)
 
     def link_wrenches(self, contacts: SkinContacts, modes: np.ndarray, latch: np.ndarray,
-                      links: LinkWrenches, next_latch: np.ndarray | None = None) -> None:
+                      links: LinkWrenches, next_latch: np.ndarray | None = None,
+                      t: float = 0.0) -> None:
         """Writes the per-link wrenches of these contacts, modes and latch into ``links``
         (the output calculation without a context; ``latch`` is not changed).
         ``next_latch`` (not ``latch`` itself): also receives the latch after this tick,
         what :meth:`advance_latch` would give."""
         aggregator_tick_kernel(contacts.active, contacts.stale, contacts.fault, contacts.point,
                                contacts.normal, contacts.pressure, modes, latch,
-                               self._law_rows, self._segment_link,
+                               self._law_rows, self._segment_link, float(t),
                                self._scratch_latch if next_latch is None else next_latch,
                                self._scratch_forces, self._scratch_mask, links.point,
                                links.wrench, links.active)
@@ -343,6 +379,6 @@ __all__ = [
     "PORT_LINK_WRENCHES", "PORT_SKIN_CONTACTS", "PORT_SKIN_MODES", "ForceLawArrays",
     "ForceLawConfig", "ForceLawOverride", "LinkWrenchAggregator", "PullPhase",
     "add_point_force", "aggregator_tick_kernel", "cross3", "link_incidence",
-    "resolve_force_laws",
+    "onset_weight", "resolve_force_laws",
     "shift_wrench",
 ]

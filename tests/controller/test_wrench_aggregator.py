@@ -10,6 +10,7 @@ from hypothesis.extra.numpy import arrays
 from oracles.wrench_aggregator_reference import (
     aggregate_link_wrenches,
     motion_forces,
+    onset_weights,
     pull_latch_step,
     usable_segments,
 )
@@ -90,6 +91,7 @@ class Harness:
         update = self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
         self.context.get_mutable_discrete_state().SetFrom(update)
         np.testing.assert_array_equal(self.output().wrench, result.wrench)  # idempotent
+        self.context.SetTime(self.context.get_time() + self.system.stage.period)
         return result
 
     def row(self, out: LinkWrenches, link: str) -> int:
@@ -356,10 +358,13 @@ def test_the_system_matches_the_pure_functions_tick_by_tick():
     """Random touches and mode switches (Push, Pull, Off): the output and the latch equal
     the pure functions applied step by step (whatever shortcut the system takes)."""
     rng = np.random.default_rng(8)
-    h = Harness(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.0, p_min=0.5))
+    h = Harness(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.0, p_min=0.5,
+                               onset_time=0.004, onset_gain=0.25))
     laws = h.system.stage.laws
     n = h.n
+    period = h.system.stage.period
     phase, touching_prev = np.zeros(n, int), np.zeros(n, bool)
+    start = np.full(n, -1.0)  # since when each segment's law acts (-1: none)
     modes = np.full(n, float(Mode.PUSH))
     for k in range(300):
         if k % 40 == 0:
@@ -373,17 +378,22 @@ def test_the_system_matches_the_pure_functions_tick_by_tick():
         in_contact = touching & (contacts.pressure > laws.p_min)
         phase = pull_latch_step(phase, touching_prev, touching, in_contact,
                                 modes == Mode.PULL)
+        acting = touching & (modes == Mode.PUSH) | (phase == PullPhase.ENGAGED)
+        start = np.where(acting, np.where(start >= 0, start, k * period), -1.0)
         forces, mask = motion_forces(contacts.pressure, contacts.normal, modes, touching,
-                                     phase == PullPhase.ENGAGED, laws)
+                                     phase == PullPhase.ENGAGED, laws,
+                                     onset_weights(k * period - start, laws))
         p, wrench, active = aggregate_link_wrenches(h.system.stage._incidence, contacts.point,
                                                     forces, mask)
         touching_prev = touching
         out = h.tick()
-        np.testing.assert_allclose(out.wrench, wrench, rtol=0, atol=1e-15)
+        # (the context's time is a sum of periods, the reference's k * period)
+        np.testing.assert_allclose(out.wrench, wrench, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(out.point, p, rtol=0, atol=1e-15)
         assert out.active.tolist() == active.tolist()
-        np.testing.assert_array_equal(h.context.get_discrete_state(0).value(),
-                                      np.concatenate([phase, touching]))
+        np.testing.assert_allclose(h.context.get_discrete_state(0).value(),
+                                   np.concatenate([phase, touching, start]), rtol=0,
+                                   atol=1e-12)
 
 
 some_floats = st.one_of(st.floats(-2.0, 2.0), st.sampled_from([np.nan, np.inf, -np.inf]))
@@ -399,15 +409,18 @@ some_floats = st.one_of(st.floats(-2.0, 2.0), st.sampled_from([np.nan, np.inf, -
        points=arrays(float, (5, 3), elements=some_floats),
        normals=arrays(float, (5, 3), elements=some_floats),
        phase=arrays(np.int64, 5, elements=st.integers(0, 2)),
-       touching_prev=arrays(bool, 5))
+       touching_prev=arrays(bool, 5),
+       start=arrays(float, 5, elements=st.one_of(st.floats(0.0, 0.5),
+                                                 st.sampled_from([-1.0]))))
 def test_tick_kernel_matches_the_pure_functions(modes, pressure, active, stale, fault, points,
-                                                normals, phase, touching_prev):
+                                                normals, phase, touching_prev, start):
     from drake_skin.controller.wrench_aggregator import aggregator_tick_kernel
 
     layout = make_layout()
-    laws = resolve_force_laws(ForceLawConfig(g_push=1.3, g_pull=0.7, p_ref=2.5, p_min=0.5,
-                                             per_segment={"101": ForceLawOverride(g_pull=2.0)}),
-                              layout)
+    laws = resolve_force_laws(ForceLawConfig(
+        g_push=1.3, g_pull=0.7, p_ref=2.5, p_min=0.5, onset_time=0.2, onset_gain=0.3,
+        per_segment={"101": ForceLawOverride(g_pull=2.0, onset_time=0.0)}), layout)
+    t = 0.5
     contacts = SkinContacts.zeros(5)
     contacts.active[:], contacts.stale[:], contacts.fault[:] = active, stale, fault
     contacts.point[:], contacts.normal[:], contacts.pressure[:] = points, normals, pressure
@@ -417,24 +430,87 @@ def test_tick_kernel_matches_the_pure_functions(modes, pressure, active, stale, 
     in_contact = touching & (contacts.pressure > laws.p_min)
     new_phase = pull_latch_step(phase, touching_prev, touching, in_contact,
                                 rounded == Mode.PULL)
+    acting = touching & (rounded == Mode.PUSH) | (new_phase == PullPhase.ENGAGED)
     with np.errstate(invalid="ignore"):  # 0 times a non-finite normal
         forces, mask = motion_forces(contacts.pressure, contacts.normal, rounded, touching,
-                                     new_phase == PullPhase.ENGAGED, laws)
+                                     new_phase == PullPhase.ENGAGED, laws,
+                                     onset_weights(np.where(start >= 0, t - start, 0.0),
+                                                   laws))
     links = tuple(dict.fromkeys(LINKS))
     incidence = link_incidence(LINKS, links)
     p, wrench, link_active = aggregate_link_wrenches(incidence, contacts.point, forces, mask)
     # The kernel.
-    latch = np.concatenate([phase, touching_prev]).astype(float)
-    rows = np.array([g for g in (laws.g_push, laws.g_pull, laws.p_ref, laws.p_min)])
-    out = (np.zeros(10), np.zeros((5, 3)), np.zeros(5, bool), np.zeros((3, 3)),
+    latch = np.concatenate([phase, touching_prev, start]).astype(float)
+    rows = np.array([laws.g_push, laws.g_pull, laws.p_ref, laws.p_min, laws.onset_time,
+                     laws.onset_gain])
+    out = (np.zeros(15), np.zeros((5, 3)), np.zeros(5, bool), np.zeros((3, 3)),
            np.zeros((3, 6)), np.zeros(3, bool))
     count = aggregator_tick_kernel(active, stale, fault, contacts.point, contacts.normal,
                                    contacts.pressure, modes, latch, rows,
-                                   np.argmax(incidence, axis=0), *out)
-    np.testing.assert_array_equal(out[0], np.concatenate([new_phase, touching]))
+                                   np.argmax(incidence, axis=0), t, *out)
+    next_start = np.where(acting, np.where(start >= 0, start, t), -1.0)
+    np.testing.assert_array_equal(out[0], np.concatenate([new_phase, touching, next_start]))
     np.testing.assert_array_equal(out[2], mask)
     assert count == np.count_nonzero(mask)
     np.testing.assert_array_equal(out[1][mask], forces[mask])
     np.testing.assert_allclose(out[3], p, rtol=0, atol=1e-15)
     np.testing.assert_allclose(out[4], wrench, rtol=0, atol=1e-14)
     np.testing.assert_array_equal(out[5], link_active)
+
+
+def test_the_onset_grows_the_push_over_a_touch_and_restarts_with_the_next():
+    """The onset's response curve in Push: a constant 4 N push on one segment, with
+    onset_time 0.1 s from 0.2 of g_push; the force at each 1 ms tick is
+    -g_push (0.2 + 0.8 min(1, t / 0.1)) p, and a new touch starts again at 0.2."""
+    h = Harness(ForceLawConfig(g_push=1.5, onset_time=0.1, onset_gain=0.2))
+    touch = {0: ([0.1, 0.0, 0.0], [0.0, 0.0, 1.0], 4.0)}
+    seen = []
+    for _ in range(150):
+        h.set(touch, float(Mode.PUSH))
+        seen.append(-h.tick().wrench[0, 5])  # the link's force along the normal, inward
+    t = np.arange(150) * 1e-3
+    expected = 1.5 * (0.2 + 0.8 * np.minimum(1.0, t / 0.1)) * 4.0
+    np.testing.assert_allclose(seen, expected, rtol=1e-12)
+    h.set({}, float(Mode.PUSH))
+    h.tick()  # released
+    h.set(touch, float(Mode.PUSH))
+    assert -h.tick().wrench[0, 5] == pytest.approx(1.5 * 0.2 * 4.0)  # from the start again
+    # Off by default: the full gain at once.
+    h = Harness(ForceLawConfig(g_push=1.5))
+    h.set(touch, float(Mode.PUSH))
+    assert -h.tick().wrench[0, 5] == pytest.approx(6.0)
+
+
+def test_the_onset_grows_the_pull_from_its_engagement():
+    """The onset's response curve in Pull: a touch starts in Pull below p_min (armed,
+    no force), engages at 1 N, and from then the force is g_pull (0.0 + 1.0 t / 0.05)
+    (p_ref - p) up to the whole law at 50 ms; a per-segment override turns it off."""
+    laws = ForceLawConfig(g_pull=0.5, p_ref=2.0, p_min=0.5, onset_time=0.05,
+                          onset_gain=0.0)
+    h = Harness(laws)
+    at = ([0.1, 0.0, 0.0], [0.0, 0.0, 1.0])
+    for _ in range(10):  # armed: in contact below p_min, no force yet
+        h.set({0: (*at, 0.2)}, float(Mode.PULL))
+        assert h.tick().wrench[0, 5] == 0.0
+    seen = []
+    for _ in range(80):
+        h.set({0: (*at, 1.0)}, float(Mode.PULL))
+        seen.append(h.tick().wrench[0, 5])  # toward the finger: along the normal
+    t = np.arange(80) * 1e-3
+    np.testing.assert_allclose(seen, 0.5 * np.minimum(1.0, t / 0.05) * (2.0 - 1.0),
+                               rtol=1e-12, atol=1e-15)
+    segment = str(h.system.stage.layout.ids[0])
+    h = Harness(ForceLawConfig(**{**vars(laws), "per_segment": {
+        segment: ForceLawOverride(onset_time=0.0)}}))
+    h.set({0: (*at, 0.2)}, float(Mode.PULL))
+    h.tick()
+    h.set({0: (*at, 1.0)}, float(Mode.PULL))
+    assert h.tick().wrench[0, 5] == pytest.approx(0.5)
+
+
+def test_an_onset_gain_above_one_is_refused_naming_the_segment():
+    layout = make_layout()
+    segment = str(layout.ids[2])
+    with pytest.raises(ConfigError, match=f"segment {segment}.*onset_gain"):
+        resolve_force_laws(ForceLawConfig(per_segment={segment: ForceLawOverride(
+            onset_gain=1.5)}), layout)

@@ -55,22 +55,31 @@ def usable_segments(contacts: SkinContacts) -> np.ndarray:
             & np.isfinite(contacts.normal).all(axis=1))
 
 
+def onset_weights(elapsed: np.ndarray, laws: ForceLawArrays) -> np.ndarray:
+    """(N,) each segment's share of its force law ``elapsed`` seconds after the law
+    began to act (the onset: from ``onset_gain`` up to 1 over ``onset_time``)."""
+    ramp = np.divide(np.maximum(np.asarray(elapsed, float), 0.0), laws.onset_time,
+                     out=np.ones(len(laws.onset_time)), where=laws.onset_time > 0.0)
+    return np.minimum(1.0, laws.onset_gain + (1.0 - laws.onset_gain) * ramp)
+
+
 def motion_forces(pressure: np.ndarray, normal: np.ndarray, modes: np.ndarray,
                   touching: np.ndarray, pull_engaged: np.ndarray,
-                  laws: ForceLawArrays) -> tuple[np.ndarray, np.ndarray]:
+                  laws: ForceLawArrays, weight: np.ndarray | float = 1.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Per-segment motion force (N, 3) by mode, and the mask of contributing segments.
 
     ``normal`` is the outward unit normal; ``pull_engaged`` the Pull latch
-    (already advanced for this tick, and implying ``p > p_min``).
+    (already advanced for this tick, and implying ``p > p_min``); ``weight`` the
+    onset's (:func:`onset_weights`).
     """
     push = touching & (modes == _PUSH)
     pull = touching & (modes == _PULL) & pull_engaged
-    scale = np.where(push, -laws.g_push * pressure, 0.0)
+    scale = np.where(push, -laws.g_push * weight * pressure, 0.0)
     if np.count_nonzero(pull):
-        scale = np.where(pull, laws.g_pull * (laws.p_ref - pressure), scale)
+        scale = np.where(pull, laws.g_pull * weight * (laws.p_ref - pressure), scale)
         push = push | pull
     return scale[:, None] * normal, push
-
 
 
 def aggregate_link_wrenches(incidence: np.ndarray, points: np.ndarray, forces: np.ndarray,
