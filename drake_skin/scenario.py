@@ -41,6 +41,7 @@ from drake_skin.controller.config import (
     ForceLawConfig,
     MapperConfig,
     ModeManagerConfig,
+    TaskConfig,
     validate_controller_config,
 )
 from drake_skin.controller.self_collision.config import (
@@ -154,6 +155,9 @@ class Scenario:
     # Autonomous motions of the task phases, Obstacle Detection, Exploration, the
     # environment model and the grasp / hand-over dialogue (drake_skin.controller.autonomy).
     autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
+    # A task held while the skin moves the arm: one body's pose, the touch in the
+    # null space of its Jacobian (drake_skin.controller.task_hold).
+    task: TaskConfig = field(default_factory=TaskConfig)
     # What the run must show (drake_skin.expectations): metrics within bounds, events
     # in order; evaluated on the summary and shown in report.html.
     checks: list[Expectation] = field(default_factory=list)

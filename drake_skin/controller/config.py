@@ -242,6 +242,33 @@ def load_mode_config(filename: str | Path | None = None, *,
 
 
 @dataclass
+class TaskConfig:
+    """A task held while the skin moves the arm: the pose of one body (``frame``)
+    is held, and the skin's joint motion acts in the null space of that body's
+    Jacobian (:mod:`drake_skin.controller.task_hold`, docs/errata.md)."""
+
+    # Hold the frame's pose from the start of the run (false: no task stage)
+    enabled: bool = False
+    # The body whose pose is held (a body of the robot model)
+    frame: str = "gripper_palm"
+    # [1/s] how fast a pose error is corrected (frame velocity per error)
+    gain: float = checked(POSITIVE, default=10.0)
+    # [m] damping of the least-squares inverse near singularities (J^T (J J^T +
+    # damping^2 I)^-1)
+    damping: float = checked(POSITIVE, default=0.02)
+    # [-] Give way: the share of the frame motion a touch asks for (the part the
+    # null space cannot give) that the held pose follows, up to the bounds below;
+    # 0: the task never gives way, the touch is answered in the null space only
+    give_way: float = checked(FRACTION, default=0.0)
+    # [m] Give way: how far the held position may move from where it started
+    max_offset: float = checked(NON_NEGATIVE, default=0.05)
+    # [rad] Give way: how far the held orientation may turn from where it started
+    max_angle: float = checked(NON_NEGATIVE, default=0.1745)
+    # Hold the base still while the task is held (its motion would move the frame)
+    hold_base: bool = True
+
+
+@dataclass
 class ForceLawOverride:
     """Per-link or per-segment override of :class:`ForceLawConfig`; ``None`` inherits."""
 

@@ -7,7 +7,8 @@
                autonomous_motion ◄────┘    └─► gripper_behaviour   jacobian_transpose
                (phase motions, obstacle,       (+ handover)             │  ▲ self_collision
                 exploration)                        │                   ▼  │ (repulsion)
-                 │  └─► environment_model           │    reactive_controller (limits)
+                 │  └─► environment_model           │    (task_hold: null space)
+                 │                                  │    reactive_controller (limits)
                  └────── autonomy.velocity ─────────┴──────►  │
                                                               ▼
                                        self_collision_guard ─► arm / base / gripper commands
@@ -41,6 +42,7 @@ from drake_skin.controller.segment_mapper import SegmentMapper
 from drake_skin.controller.self_collision.guard import SelfCollisionGuard
 from drake_skin.controller.self_collision.repulsion import SelfCollisionWrenches
 from drake_skin.controller.stage import Input, Output, Stage, StageTable
+from drake_skin.controller.task_hold import TaskHold
 from drake_skin.controller.wrench_aggregator import LinkWrenchAggregator
 from drake_skin.errors import ConfigError
 from drake_skin.signals import (
@@ -63,6 +65,7 @@ from drake_skin.signals import (
     PORT_SKIN_CONTACTS,
     PORT_SKIN_FRAMES,
     PORT_SKIN_MODES,
+    PORT_TASK_TORQUES,
     ROBOT_INSTANCE,
 )
 from drake_skin.skin.layout import SkinLayout
@@ -162,7 +165,14 @@ def controller_table(scenario: Scenario, layout: SkinLayout, plant: MultibodyPla
     # 6. The P-controller with limits, and the gripper behaviour.
     controller = add(ReactiveController(plant, scenario.controller,
                                         model_instance=ROBOT_INSTANCE))
-    connect(jt, PORT_JOINT_TORQUES, controller)
+    if scenario.task.enabled:
+        # The task held: the skin's motion in its null space (task_hold).
+        task = add(TaskHold(plant, scenario.task, scenario.controller,
+                            model_instance=ROBOT_INSTANCE))
+        connect(jt, PORT_JOINT_TORQUES, task)
+        connect(task, PORT_TASK_TORQUES, controller, PORT_JOINT_TORQUES)
+    else:
+        connect(jt, PORT_JOINT_TORQUES, controller)
     connect(*velocity, controller, PORT_AUTONOMY_VELOCITY)
     gripper = add(GripperBehaviour(open_gap=scenario.controller.gripper_initial_gap,
                                    period=period))

@@ -22,6 +22,7 @@ from drake_skin.run.monitors.monitor import Monitor
 from drake_skin.run.monitors.sampler import MonitorSampler
 from drake_skin.run.monitors.segment_motion import SegmentMotionMonitor, hand_spots
 from drake_skin.run.monitors.self_collision import SelfCollisionMonitor
+from drake_skin.run.monitors.task import TaskMonitor
 from drake_skin.signals import (
     PORT_CONTROLLER_STATUS,
     PORT_ROBOT_STATE,
@@ -31,6 +32,7 @@ from drake_skin.signals import (
     PORT_SKIN_DIAGNOSTICS,
     PORT_SKIN_STATE,
     PORT_SKIN_TRUTH,
+    PORT_TASK_STATUS,
 )
 from drake_skin.skin.layout import SkinLayout
 from drake_skin.station.sim_skin import truth_offsets
@@ -52,7 +54,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     The monitors sample every control period, all in one :class:`MonitorSampler`
     (system ``monitor_sampler``); the counters and the self-collision monitor
     (the latter when the controller has the guard) are systems of their own
-    (``monitor_counters``, ``monitor_self_collision``, no event).  The
+    (``monitor_counters``, ``monitor_self_collision``, ``monitor_task``, no event).  The
     segment-motion monitor tracks the spots the scenario's hand script touches
     (:func:`hand_spots`); if the compiled kinematics cannot follow its links it
     samples itself from ``sim.body_poses`` (system ``monitor_segment_motion``).
@@ -65,6 +67,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
         "base": BaseMotionMonitor(period=period),
         "counters": CounterMonitor(layout.num_segments),
         "self_collision": SelfCollisionMonitor(),
+        "task": TaskMonitor(),
     }
     spots = hand_spots(scenario.hand)
     if spots:
@@ -72,7 +75,8 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
                                                           truth=truth)
     sources = {PORT_SKIN_TRUTH: station, PORT_SIM_BODY_POSES: station, PORT_ROBOT_STATE: station,
                PORT_SKIN_CONTACTS: controller, PORT_SKIN_DIAGNOSTICS: controller,
-               PORT_CONTROLLER_STATUS: controller, PORT_SELF_COLLISION_STATUS: controller}
+               PORT_CONTROLLER_STATUS: controller, PORT_SELF_COLLISION_STATUS: controller,
+               PORT_TASK_STATUS: controller}
 
     def connect(system: LeafSystem) -> None:
         for i in range(system.num_input_ports()):
@@ -86,7 +90,7 @@ def add_monitors(builder: DiagramBuilder, *, station: Diagram, controller: Diagr
     sampled: list[Monitor] = []
     for name, monitor in monitors.items():
         inputs = [monitor.get_input_port(i).get_name() for i in range(monitor.num_input_ports())]
-        alone = isinstance(monitor, CounterMonitor | SelfCollisionMonitor) or (
+        alone = isinstance(monitor, CounterMonitor | SelfCollisionMonitor | TaskMonitor) or (
             isinstance(monitor, SegmentMotionMonitor)
             and (monitor.tree is None or not available([PORT_ROBOT_STATE])))
         if isinstance(monitor, SegmentMotionMonitor) and not alone:
