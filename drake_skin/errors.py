@@ -15,6 +15,8 @@ counted on a diagnostics output instead.
 
 from __future__ import annotations
 
+import re
+
 
 class DrakeSkinError(Exception):
     """Base of all drake_skin errors."""
@@ -51,6 +53,23 @@ def first_line(exc: BaseException) -> str:
     for line in str(exc).splitlines():
         if line.strip():
             return line.strip()
+    return type(exc).__name__
+
+
+#: A label a library puts before its message: Drake's ``error:``, an exception's class name.
+_LABEL = re.compile(r"(?:[Ee]rror|ERROR|[A-Z]\w*(?:Error|Exception)):\s*")
+
+
+def library_message(exc: BaseException) -> str:
+    """An exception's first meaningful line, without the labels a library puts in
+    front (Drake's ``error: ``, a class name like ``RuntimeError: ``), for a one-line
+    ``error: ...`` that says "error" once (else the type's name)."""
+    for line in str(exc).splitlines():
+        line = line.strip()
+        while (label := _LABEL.match(line)) is not None:
+            line = line[label.end():]
+        if line:
+            return line
     return type(exc).__name__
 
 

@@ -25,7 +25,7 @@ from drake_skin.cli import (
     simulate,
     sweep,
 )
-from drake_skin.errors import DrakeSkinError, config_error_from, first_line
+from drake_skin.errors import DrakeSkinError, config_error_from, first_line, library_message
 
 SUBCOMMANDS = (simulate, replay, scenarios, diagram, bench, calibrate, emulate, sweep)
 
@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(exc, "problem_mark", None) is not None:  # YAML syntax, file unknown
             print(f"error: {config_error_from(exc, where='YAML')}", file=sys.stderr)
         else:
-            print(f"error: {type(exc).__name__}: {first_line(exc)} (--debug shows where)",
+            # (Drake's own "error: " label left out: the line says "error" once.)
+            print(f"error: {type(exc).__name__}: {library_message(exc)} (--debug shows where)",
                   file=sys.stderr)
         return 1
 

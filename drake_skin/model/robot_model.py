@@ -31,6 +31,7 @@ plant's actuator indices therefore have gaps: iterate
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
 
+from drake_skin.errors import ConfigError, library_message
 from drake_skin.resources import model_path
 from drake_skin.signals import FINGER_JOINTS, ROBOT_INSTANCE, ROBOT_JOINTS
 
@@ -107,6 +109,10 @@ def add_robot(plant: MultibodyPlant, parser: Parser | None = None, *,
     lagged contact approximation, else pass ``couple_fingers=False``) and sets
     the default finger positions to a 6 cm gap.  ``parser`` defaults to
     ``Parser(plant)``; ``model_file`` to :func:`default_model_path`.
+
+    A file Drake cannot parse, or one that is not a single model ``robot`` with
+    the finger joints, raises :class:`~drake_skin.errors.ConfigError` naming the
+    file and the field ``robot.model`` (Drake's message cut to its first line).
     """
     if plant.is_finalized():
         raise ValueError("add_robot needs a plant that is not finalized yet")
@@ -115,10 +121,19 @@ def add_robot(plant: MultibodyPlant, parser: Parser | None = None, *,
                          "with discrete_contact_approximation 'sap' or 'lagged'")
     parser = parser if parser is not None else Parser(plant)
     path = Path(model_file) if model_file is not None else default_model_path()
-    (robot,) = parser.AddModels(str(path))
+    try:
+        models = parser.AddModels(str(path))
+    except RuntimeError as exc:  # Drake: not XML, not valid SDF / URDF, a missing file
+        raise _model_error(_parse_message(exc, path), path) from exc
+    if len(models) != 1:
+        raise _model_error(f"needs exactly one model, found {len(models)}", path)
+    (robot,) = models
     if plant.GetModelInstanceName(robot) != ROBOT_INSTANCE:
-        raise ValueError(f"{path}: the model must be named {ROBOT_INSTANCE!r}, got "
-                         f"{plant.GetModelInstanceName(robot)!r}")
+        raise _model_error(f"the model must be named {ROBOT_INSTANCE!r}, got "
+                           f"{plant.GetModelInstanceName(robot)!r}", path)
+    for name in FINGER_JOINTS:
+        if not plant.HasJointNamed(name, robot):
+            raise _model_error(f"the model has no joint {name!r}", path)
     _rename_actuators(plant, robot)
     left = plant.GetJointByName(FINGER_JOINTS[0], robot)
     right = plant.GetJointByName(FINGER_JOINTS[1], robot)
@@ -127,6 +142,22 @@ def add_robot(plant: MultibodyPlant, parser: Parser | None = None, *,
     if couple_fingers:
         plant.AddCouplerConstraint(joint0=right, joint1=left, gear_ratio=1.0, offset=0.0)
     return robot
+
+
+def _model_error(message: str, path: Path) -> ConfigError:
+    return ConfigError(message, where=str(path), field="robot.model")
+
+
+def _parse_message(exc: RuntimeError, path: Path) -> str:
+    """Drake's parse error as one line that leaves naming the file to the caller:
+    ``//x/robot.sdf:12: error: At XML path ...`` → ``line 12: At XML path ...``,
+    ``Error parsing XML in file [//x/robot.sdf]: ...`` → ``Error parsing XML: ...``."""
+    message = library_message(exc)
+    name = re.escape(path.name)
+    located = re.match(rf"\S*{name}:(\d+):\s*(?:error:\s*)?(.*)", message)
+    if located is not None:
+        message = f"line {located[1]}: {located[2]}"
+    return re.sub(rf" in file \[[^\]]*{name}\]", "", message) or type(exc).__name__
 
 
 def _rename_actuators(plant: MultibodyPlant, robot: ModelInstanceIndex) -> None:

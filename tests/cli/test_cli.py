@@ -129,6 +129,45 @@ def test_missing_scenario_file_fails_in_one_line(capsys):
     assert capsys.readouterr().err.startswith("error: /nonexistent.yaml")
 
 
+def _broken_robot_model(tmp_path, sdf: str = "<sdf><model>\n"):
+    """A scenario in tmp_path whose robot.model is a broken SDF beside it; (scenario, SDF)."""
+    model = tmp_path / "broken.sdf"
+    model.write_text(sdf)
+    scenario = tmp_path / "broken_robot.yaml"
+    scenario.write_text("robot: {model: broken.sdf}\n")  # relative: next to the scenario
+    return scenario, model
+
+
+@pytest.mark.parametrize("sdf, message", [
+    ("<sdf><model>\n", "robot.model: Error parsing XML: "),
+    ('<sdf version="1.7"><model name="robot"><link/></model></sdf>\n',
+     "robot.model: line 1: At XML path"),
+])
+def test_an_unparsable_robot_model_fails_in_one_line(tmp_path, capsys, sdf, message):
+    scenario, model = _broken_robot_model(tmp_path, sdf)
+    code = main(["simulate", str(scenario), "--duration", "0.05", "--out", str(tmp_path / "out"),
+                 "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {model.resolve()}: {message}"), err
+    assert err.count("error:") == 1 and "RuntimeError" not in err, err
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_debug_shows_the_traceback_that_one_line_leaves_out(tmp_path):
+    scenario, model = _broken_robot_model(tmp_path)
+    run = ("simulate", str(scenario), "--duration", "0.05", "--out", str(tmp_path / "out"))
+    code, out, err = _drake_skin(*run, timeout=120)
+    assert code == 1 and out == ""
+    (line,) = err.splitlines()
+    assert line.startswith(f"error: {model.resolve()}: robot.model: ") and "Traceback" not in err
+    code, out, err = _drake_skin("--debug", *run, timeout=120)
+    assert code != 0 and out == ""
+    assert err.startswith("Traceback (most recent call last):"), err
+    assert "add_robot" in err and "RuntimeError: error: Error parsing XML" in err  # Drake's own
+    assert err.rstrip().splitlines()[-1].startswith("drake_skin.errors.ConfigError: ")
+
+
 def test_simulate_writes_every_output_and_replay_reproduces_the_mapper(tmp_path):
     import numpy as np
 
@@ -248,6 +287,33 @@ def test_simulate_off_a_terminal_is_brief_and_offers_no_meshcat(tmp_path):
                                                    "kernels once") for line in lines[:-1]), err
     assert json.loads(out)["sim_duration_s"] == pytest.approx(0.3)
     assert (tmp_path / "meshcat.html").stat().st_size > 100_000  # recorded all the same
+
+
+def test_simulate_with_meshcat_serves_on_localhost_and_prints_the_url(tmp_path):
+    import subprocess
+    import sys
+    import urllib.request
+
+    # Paced at real time so the server is still up when the URL has been read.
+    command = [sys.executable, "-m", "drake_skin", "simulate", "--meshcat", "--duration", "0.5",
+               "--realtime", "1", "--no-recording", "--out", str(tmp_path)]
+    with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          stdin=subprocess.DEVNULL, text=True) as child:
+        lines = []
+        for line in child.stderr:  # the child's stderr is line-buffered
+            lines.append(line)
+            if line.startswith("meshcat: "):
+                break
+        url = lines[-1].removeprefix("meshcat: ").strip() if lines else ""
+        assert re.fullmatch(r"http://(localhost|127\.0\.0\.1):\d+/?", url), lines
+        with urllib.request.urlopen(url, timeout=30) as page:  # while the run is up
+            assert page.status == 200
+            assert "meshcat" in page.read().decode(errors="replace").lower()
+        out, rest = child.communicate(timeout=300)
+    err = "".join(lines) + rest
+    assert child.returncode == 0, err
+    assert err.count("meshcat: ") == 1 and "Meshcat listening" not in err, err
+    assert json.loads(out)["sim_duration_s"] == pytest.approx(0.5)
 
 
 def test_simulate_quiet_prints_only_the_json_line(tmp_path):
