@@ -88,10 +88,9 @@ def bench_tick_moving() -> list[Row]:
     """The tick with nothing repeating: every reading moves every tick and every arm
     joint moves at the velocity limit (``bench_tick`` holds q and the readings still)."""
     controller_us = _fixed_tick_us(load_scenario(), moving=True)
-    return [Row("pipeline/tick_45_pressed_moving", controller_us, "us",
-                f"<= {TICK_GOAL_US:g} us", controller_us <= TICK_GOAL_US,
-                "readings move, arm at 1 rad/s on every joint (controller alone, "
-                "inputs fixed before each tick)")]
+    return [_tick_row("tick_45_pressed_moving", controller_us,
+                      "readings move, arm at 1 rad/s on every joint (controller alone, "
+                      "inputs fixed before each tick)")]
 
 
 def _timed(fn, spent: list[float]):
@@ -173,22 +172,29 @@ def _fixed_tick_us(scenario, *, moving: bool = False) -> float:
     return float(np.median([ticks(200) for _ in range(9)]) * 1e6)
 
 
+def _tick_row(case: str, us: float, note: str) -> Row:
+    return Row(f"pipeline/{case}", us, "us", f"<= {TICK_GOAL_US:g} us", us <= TICK_GOAL_US,
+               note)
+
+
 def bench_tick() -> list[Row]:
     controller_us = _fixed_tick_us(load_scenario())
     fused_us = _fixed_tick_us(load_scenario(overrides="{controller: {fused: true}}"))
     onset_us = _fixed_tick_us(load_scenario("push_onset"))
+    task_us = _fixed_tick_us(load_scenario("carry_and_guide"))
     with_source_us, source_us = _tick_us(*_tick_diagram(load_scenario()))
     return [
         Row("pipeline/tick_45_pressed_fused", fused_us, "us", f"<= {FUSED_GOAL_US:g} us",
             fused_us <= FUSED_GOAL_US,
             "the same tick with the stage table in one LeafSystem (controller.fused: true)"),
-        Row("pipeline/tick_45_pressed", controller_us, "us", f"<= {TICK_GOAL_US:g} us",
-            controller_us <= TICK_GOAL_US,
-            "the controller (one LeafSystem per stage) per 1 ms tick: its diagram alone, "
-            "inputs fixed before each tick"),
-        Row("pipeline/tick_45_pressed_onset", onset_us, "us", f"<= {TICK_GOAL_US:g} us",
-            onset_us <= TICK_GOAL_US,
-            "the same with push_onset's force laws (Push at once, the onset ramp)"),
+        _tick_row("tick_45_pressed", controller_us,
+                  "the controller (one LeafSystem per stage) per 1 ms tick: its diagram "
+                  "alone, inputs fixed before each tick"),
+        _tick_row("tick_45_pressed_onset", onset_us,
+                  "the same with push_onset's force laws (Push at once, the onset ramp)"),
+        _tick_row("tick_45_pressed_task", task_us,
+                  "the same with carry_and_guide's task stage (the gripper's pose held, "
+                  "the touch in its null space)"),
         Row("pipeline/tick_share_of_1kHz_core", controller_us / 10.0, "%",
             f"<= {TICK_GOAL_US / 10:g} %", controller_us <= TICK_GOAL_US, "one core, 1 kHz loop"),
         Row("pipeline/tick_45_pressed_with_source", with_source_us, "us", "", None,

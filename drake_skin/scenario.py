@@ -97,17 +97,21 @@ class RobotConfig:
 
 @dataclass
 class BoxObstacle:
-    """A box in the scene: fixed to the world, or free when `mass` > 0."""
+    """A box in the scene: fixed to the world, free when `mass` > 0, or carried by
+    the robot (`attached_to`)."""
 
     name: str = "box"
     # Edge lengths [x, y, z] in metres.
     size: list[float] = checked(POSITIVE, default_factory=lambda: [0.2, 0.2, 0.2])
-    # Position of the box centre in the world [m].
+    # Position of the box centre in the world [m] (with attached_to: in that body's frame).
     position: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.1])
-    # Orientation as roll, pitch, yaw [deg].
+    # Orientation as roll, pitch, yaw [deg] (with attached_to: in that body's frame).
     rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     # 0 welds the box to the world; > 0 makes it a free body of that mass [kg].
     mass: float = checked(NON_NEGATIVE, default=0.0)
+    # A body of the robot that carries the box, welded to it (e.g. gripper_palm; the
+    # box needs a mass > 0); empty: the box is not carried.
+    attached_to: str = ""
     # Coulomb friction coefficient (static = dynamic).
     friction: float = checked(NON_NEGATIVE, default=0.8)
     # RGBA colour for visualization.

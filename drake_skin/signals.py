@@ -75,6 +75,12 @@ PORT_TASK_STATUS = "task.status"  # the task stage's status vector (controller.t
 PORT_SELF_COLLISION_DISTANCE = "self_collision.distance"
 PORT_SELF_COLLISION_WRENCHES = "self_collision.link_wrenches"
 PORT_SIM_BODY_POSES = "sim.body_poses"  # the simulated station's body poses
+PORT_SIM_HAND_STATE = "sim.hand_state"  # the scripted hand's plant state [p (3); ṗ (3)]
+PORT_SIM_HAND_REFERENCE = "sim.hand_reference"  # the hand script's desired state [p; ṗ]
+PORT_SIM_CONTACT_RESULTS = "sim.contact_results"  # the plant's ContactResults
+PORT_SIM_QUERY_OBJECT = "sim.query_object"  # the scene graph's QueryObject
+PORT_SIM_PLANT_STATE = "sim.plant_state"  # the whole plant's state (robot and hand)
+PORT_SIM_BASE_POSE_REFERENCE = "sim.base_pose_reference"  # [x y θ] the base driver's reference
 PORT_SKIN_TRUTH = "sim.skin_truth"  # the simulated skin's true contacts
 PORT_HARDWARE_ENABLE = "hardware.enable"
 PORT_HARDWARE_ESTOP = "hardware.estop"
@@ -83,6 +89,16 @@ PORT_HARDWARE_SKIN_STATUS = "hardware.skin_status"
 PORT_SKIN_STATE = "sim.skin_state"
 PORT_BODY_POSES = "body_poses"  # the skin visualizer's input: every body's pose
 PORT_ENVIRONMENT_MESH = "environment.mesh"
+
+# Ports inside the simulated station and the calibration and recording diagrams.
+PORT_BASE_DESIRED_STATE = "base.desired_state"  # [x y θ ẋ ẏ θ̇]: the unicycle driver's output
+PORT_BASE_POSE_REFERENCE = "base.pose_reference"  # [x y θ]
+PORT_PLANT_DESIRED_STATE = "plant.desired_state"  # the robot's actuator set-points (2 × nu)
+PORT_HAND_STATE = "hand.state"  # the calibration hand's state [p (3); ṗ (3)]
+PORT_HAND_DESIRED_STATE = "hand.desired_state"  # [p_d (3); ṗ_d (3)]
+PORT_HAND_FORCE = "hand.force"  # (3,) the hand's PD force on the fingertip [N], world
+PORT_TIME_SERIES = "time_series.interval"  # the time-series recorder's interval output
+PORT_TIME_SERIES_VECTORS = "time_series.vectors"  # the logged vector ports, concatenated
 
 #: Default tolerance [parameter units] of :func:`drake_skin.skin.segments.locate`:
 #: readings outside [0, 1]² by at most this much are CLAMPED, further out they are

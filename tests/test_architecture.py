@@ -95,3 +95,24 @@ def test_no_import_cycle():
         if node not in state:
             visit(node, [node])
     assert cycles == []
+
+
+#: Drake calls whose port-name argument must be a drake_skin.signals PORT_ constant.
+_PORT_CALLS = {"DeclareVectorInputPort": 0, "DeclareVectorOutputPort": 0,
+               "DeclareAbstractInputPort": 0, "DeclareAbstractOutputPort": 0,
+               "GetInputPort": 0, "GetOutputPort": 0, "ExportInput": 1, "ExportOutput": 1}
+
+
+def test_port_names_are_signals_constants():
+    # The name argument of ExportInput / ExportOutput is the second; of the others the first.
+    bare = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in _PORT_CALLS
+                    and len(node.args) > _PORT_CALLS[node.func.attr]):
+                name = node.args[_PORT_CALLS[node.func.attr]]
+                if (isinstance(name, ast.Constant) and isinstance(name.value, str)
+                        and "." in name.value):
+                    bare.add((path.relative_to(PACKAGE).as_posix(), name.value))
+    assert bare == set()

@@ -62,7 +62,14 @@ from drake_skin.checks import (
 )
 from drake_skin.errors import CalibrationError, ConfigError
 from drake_skin.scenario import Scenario, load_layout
-from drake_skin.signals import PORT_SKIN_FRAMES, ROBOT_INSTANCE
+from drake_skin.signals import (
+    PORT_HAND_DESIRED_STATE,
+    PORT_HAND_FORCE,
+    PORT_HAND_STATE,
+    PORT_SKIN_FRAMES,
+    PORT_SKIN_TRUTH,
+    ROBOT_INSTANCE,
+)
 from drake_skin.skin.frames import FrameList
 from drake_skin.skin.layout import SkinLayout, validate_against_plant
 from drake_skin.skin.segments import contact_points
@@ -163,12 +170,12 @@ class HandDriver(LeafSystem):
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(HandPlan.hold(park)))
-        self.state_input = self.DeclareVectorInputPort("hand.state", 6)
+        self.state_input = self.DeclareVectorInputPort(PORT_HAND_STATE, 6)
         depends = {self.time_ticket(), self.abstract_state_ticket(self._plan_index)}
         self.desired_state_output = self.DeclareVectorOutputPort(
-            "hand.desired_state", 6, self._calc_desired_state, prerequisites_of_calc=depends)
+            PORT_HAND_DESIRED_STATE, 6, self._calc_desired_state, prerequisites_of_calc=depends)
         self.force_output = self.DeclareVectorOutputPort(
-            "hand.force", 3, self._calc_force,
+            PORT_HAND_FORCE, 3, self._calc_force,
             prerequisites_of_calc=depends | {self.state_input.ticket()})
 
     def plan(self, context) -> HandPlan:
@@ -216,8 +223,8 @@ class _TickTap(LeafSystem):
         self._last = -math.inf
         self.frames_input = self.DeclareAbstractInputPort(PORT_SKIN_FRAMES,
                                                           AbstractValue.Make(FrameList()))
-        self.force_input = self.DeclareVectorInputPort("hand.force", 3)
-        self.truth_input = self.DeclareAbstractInputPort("sim.skin_truth",
+        self.force_input = self.DeclareVectorInputPort(PORT_HAND_FORCE, 3)
+        self.truth_input = self.DeclareAbstractInputPort(PORT_SKIN_TRUTH,
                                                          skin.truth_output.Allocate())
         self.DeclarePeriodicPublishEvent(period, 0.0, self._on_publish)
 

@@ -266,6 +266,9 @@ class TaskConfig:
     max_angle: float = checked(NON_NEGATIVE, default=0.1745)
     # Hold the base still while the task is held (its motion would move the frame)
     hold_base: bool = True
+    # Names of the task phases (modes.phases) during which the pose is held, taken
+    # when such a phase starts and let go when it ends; empty: the whole run
+    phases: list[str] = field(default_factory=list)
 
 
 @dataclass

@@ -269,6 +269,26 @@ def _tree_jacobians(q, ints, floats, body_node, out):
 
 
 @kernel
+def world_jacobians(q, ints, floats, body_node, pose, out):
+    """``pose`` (K, 18): :func:`forward_kinematics`'s rows; ``out[b]`` (6, nv): body
+    b's ``J_B(Bo)`` expressed in the world (``CalcJacobianSpatialVelocity(kV, B, 0,
+    world, world)``)."""
+    forward_kinematics(q, ints, floats, pose)
+    _tree_jacobians(q, ints, floats, body_node, out)
+    column = np.empty(3)
+    for b in range(body_node.shape[0]):
+        row = body_node[b]
+        for v in range(out.shape[2]):
+            for half in range(2):
+                for i in range(3):
+                    column[i] = out[b, 3 * half + i, v]
+                for i in range(3):
+                    out[b, 3 * half + i, v] = (pose[row, 3 * i] * column[0]
+                                               + pose[row, 3 * i + 1] * column[1]
+                                               + pose[row, 3 * i + 2] * column[2])
+
+
+@kernel
 def _tree_torque(q, ints, floats, body_node, wrench, hit, tau):
     """``tau = sum_b J_B(Bo)^T wrench[b]`` over the bodies with ``hit[b]``; wrenches
     ``[M; F]`` about Bo, expressed in B.  Non-finite q gives NaN."""
@@ -565,4 +585,5 @@ class JacobianTransposeTorque(Stage):
 
 __all__ = ["JacobianTransposeTorque", "KinematicTree", "kinematic_tree",
            "forward_kinematics", "one_source_torque", "pose_matrix", "resolve_model_instance",
-           "torque_from_wrenches", "tree_body_poses", "tree_jacobians", "tree_torque"]
+           "torque_from_wrenches", "tree_body_poses", "tree_jacobians", "tree_torque",
+           "world_jacobians"]

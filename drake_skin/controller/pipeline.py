@@ -168,8 +168,11 @@ def controller_table(scenario: Scenario, layout: SkinLayout, plant: MultibodyPla
     if scenario.task.enabled:
         # The task held: the skin's motion in its null space (task_hold).
         task = add(TaskHold(plant, scenario.task, scenario.controller,
-                            model_instance=ROBOT_INSTANCE))
+                            model_instance=ROBOT_INSTANCE,
+                            phase_names=tuple(p.name for p in scenario.modes.phases)))
         connect(jt, PORT_JOINT_TORQUES, task)
+        if scenario.task.phases:
+            connect(modes, PORT_MODES_PHASE, task)
         connect(task, PORT_TASK_TORQUES, controller, PORT_JOINT_TORQUES)
     else:
         connect(jt, PORT_JOINT_TORQUES, controller)

@@ -74,6 +74,8 @@ from drake_skin.signals import (
     PORT_ARM_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
+    PORT_TIME_SERIES,
+    PORT_TIME_SERIES_VECTORS,
     ROBOT_JOINTS,
     LinkWrenches,
     Mode,
@@ -90,7 +92,6 @@ __all__ = [
 WRENCH_AXES = ("Mx", "My", "Mz", "Fx", "Fy", "Fz")
 #: The most rows a run's time series keeps before it is reduced to interval envelopes.
 MAX_ROWS = 10_000
-PORT_TIME_SERIES = "time_series.interval"
 # Modes whose force law moves the robot (drake_skin.controller.wrench_aggregator).
 _MOTION_MODES = (int(Mode.PUSH), int(Mode.PULL))
 
@@ -201,7 +202,7 @@ class TimeSeriesRecorder(LeafSystem):
             self._readers.append((port, ch.fill, slice(start, start + len(ch.columns))))
             start += len(ch.columns)
         self._vector_slice = slice(start, n)
-        self.vectors_input = (self.DeclareVectorInputPort("time_series.vectors",
+        self.vectors_input = (self.DeclareVectorInputPort(PORT_TIME_SERIES_VECTORS,
                                                           len(vector_columns))
                               if vector_columns else None)
         initial = np.zeros(2 + n if self.ticks == 1 else 3 + 4 * n)

@@ -30,7 +30,7 @@ from pydrake.symbolic import MakeVectorVariable, cos, if_then_else, logical_and,
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, SymbolicVectorSystem
 
-from drake_skin.signals import PORT_BASE_TWIST
+from drake_skin.signals import PORT_BASE_DESIRED_STATE, PORT_BASE_POSE_REFERENCE, PORT_BASE_TWIST
 
 
 def _unicycle_step(x: float, y: float, th: float, v: float, omega: float,
@@ -83,9 +83,9 @@ class UnicycleBaseDriver(Diagram):
         split = builder.AddNamedSystem("pose", Demultiplexer([3, 3]))
         builder.Connect(step.get_output_port(), split.get_input_port())
         builder.ExportInput(step.get_input_port(), PORT_BASE_TWIST)
-        builder.ExportOutput(step.get_output_port(), "base.desired_state")
-        builder.ExportOutput(split.get_output_port(0), "base.pose_reference")
+        builder.ExportOutput(step.get_output_port(), PORT_BASE_DESIRED_STATE)
+        builder.ExportOutput(split.get_output_port(0), PORT_BASE_POSE_REFERENCE)
         builder.BuildInto(self)
         self.twist_input = self.GetInputPort(PORT_BASE_TWIST)
-        self.desired_state_output = self.GetOutputPort("base.desired_state")
-        self.pose_output = self.GetOutputPort("base.pose_reference")
+        self.desired_state_output = self.GetOutputPort(PORT_BASE_DESIRED_STATE)
+        self.pose_output = self.GetOutputPort(PORT_BASE_POSE_REFERENCE)

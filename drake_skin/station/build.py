@@ -48,14 +48,23 @@ from drake_skin.signals import (
     BASE_JOINTS,
     FINGER_JOINTS,
     PORT_ARM_DESIRED_STATE,
+    PORT_BASE_DESIRED_STATE,
     PORT_BASE_TWIST,
     PORT_GRIPPER_COMMAND,
+    PORT_PLANT_DESIRED_STATE,
     PORT_ROBOT_STATE,
+    PORT_SIM_BASE_POSE_REFERENCE,
+    PORT_SIM_BODY_POSES,
+    PORT_SIM_CONTACT_RESULTS,
+    PORT_SIM_HAND_REFERENCE,
+    PORT_SIM_HAND_STATE,
+    PORT_SIM_PLANT_STATE,
+    PORT_SIM_QUERY_OBJECT,
     PORT_SKIN_FRAMES,
     PORT_SKIN_STATE,
+    PORT_SKIN_TRUTH,
     ROBOT_INSTANCE,
     ROBOT_JOINTS,
-    SIM_PREFIX,
 )
 from drake_skin.skin.layout import SkinLayout, validate_against_plant
 from drake_skin.station.base_driver import UnicycleBaseDriver
@@ -107,18 +116,26 @@ class ActuatorCommandMux(Diagram):
         zero = builder.AddNamedSystem("zero", ConstantVectorSource(np.zeros(1)))
         builder.Connect(half.get_output_port(), selector.get_input_port(2))
         builder.Connect(zero.get_output_port(), selector.get_input_port(3))
-        inputs = [builder.ExportInput(selector.get_input_port(0), "base.desired_state"),
+        inputs = [builder.ExportInput(selector.get_input_port(0), PORT_BASE_DESIRED_STATE),
                   builder.ExportInput(selector.get_input_port(1), PORT_ARM_DESIRED_STATE),
                   builder.ExportInput(half.get_input_port(), PORT_GRIPPER_COMMAND)]
-        output = builder.ExportOutput(selector.get_output_port(0), "plant.desired_state")
+        output = builder.ExportOutput(selector.get_output_port(0), PORT_PLANT_DESIRED_STATE)
         builder.BuildInto(self)
         self.base_input, self.arm_input, self.gripper_input = (
             self.get_input_port(i) for i in inputs)
         self.output = self.get_output_port(output)
 
 
-def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
+def _add_box(plant: MultibodyPlant, box: BoxObstacle, robot, where: str) -> None:
     X = RigidTransform(RollPitchYaw(np.radians(box.rpy_deg)), np.asarray(box.position, float))
+    carrier = None
+    if box.attached_to:
+        if not plant.HasBodyNamed(box.attached_to, robot):
+            raise ConfigError(f"the robot has no body {box.attached_to!r}", item=where,
+                              field="attached_to")
+        if not box.mass > 0:
+            raise ConfigError("a carried box needs a mass > 0", item=where, field="mass")
+        carrier = plant.GetBodyByName(box.attached_to, robot)
     shape = Box(*box.size)
     props = ProximityProperties()
 
@@ -134,7 +151,9 @@ def _add_box(plant: MultibodyPlant, box: BoxObstacle) -> None:
         X_body = X
     plant.RegisterCollisionGeometry(body, X_body, shape, box.name, props)
     plant.RegisterVisualGeometry(body, X_body, shape, box.name, np.asarray(box.color, float))
-    if box.mass > 0:
+    if carrier is not None:
+        plant.WeldFrames(carrier.body_frame(), body.body_frame(), X)
+    elif box.mass > 0:
         plant.SetDefaultFloatingBaseBodyPose(body, X)
 
 
@@ -152,8 +171,8 @@ def add_robot_and_scene(builder: DiagramBuilder, scenario: Scenario):
     """
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     robot = robot_model.add_robot(plant, model_file=resolve_model_path(scenario.robot.model))
-    for box in scenario.obstacles:
-        _add_box(plant, box)
+    for k, box in enumerate(scenario.obstacles):
+        _add_box(plant, box, robot, f"obstacles[{k}] ({box.name})")
     if scenario.hand.enabled:
         add_hand(plant, scenario.hand)
     plant.Finalize()
@@ -205,8 +224,8 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None,
         script = builder.AddNamedSystem("hand_script", TrajectorySource(
             trajectory, output_derivative_order=1))
         builder.Connect(script.get_output_port(), plant.get_desired_state_input_port(hand))
-        builder.ExportOutput(plant.get_state_output_port(hand), SIM_PREFIX + "hand_state")
-        builder.ExportOutput(script.get_output_port(), SIM_PREFIX + "hand_reference")
+        builder.ExportOutput(plant.get_state_output_port(hand), PORT_SIM_HAND_STATE)
+        builder.ExportOutput(script.get_output_port(), PORT_SIM_HAND_REFERENCE)
     # 5. Visualization, when asked for.
     if meshcat is not None:
         from pydrake.visualization import AddDefaultVisualization
@@ -218,13 +237,13 @@ def build_station(scenario: Scenario, *, hardware: bool = False, meshcat=None,
     builder.ExportInput(mux.gripper_input, PORT_GRIPPER_COMMAND)
     builder.ExportOutput(plant.get_state_output_port(robot), PORT_ROBOT_STATE)
     builder.ExportOutput(skin.frames_output, PORT_SKIN_FRAMES)
-    builder.ExportOutput(skin.truth_output, SIM_PREFIX + "skin_truth")
+    builder.ExportOutput(skin.truth_output, PORT_SKIN_TRUTH)
     builder.ExportOutput(skin.state_output, PORT_SKIN_STATE)
-    builder.ExportOutput(plant.get_contact_results_output_port(), SIM_PREFIX + "contact_results")
-    builder.ExportOutput(scene_graph.get_query_output_port(), SIM_PREFIX + "query_object")
-    builder.ExportOutput(plant.get_body_poses_output_port(), SIM_PREFIX + "body_poses")
-    builder.ExportOutput(plant.get_state_output_port(), SIM_PREFIX + "plant_state")
-    builder.ExportOutput(base.pose_output, SIM_PREFIX + "base_pose_reference")
+    builder.ExportOutput(plant.get_contact_results_output_port(), PORT_SIM_CONTACT_RESULTS)
+    builder.ExportOutput(scene_graph.get_query_output_port(), PORT_SIM_QUERY_OBJECT)
+    builder.ExportOutput(plant.get_body_poses_output_port(), PORT_SIM_BODY_POSES)
+    builder.ExportOutput(plant.get_state_output_port(), PORT_SIM_PLANT_STATE)
+    builder.ExportOutput(base.pose_output, PORT_SIM_BASE_POSE_REFERENCE)
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram

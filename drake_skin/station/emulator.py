@@ -83,7 +83,7 @@ from drake_skin.signals import (
     PORT_GRIPPER_COMMAND,
     PORT_ROBOT_STATE,
     PORT_SKIN_FRAMES,
-    SIM_PREFIX,
+    PORT_SKIN_TRUTH,
 )
 from drake_skin.skin.frames import SkinFrameCodec, Status
 from drake_skin.skin.protocol import SkinTransmitter, TransmitConfig
@@ -260,7 +260,7 @@ class RobotEmulator:
                        (PORT_ARM_DESIRED_STATE, PORT_BASE_TWIST, PORT_GRIPPER_COMMAND)}
         self._state_port = self.station.GetOutputPort(PORT_ROBOT_STATE)
         self._frames_port = self.station.GetOutputPort(PORT_SKIN_FRAMES)
-        self._truth_port = self.station.GetOutputPort(SIM_PREFIX + "skin_truth")
+        self._truth_port = self.station.GetOutputPort(PORT_SKIN_TRUTH)
         # 2. The drives (units and node ids as the master's), a plant behind each axis.
         self.drive_config = scenario.hardware.cia402
         dc = self.drive_config

@@ -41,7 +41,14 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_skin.controller.jacobian_torque import forward_kinematics, kinematic_tree, pose_matrix
 from drake_skin.jit import kernel
-from drake_skin.signals import PORT_ROBOT_STATE, PORT_SKIN_FRAMES, PORT_SKIN_STATE
+from drake_skin.signals import (
+    PORT_ROBOT_STATE,
+    PORT_SIM_BODY_POSES,
+    PORT_SIM_CONTACT_RESULTS,
+    PORT_SKIN_FRAMES,
+    PORT_SKIN_STATE,
+    PORT_SKIN_TRUTH,
+)
 from drake_skin.skin.frames import (
     FrameList,
     SkinFrameCodec,
@@ -602,9 +609,9 @@ class SimulatedSkin(LeafSystem):
         self._untouched = self._empty_truth()
         self._no_frames = FrameList()
         self.contact_input = self.DeclareAbstractInputPort(
-            "sim.contact_results", AbstractValue.Make(ContactResults()))
+            PORT_SIM_CONTACT_RESULTS, AbstractValue.Make(ContactResults()))
         self.poses_input = self.DeclareAbstractInputPort(
-            "sim.body_poses", plant.get_body_poses_output_port().Allocate())
+            PORT_SIM_BODY_POSES, plant.get_body_poses_output_port().Allocate())
         self.robot_state_input = self.DeclareVectorInputPort(
             PORT_ROBOT_STATE, self._num_robot_state)
         self._xd = self.DeclareDiscreteState(self._x0)
@@ -615,7 +622,7 @@ class SimulatedSkin(LeafSystem):
             PORT_SKIN_FRAMES, lambda: AbstractValue.Make(FrameList()), self._calc_frames,
             prerequisites_of_calc=ticket)
         self.truth_output = self.DeclareAbstractOutputPort(
-            "sim.skin_truth", lambda: AbstractValue.Make(self._empty_truth()), self._calc_truth,
+            PORT_SKIN_TRUTH, lambda: AbstractValue.Make(self._empty_truth()), self._calc_truth,
             prerequisites_of_calc=ticket)
         self.state_output = self.DeclareStateOutputPort(PORT_SKIN_STATE, self._xd)
 

@@ -1,5 +1,6 @@
-# Touch in the null space of a task: the gripper holds its pose (what it carries
-# stays level) while a finger pushes the elbow 10 cm.  The arm's two redundant
+# Touch in the null space of a task: the gripper holds a box level (the box is
+# carried between the fingers, welded to the palm) while a finger pushes the
+# elbow 10 cm.  The arm's two redundant
 # degrees of freedom take the push: the elbow swings away, the gripper stays
 # (task.*, drake_skin.controller.task_hold; tests/test_scenario_carry_and_guide.py).
 # The start pose is one where the gripper's Jacobian has full rank and a push on
@@ -9,6 +10,9 @@ description: "Touch in the null space: the gripper holds a box level while a fin
 duration: 3.5
 robot:
   arm_positions: [-0.48, -0.28, -0.04, 1.91, 1.1, -0.76, -0.92, 0.0]
+obstacles:
+  - {name: carried_box, attached_to: gripper_palm, mass: 0.3, size: [0.04, 0.05, 0.06],
+     position: [0.0, 0.0, 0.09], color: [0.8, 0.55, 0.25, 1.0]}
 task:
   enabled: true
   frame: gripper_palm

@@ -5,7 +5,13 @@ import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from drake_skin.controller.config import ControllerConfig, TaskConfig
-from drake_skin.controller.task_hold import TaskHold, TaskState, damped_null_space_step
+from drake_skin.controller.task_hold import (
+    TaskHold,
+    TaskState,
+    damped_null_space_step,
+    rotation_matrix,
+    rotation_vector,
+)
 from drake_skin.errors import ConfigError
 from drake_skin.run.builder import make_controller_plant
 from drake_skin.scenario import load_scenario
@@ -19,7 +25,8 @@ def test_the_damped_step_keeps_the_touch_out_of_the_task_and_tracks_the_task():
     for _ in range(20):
         J = rng.normal(size=(6, 8))
         x_dot, q_dot_touch = rng.normal(size=6), rng.normal(size=8)
-        q_dot = damped_null_space_step(J, x_dot, q_dot_touch, damping=1e-4)
+        q_dot = np.empty(8)
+        damped_null_space_step(J, x_dot, q_dot_touch, 1e-4, q_dot)
         np.testing.assert_allclose(J @ q_dot, x_dot, atol=1e-6)  # the task's, exactly
         # The touch's part is its projection on the null space (the nearest motion).
         N = np.eye(8) - np.linalg.pinv(J) @ J
@@ -30,8 +37,33 @@ def test_the_damped_step_keeps_the_touch_out_of_the_task_and_tracks_the_task():
 def test_the_damping_bounds_the_step_at_a_singularity():
     J = np.zeros((6, 8))
     J[:, :5] = np.eye(6)[:, :5]  # rank 5: one task direction the arm cannot move
-    q_dot = damped_null_space_step(J, np.ones(6), np.zeros(8), damping=0.02)
+    q_dot = np.empty(8)
+    damped_null_space_step(J, np.ones(6), np.zeros(8), 0.02, q_dot)
     assert np.all(np.isfinite(q_dot)) and np.linalg.norm(q_dot) < 3.0
+
+
+def test_the_damped_step_is_the_pseudo_inverse_formula():
+    rng = np.random.default_rng(5)
+    J, x_dot, touch = rng.normal(size=(6, 8)), rng.normal(size=6), rng.normal(size=8)
+    J_plus = J.T @ np.linalg.inv(J @ J.T + 0.3 ** 2 * np.eye(6))
+    q_dot = np.empty(8)
+    damped_null_space_step(J, x_dot, touch, 0.3, q_dot)
+    np.testing.assert_allclose(q_dot, J_plus @ x_dot + touch - J_plus @ J @ touch, atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-8, 0.3, 2.0, np.pi - 1e-7, np.pi])
+def test_rotation_vector_and_matrix_invert_each_other(angle):
+    from pydrake.common.eigen_geometry import AngleAxis
+    from pydrake.math import RotationMatrix
+
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    R = RotationMatrix(AngleAxis(angle, axis)).matrix()
+    v = np.empty(3)
+    rotation_vector(R, v)
+    back = np.empty((3, 3))
+    rotation_matrix(v, back)
+    np.testing.assert_allclose(back, R, atol=1e-6)
+    assert np.linalg.norm(v) == pytest.approx(angle, abs=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -102,3 +134,62 @@ def test_giving_way_moves_the_target_with_the_touch_within_its_bounds(plant):
     stage._calc_torques(state, {PORT_JOINT_TORQUES: tau, PORT_ROBOT_STATE: x}, out)
     np.testing.assert_allclose(_frame_velocity(plant, x, 2.0 * out[ARM_SLICE]), 10.0 * offset,
                                atol=0.02 * np.linalg.norm(u))
+
+
+def test_bad_input_is_passed_to_the_controller_and_an_unknown_frame_refused(plant):
+    stage, state = _stage(plant)
+    x = _state()
+    stage.initialize(state, {PORT_ROBOT_STATE: x})
+    tau = np.full(13, np.nan)
+    out = np.zeros(13)
+    stage._calc_torques(state, {PORT_JOINT_TORQUES: tau, PORT_ROBOT_STATE: x}, out)
+    assert np.all(np.isnan(out))  # the P-controller's fault stop sees it
+    before = state["task"].copy()
+    stage.update(0.0, state, {PORT_JOINT_TORQUES: tau, PORT_ROBOT_STATE: x})
+    np.testing.assert_array_equal(state["task"], before)
+    with pytest.raises(ConfigError, match="task: frame: the robot has no body 'palm'"):
+        TaskHold(plant, TaskConfig(enabled=True, frame="palm"), ControllerConfig())
+
+
+def test_the_compiled_kinematics_give_drakes_pose_and_jacobian(plant):
+    stage, _ = _stage(plant)
+    assert stage._tree is not None
+    q = _state()[:13]
+    p, R, J = stage._pose_and_jacobian(q)
+    stage._tree = None  # Drake's own calls
+    p_d, R_d, J_d = stage._pose_and_jacobian(q)
+    np.testing.assert_allclose(p, p_d, atol=1e-12)
+    np.testing.assert_allclose(R, R_d, atol=1e-12)
+    np.testing.assert_allclose(J, J_d, atol=1e-12)
+
+
+def test_the_task_is_held_only_in_its_phases(plant):
+    from drake_skin.signals import PORT_MODES_PHASE
+
+    stage = TaskHold(plant, TaskConfig(enabled=True, phases=["carry"]),
+                     ControllerConfig(arm_gain=[2.0]), phase_names=("approach", "carry", "rest"))
+    state = {"task": np.zeros(stage.state[0].initial.size)}
+    x = _state()
+    tau = np.random.default_rng(6).normal(size=13)
+    out = np.zeros(13)
+
+    def tick(phase: int) -> None:
+        inputs = {PORT_JOINT_TORQUES: tau, PORT_ROBOT_STATE: x, PORT_MODES_PHASE: [phase]}
+        stage._calc_torques(state, inputs, out)
+        stage.update(0.0, state, inputs)
+
+    stage.initialize(state, {PORT_ROBOT_STATE: x, PORT_MODES_PHASE: [0]})
+    tick(0)  # not a holding phase: the torques pass, no pose is taken
+    np.testing.assert_array_equal(out, tau)
+    assert state["task"][TaskState.TAKEN] == 0.0
+    tick(1)  # carry starts: the pose is taken at its first tick ...
+    assert state["task"][TaskState.TAKEN] == 1.0
+    tick(1)  # ... and held
+    assert np.all(out[BASE_SLICE] == 0.0) and not np.array_equal(out, tau)
+    tick(2)  # carry ended: let go
+    np.testing.assert_array_equal(out, tau)
+    assert state["task"][TaskState.TAKEN] == 0.0
+    with pytest.raises(ConfigError, match="task: phases: names phases that modes.phases "
+                                          "does not define: lift"):
+        TaskHold(plant, TaskConfig(enabled=True, phases=["lift"]), ControllerConfig(),
+                 phase_names=("carry",))

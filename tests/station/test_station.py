@@ -141,3 +141,28 @@ def test_a_hand_built_in_code_is_checked_by_the_same_rules():
         check_hand_script(HandConfig(script=[HandStep(lam=2.0)]))
     with pytest.raises(ConfigError, match="needs 1 breaks for 2 taps"):  # the structure after
         check_hand_script(HandConfig(script=[HandStep(action="tap", taps=[0.1, 0.1])]))
+
+
+def test_a_carried_box_rides_on_its_body_and_bad_carriers_are_refused():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_skin.station.build import add_robot_and_scene
+
+    scenario = load_scenario("carry_and_guide")
+    builder = DiagramBuilder()
+    plant, _, robot = add_robot_and_scene(builder, scenario)
+    box = plant.GetBodyByName("carried_box")
+    palm = plant.GetBodyByName("gripper_palm", robot)
+    context = plant.CreateDefaultContext()
+    X_PB = palm.EvalPoseInWorld(context).inverse().multiply(box.EvalPoseInWorld(context))
+    np.testing.assert_allclose(X_PB.translation(), [0.0, 0.0, 0.09], atol=1e-12)
+    assert plant.num_positions() == len(initial_robot_positions(scenario)) + 3  # + the hand
+    for change, message in (
+            ("attached_to: palm", "obstacles\\[0\\] \\(carried_box\\): attached_to: the robot "
+                                  "has no body 'palm'"),
+            ("mass: 0", "obstacles\\[0\\] \\(carried_box\\): mass: a carried box needs a mass")):
+        bad = load_scenario("carry_and_guide", overrides=(
+            f"{{obstacles: [{{name: carried_box, attached_to: gripper_palm, mass: 0.3, "
+            f"{change}}}]}}"))
+        with pytest.raises(ConfigError, match=message):
+            add_robot_and_scene(DiagramBuilder(), bad)
