@@ -172,7 +172,7 @@ class ArmLimits:
                 raise ValueError(f"ArmLimits.{name}: must be finite and > 0 (got {value})")
 
 
-def _per_joint(values) -> np.ndarray:
+def per_joint(values) -> np.ndarray:
     """One value per arm joint from a validated list of 1 or NUM_ARM_JOINTS values."""
     array = np.asarray(values, float).reshape(-1)
     return np.broadcast_to(array, (NUM_ARM_JOINTS,)).copy()
@@ -193,9 +193,9 @@ def arm_limits_from_plant(plant: MultibodyPlant, config: ControllerConfig | None
     return ArmLimits(
         q_min=limits("position_lower_limits"), q_max=limits("position_upper_limits"),
         v_max=np.minimum(limits("velocity_upper_limits"),
-                         _per_joint(config.arm_v_max)),
+                         per_joint(config.arm_v_max)),
         a_max=np.minimum(limits("acceleration_upper_limits"),
-                         _per_joint(config.arm_a_max)))
+                         per_joint(config.arm_a_max)))
 
 
 # --------------------------------------------------------------------------- kernels
@@ -461,7 +461,7 @@ class ReactiveController(Stage):
             limits = arm_limits_from_plant(limits, config, model_instance)
         self.limits = limits
         self._dt = dt = float(config.period)
-        self._gain = _per_joint(config.arm_gain)
+        self._gain = per_joint(config.arm_gain)
         self._margin = float(config.arm_limit_margin)
         half_range = 0.5 * np.min(limits.q_max - limits.q_min)
         if not self._margin < half_range:
@@ -540,7 +540,7 @@ class ReactiveController(Stage):
 
 __all__ = [
     "ARM_ACCELERATION_BIT", "ARM_POSITION_BIT", "ARM_VELOCITY_BIT", "LATERAL_LEVER_MIN",
-    "NUM_STATUS", "PORT_CONTROLLER_STATUS",
+    "NUM_STATUS", "PORT_CONTROLLER_STATUS", "per_joint",
     "ArmLimits", "ControllerConfig", "FaultBit", "ReactiveController", "Status",
     "arm_limits_from_plant", "arm_velocity_step_kernel", "controller_tick_kernel",
 ]

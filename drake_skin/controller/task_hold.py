@@ -53,6 +53,7 @@ from drake_skin.controller.jacobian_torque import (
     resolve_model_instance,
     world_jacobians,
 )
+from drake_skin.controller.p_controller import per_joint
 from drake_skin.controller.stage import UNCHANGED, Input, Output, Stage, Var
 from drake_skin.errors import ConfigError
 from drake_skin.jit import kernel
@@ -290,15 +291,14 @@ class TaskHold(Stage):
             self._jacobian = np.empty((1, 6, self._tree.nv))
         self._q_dot_touch, self._q_dot = np.empty(NUM_ARM_JOINTS), np.empty(NUM_ARM_JOINTS)
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
-        self._gain = np.broadcast_to(np.asarray(controller.arm_gain, float),
-                                     (NUM_ARM_JOINTS,)).copy()
-        self._v_max = np.broadcast_to(np.asarray(controller.arm_v_max, float),
-                                      (NUM_ARM_JOINTS,)).copy()
+        self._gain = per_joint(controller.arm_gain)
+        self._v_max = per_joint(controller.arm_v_max)
         self.period = float(controller.period)
         self._settings = np.array([config.gain, config.damping, config.give_way, self.period,
                                    config.max_angle, config.max_offset], float)
         self.inputs = (Input(PORT_JOINT_TORQUES, size=self._nv),
                        Input(PORT_ROBOT_STATE, size=self._nq + self._nv))
+        reads = (PORT_JOINT_TORQUES, PORT_ROBOT_STATE)
         # The phases that hold the task (None: the whole run).
         self._holding = None
         if config.phases:
@@ -309,10 +309,10 @@ class TaskHold(Stage):
             self._holding = frozenset(k for k, name in enumerate(phase_names)
                                       if name in config.phases)
             self.inputs += (Input(PORT_MODES_PHASE, size=1),)
+            reads += (PORT_MODES_PHASE,)
         self.state = (Var("task", np.zeros(NUM_TASK_STATE)),)
         self.outputs = (
-            Output(PORT_TASK_TORQUES, size=self._nv, calc=self._calc_torques,
-                   reads=(PORT_JOINT_TORQUES, PORT_ROBOT_STATE)),
+            Output(PORT_TASK_TORQUES, size=self._nv, calc=self._calc_torques, reads=reads),
             Output(PORT_TASK_STATUS, state="task"),
         )
 

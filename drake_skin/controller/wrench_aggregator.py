@@ -16,9 +16,10 @@ by its mode's force law (``docs/errata.md``, "Push and Pull"):
   than hunt.  The naive sign flip
   ``+g p n_out`` is positive feedback and is deliberately not offered.
 - ``w(tau)`` is the *onset* (:func:`onset_weight`): 1 by default; with
-  ``onset_time`` T > 0 it grows linearly from ``onset_gain`` to 1 over the first
-  T seconds of the law's touch (``tau``: Push since the touch began, Pull since
-  it engaged), so a brief knock moves the robot much less than a steady lean.
+  ``onset_time`` T > 0 it grows from ``onset_gain`` to 1 as ``(tau / T) **
+  onset_power`` over the first T seconds of the law's touch (``tau``: Push
+  since the touch began, Pull since it engaged), so a brief knock moves the
+  robot much less than a steady lean.
 - Every other mode (Off, Obstacle, Explore, Grasp, Calibrate) contributes nothing
   here; stale, faulted, inactive or non-finite segments contribute nothing.
 
@@ -186,8 +187,8 @@ def aggregator_tick_kernel(active, stale, fault, point, normal, pressure, modes,
     (Push; Pull when its latch is engaged).  ``modes`` (N,) float (rounded;
     non-finite counts as Off); ``latch`` (3N,) the stored ``[phase;
     touching_prev; start]`` (start: when the segment's Push touch began or its
-    Pull engaged [s], -1 while neither law acts); ``laws`` (6, N) the rows
-    ``[g_push, g_pull, p_ref, p_min, onset_time, onset_gain]``; ``segment_link``
+    Pull engaged [s], -1 while neither law acts); ``laws`` (7, N) the rows
+    ``[g_push, g_pull, p_ref, p_min, onset_time, onset_gain, onset_power]``; ``segment_link``
     (N,) each segment's link row; ``t`` the tick's time [s].
     Writes ``next_latch`` (3N,), ``forces`` (N, 3), ``mask`` (N,) and the per-link
     ``link_point`` (L, 3), ``link_wrench`` (L, 6) ``[M; F]`` about the control
@@ -331,14 +332,14 @@ class LinkWrenchAggregator(Stage):
 
         # Work arrays for the kernel's results a callback does not keep (reused).
         self._scratch_latch = np.zeros(3 * n)
-        self.initial_latch = np.concatenate([np.zeros(2 * n), np.full(n, -1.0)])
+
         self._scratch_forces = np.zeros((n, 3))
         self._scratch_mask = np.zeros(n, bool)
         self._scratch_links = LinkWrenches.zeros(self.link_names)
         self.period = period
         self.inputs = (Input(PORT_SKIN_CONTACTS, model=SkinContacts.zeros(n)),
                        Input(PORT_SKIN_MODES, size=n))
-        self.state = (Var("latch", self.initial_latch.copy()),)
+        self.state = (Var("latch", np.concatenate([np.zeros(2 * n), np.full(n, -1.0)])),)
         self.outputs = (Output(PORT_LINK_WRENCHES,
                                model=lambda: LinkWrenches.zeros(self.link_names),
                                calc=self._calc_link_wrenches,
